@@ -1,0 +1,84 @@
+"""The product softmax policy and on-policy rollouts, shared by every algorithm.
+
+DESIGN section 1: ``π_θ(a|s) = Π_i π_i(a_i | s_i; θ_i)`` with
+``π_i(·|s_i) = softmax(θ_i[s_i, :])``; θ has shape ``[n, S, A]`` and θ = 0 is uniform.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from netmorl.envs.base import NetworkedEnv
+
+__all__ = ["Trajectory", "action_probs", "log_prob_grad", "rollout", "sample_actions"]
+
+
+class Trajectory(NamedTuple):
+    """A batch of ``B`` episodes of length ``H``, time-major.
+
+    Attributes:
+        states: ``[H + 1, B, n]`` int32 local states ``s_0 … s_H``.
+        actions: ``[H, B, n]`` int32 actions.
+        rewards: ``[H, B, n, M]`` float32 reward vectors.
+        done: ``[H, B, n]`` bool, agent terminal after step t.
+    """
+
+    states: jax.Array
+    actions: jax.Array
+    rewards: jax.Array
+    done: jax.Array
+
+
+def action_probs(theta: jax.Array, states: jax.Array) -> jax.Array:
+    """``π_i(·|s_i)``: θ ``[n, S, A]``, states ``[..., n]`` → ``[..., n, A]``."""
+    n = theta.shape[0]
+    logits = theta[jnp.arange(n), states]
+    return jax.nn.softmax(logits, axis=-1)
+
+
+def sample_actions(key: jax.Array, theta: jax.Array, states: jax.Array) -> jax.Array:
+    """Draw ``a_i ~ π_i(·|s_i)`` independently: states ``[..., n]`` → actions ``[..., n]``."""
+    n = theta.shape[0]
+    logits = theta[jnp.arange(n), states]
+    return jax.random.categorical(key, logits, axis=-1).astype(jnp.int32)
+
+
+def log_prob_grad(probs: jax.Array, actions: jax.Array) -> jax.Array:
+    """Row ``s_i`` of ``∇_{θ_i} log π_i(a_i|s_i)``, i.e. ``e_{a_i} − π_i(·|s_i)``.
+
+    Args:
+        probs: ``[..., n, A]`` action probabilities at the visited states.
+        actions: ``[..., n]`` actions taken.
+
+    Returns:
+        ``[..., n, A]``; the full gradient is this row placed at ``θ_i[s_i, :]``.
+    """
+    return jax.nn.one_hot(actions, probs.shape[-1], dtype=probs.dtype) - probs
+
+
+def rollout(env: NetworkedEnv, theta: jax.Array, key: jax.Array, batch_size: int) -> Trajectory:
+    """Sample ``batch_size`` episodes of ``env.spec.horizon`` steps under π_θ (jit-able)."""
+    reset_key, scan_key = jax.random.split(key)
+    start = env.reset(reset_key, batch_size)
+
+    def one_step(state, step_key):
+        act_key, env_key = jax.random.split(step_key)
+        actions = sample_actions(act_key, theta, state.states)
+        nxt, rewards, done = env.step(env_key, state, actions)
+        return nxt, (state.states, actions, rewards, done)
+
+    keys = jax.random.split(scan_key, env.spec.horizon)
+    last, (states, actions, rewards, done) = jax.lax.scan(one_step, start, keys)
+    states = jnp.concatenate([states, last.states[None]], axis=0)
+    return Trajectory(states=states, actions=actions, rewards=rewards, done=done)
+
+
+def discounted_returns(rewards: jax.Array, gamma: jax.Array) -> jax.Array:
+    """``Σ_t γ_m^t r_t``: rewards ``[H, ..., M]``, gamma ``[M]`` → ``[..., M]``."""
+    horizon = rewards.shape[0]
+    powers = gamma[None, :] ** jnp.arange(horizon)[:, None]  # [H, M]
+    shape = (horizon,) + (1,) * (rewards.ndim - 2) + (rewards.shape[-1],)
+    return jnp.sum(rewards * powers.reshape(shape), axis=0)

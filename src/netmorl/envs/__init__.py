@@ -1,0 +1,74 @@
+"""Networked multi-objective environments and their registry.
+
+``netmorl.make("robot-paths-v0", network="3-3-2")`` builds an environment by id;
+:func:`registry` lists the ids and their constructors. Register your own with
+:func:`register`.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+from typing import Any
+
+from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv
+from netmorl.envs.epidemic import Epidemic
+from netmorl.envs.local import LocalEnv
+from netmorl.envs.robot_paths import RobotPaths
+
+__all__ = [
+    "EnvSpec",
+    "EnvState",
+    "Epidemic",
+    "LocalEnv",
+    "NetworkedEnv",
+    "RobotPaths",
+    "make",
+    "register",
+    "registry",
+]
+
+_REGISTRY: dict[str, Callable[..., NetworkedEnv]] = {}
+
+
+def register(env_id: str, constructor: Callable[..., NetworkedEnv]) -> None:
+    """Register ``constructor(**kwargs) -> NetworkedEnv`` under a versioned id."""
+    if "-v" not in env_id:
+        raise ValueError(f"environment ids are versioned like 'name-v0', got {env_id!r}")
+    _REGISTRY[env_id] = constructor
+
+
+def registry() -> dict[str, Callable[..., NetworkedEnv]]:
+    """The registered ids and constructors (a copy)."""
+    return dict(_REGISTRY)
+
+
+def env_arguments(env_id: str) -> dict[str, Any]:
+    """Keyword arguments of a registered environment and their defaults."""
+    sig = inspect.signature(_lookup(env_id))
+    return {
+        name: (None if p.default is inspect.Parameter.empty else p.default)
+        for name, p in sig.parameters.items()
+    }
+
+
+def make(env_id: str, **kwargs: Any) -> NetworkedEnv:
+    """Build a registered environment, e.g. ``make("robot-paths-v0", network="5-5-5-3")``."""
+    constructor = _lookup(env_id)
+    allowed = inspect.signature(constructor).parameters
+    unknown = sorted(set(kwargs) - set(allowed))
+    if unknown:
+        raise ValueError(
+            f"unknown argument(s) {unknown} for {env_id}; it takes {sorted(allowed)}"
+        )
+    return constructor(**kwargs)
+
+
+def _lookup(env_id: str) -> Callable[..., NetworkedEnv]:
+    if env_id not in _REGISTRY:
+        raise ValueError(f"unknown environment {env_id!r}; registered: {sorted(_REGISTRY)}")
+    return _REGISTRY[env_id]
+
+
+register(RobotPaths.env_id, RobotPaths)
+register(Epidemic.env_id, Epidemic)

@@ -1,0 +1,199 @@
+"""The environment core: a typed spec plus a pure JAX functional core on batches.
+
+A networked multi-objective environment (DESIGN section 1) is
+
+* an :class:`EnvSpec`: number of agents ``n``, interaction graph, local state and action
+  counts ``S`` and ``A`` (padded maxima over agents), objective names (``M`` of them),
+  horizon ``H`` and a discount per objective;
+* a functional core on batches, jit-able and vmap-able::
+
+      state = env.reset(key, batch_size)                       # EnvState, states [B, n]
+      state, rewards, done = env.step(key, state, actions)     # rewards [B, n, M], done [B, n]
+
+* the model itself, for exact evaluation: a product initial distribution
+  ``initial_distribution() -> [n, S]``, factorised transitions
+  ``transition_probs(states[..., n], actions[..., n]) -> [..., n, S]`` and the reward
+  ``reward(states, actions, next_states) -> [..., n, M]``.
+
+Subclasses implement :meth:`NetworkedEnv.transition_probs`, :meth:`NetworkedEnv.reward`
+and optionally :meth:`NetworkedEnv.terminal`; :meth:`reset` and :meth:`step` then follow by
+sampling. Deterministic environments (robot paths) override :meth:`step` with a faster
+direct form, and the tests check that both agree.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from netmorl.graphs import InteractionGraph
+
+__all__ = ["EnvSpec", "EnvState", "NetworkedEnv"]
+
+
+class EnvState(NamedTuple):
+    """Batch of global states.
+
+    Attributes:
+        states: ``[B, n]`` int32 local states.
+        t: ``[B]`` int32 time step.
+    """
+
+    states: jax.Array
+    t: jax.Array
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Static description of a networked multi-objective environment.
+
+    Attributes:
+        n: number of agents.
+        graph: undirected interaction graph on the agents.
+        num_states: ``S``, local states per agent (the largest, when agents differ).
+        num_actions: ``A``, local actions per agent.
+        objectives: names of the ``M`` objectives, in reward-vector order.
+        horizon: episode length ``H``.
+        gamma: ``[M]`` discount per objective.
+        state_counts: ``[n]`` valid local states of each agent (``≤ S``); states at or above
+            an agent's count are padding and never reached.
+    """
+
+    n: int
+    graph: InteractionGraph
+    num_states: int
+    num_actions: int
+    objectives: tuple[str, ...]
+    horizon: int
+    gamma: np.ndarray
+    state_counts: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.graph.n != self.n:
+            raise ValueError(f"graph has {self.graph.n} agents but the spec says n={self.n}")
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if len(self.objectives) == 0:
+            raise ValueError("an environment needs at least one objective")
+        if self.gamma.shape != (len(self.objectives),):
+            raise ValueError(
+                f"gamma must have one entry per objective ({len(self.objectives)}), "
+                f"got shape {self.gamma.shape}"
+            )
+        if np.any(self.gamma <= 0) or np.any(self.gamma > 1):
+            raise ValueError(f"each discount must lie in (0, 1], got {self.gamma.tolist()}")
+
+    @property
+    def num_objectives(self) -> int:
+        """``M``."""
+        return len(self.objectives)
+
+
+def broadcast_gamma(gamma: float | Any, num_objectives: int) -> np.ndarray:
+    """A scalar or length-M discount as an ``[M]`` float64 array (clear error otherwise)."""
+    arr = np.asarray(gamma, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(num_objectives, float(arr))
+    if arr.shape != (num_objectives,):
+        raise ValueError(
+            f"gamma must be a scalar or have one entry per objective ({num_objectives}), "
+            f"got {np.asarray(gamma).tolist()}"
+        )
+    return arr
+
+
+class NetworkedEnv(ABC):
+    """Base class of networked multi-objective environments (see the module docstring)."""
+
+    #: registry id, e.g. ``"robot-paths-v0"``; set by subclasses.
+    env_id: str = ""
+    spec: EnvSpec
+
+    def __init__(self, spec: EnvSpec, **kwargs: Any) -> None:
+        self.spec = spec
+        #: keyword arguments that rebuild the environment with :func:`netmorl.make`.
+        self.kwargs = dict(kwargs)
+
+    # ---- the model -----------------------------------------------------------------------
+    @abstractmethod
+    def initial_distribution(self) -> np.ndarray:
+        """``[n, S]`` independent initial distribution ρ_i of each agent's local state."""
+
+    @abstractmethod
+    def transition_probs(self, states: jax.Array, actions: jax.Array) -> jax.Array:
+        """Factorised transition ``P_i(s'_i | s_{N_i}, a_i)``.
+
+        Args:
+            states: ``[..., n]`` int local states.
+            actions: ``[..., n]`` int local actions.
+
+        Returns:
+            ``[..., n, S]`` probabilities of each agent's next local state.
+        """
+
+    @abstractmethod
+    def reward(self, states: jax.Array, actions: jax.Array, next_states: jax.Array) -> jax.Array:
+        """Reward vectors ``r_i(s, a, s')``: ``[..., n]`` ints → ``[..., n, M]`` float32."""
+
+    def terminal(self, states: jax.Array) -> jax.Array:
+        """``[..., n]`` bool: agent is done (absorbing). Default: never."""
+        return jnp.zeros(states.shape, dtype=bool)
+
+    def observation(self, states: jax.Array) -> jax.Array:
+        """``[..., n]`` observation of each agent (its local state by default)."""
+        return states
+
+    @property
+    def num_observations(self) -> int:
+        """Size of each agent's ``Discrete`` observation space."""
+        return self.spec.num_states
+
+    # ---- functional core -----------------------------------------------------------------
+    def reset(self, key: jax.Array, batch_size: int) -> EnvState:
+        """Sample ``batch_size`` initial global states from ρ."""
+        rho = jnp.asarray(self.initial_distribution(), dtype=jnp.float32)
+        logits = jnp.log(jnp.maximum(rho, 1e-30))
+        states = jax.random.categorical(key, logits, shape=(batch_size, self.spec.n))
+        return EnvState(states=states.astype(jnp.int32), t=jnp.zeros(batch_size, jnp.int32))
+
+    def step(
+        self, key: jax.Array, state: EnvState, actions: jax.Array
+    ) -> tuple[EnvState, jax.Array, jax.Array]:
+        """One step for a batch.
+
+        Args:
+            key: PRNG key for the transition noise.
+            state: current :class:`EnvState`, states ``[B, n]``.
+            actions: ``[B, n]`` int actions.
+
+        Returns:
+            ``(next_state, rewards [B, n, M], done [B, n])``; ``done`` marks agents whose next
+            local state is terminal.
+        """
+        probs = self.transition_probs(state.states, actions)
+        logits = jnp.log(jnp.maximum(probs, 1e-30))
+        nxt = jax.random.categorical(key, logits, axis=-1).astype(jnp.int32)
+        rewards = self.reward(state.states, actions, nxt)
+        return EnvState(states=nxt, t=state.t + 1), rewards, self.terminal(nxt)
+
+    # ---- views ---------------------------------------------------------------------------
+    def parallel_env(self, render_mode: str | None = None) -> Any:
+        """A PettingZoo / MOMAland ``ParallelEnv`` view of this environment (one episode at a
+        time, NumPy in and out)."""
+        from netmorl.envs.pettingzoo import NetworkedParallelEnv
+
+        return NetworkedParallelEnv(self, render_mode=render_mode)
+
+    def render_rgb(self, states: np.ndarray | None = None) -> np.ndarray:
+        """``[H, W, 3]`` uint8 picture of one global state ``states: [n]`` (needs the
+        ``plot`` extra)."""
+        raise NotImplementedError(f"{type(self).__name__} has no renderer")
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.kwargs.items())
+        return f"{type(self).__name__}({args})"

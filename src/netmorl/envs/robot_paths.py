@@ -1,0 +1,329 @@
+"""``robot-paths-v0``: multi-robot path planning on a layered road network.
+
+The environment of the study that GT-MOAC comes from (DESIGN section 5).
+
+**Road network.** A layered DAG with layer sizes ``l_1-…-l_K`` given as a string such as
+``"3-3-2"`` or ``"5-5-5-3"``. Node ``p`` of layer ``k`` (0-based) has id
+``Σ_{k'<k} l_{k'} + p`` and position ``(x, y) = (k, p − (l_k − 1)/2)``. There is an edge from
+``(k, p)`` to ``(k+1, q)`` iff ``|y_p − y_q| ≤ 1``; out-edges are ordered by target id and an
+edge has length ``sqrt(1 + Δy²)``.
+
+**Agents.** ``robots_per_start`` robots (default 2) on every first-layer node: robot ``r``
+starts at first-layer node ``r // robots_per_start``. ``3-3-2`` has 6 robots, ``5-5-5-3`` 10.
+
+**Interaction graph.** Robots ``i`` and ``j`` are adjacent iff the indices of their start nodes
+differ by at most 1.
+
+**Local state.** The robot's node. Internally a robot's state is the index of its node in the
+sorted list of nodes it can reach from its start (``node_of``), so per-robot tables stay small
+on wide networks; the PettingZoo view observes the node id itself (``Discrete(num_nodes)``).
+
+**Actions.** ``0..D−1`` take out-edge ``d`` (``D`` = largest out-degree); ``D`` stays. An
+action with no such edge also stays. Moves are deterministic.
+
+**Termination.** A robot in the last layer is done; that state is absorbing.
+
+**Rewards** of robot ``i`` at step ``t`` (all zero if it was already done at ``t``), in this
+order (a subset may be chosen with ``objectives``):
+
+1. ``time``: −1 per step on the road;
+2. ``congestion``: −(number of other robots at the node where ``i`` ends the step), counted only
+   when that node is not in the last layer;
+3. ``energy``: −(length of the edge taken), or −``hover_cost`` when the robot stays.
+
+**Arguments.** ``network`` (layer string, default ``"3-3-2"``), ``robots_per_start`` (default
+2), ``objectives`` (subset of ``("time", "congestion", "energy")``, default all three),
+``hover_cost`` (default 0.5), ``horizon`` (default ``5·(K−1)``), ``gamma`` (scalar or one per
+objective, default 0.9).
+
+**Version.** ``v0``: first release.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from netmorl import graphs
+from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv, broadcast_gamma
+
+__all__ = ["OBJECTIVES", "RoadNetwork", "RobotPaths", "parse_layers"]
+
+OBJECTIVES: tuple[str, ...] = ("time", "congestion", "energy")
+
+
+def parse_layers(network: str) -> tuple[int, ...]:
+    """``"3-3-2"`` → ``(3, 3, 2)``; a clear error for anything that is not ≥ 2 positive
+    integers joined by ``-``."""
+    if not isinstance(network, str) or not network.strip():
+        raise ValueError(f"network must be a layer string such as '3-3-2', got {network!r}")
+    parts = network.strip().split("-")
+    try:
+        layers = tuple(int(p) for p in parts)
+    except ValueError:
+        raise ValueError(
+            f"network {network!r} is not a layer string: expected positive integers joined "
+            "by '-', such as '3-3-2'"
+        ) from None
+    if any(size < 1 for size in layers):
+        raise ValueError(f"network {network!r} has a layer of size < 1; every layer needs a node")
+    if len(layers) < 2:
+        raise ValueError(
+            f"network {network!r} has one layer; robots need at least two (start and goal)"
+        )
+    return layers
+
+
+class RoadNetwork:
+    """The layered road network of a layer string (nodes, positions, ordered out-edges).
+
+    Attributes:
+        layers: layer sizes ``(l_1, …, l_K)``.
+        num_nodes: ``Σ l_k``.
+        layer_of: ``[num_nodes]`` layer index of each node.
+        pos: ``[num_nodes, 2]`` positions ``(x, y)``.
+        out_edges: ``[num_nodes, D]`` target id of out-edge ``d`` (−1 where there is none).
+        edge_length: ``[num_nodes, D]`` length of out-edge ``d`` (0 where there is none).
+    """
+
+    def __init__(self, layers: Sequence[int]) -> None:
+        self.layers = tuple(int(v) for v in layers)
+        first = np.concatenate([[0], np.cumsum(self.layers)])
+        self.layer_start = first[:-1]
+        self.num_nodes = int(first[-1])
+        self.layer_of = np.repeat(np.arange(len(self.layers)), self.layers)
+        local = np.arange(self.num_nodes) - self.layer_start[self.layer_of]
+        size = np.asarray(self.layers)[self.layer_of]
+        self.pos = np.stack([self.layer_of, local - (size - 1) / 2.0], axis=1).astype(np.float64)
+        targets: list[list[int]] = []
+        for v in range(self.num_nodes):
+            k = int(self.layer_of[v])
+            if k + 1 == len(self.layers):
+                targets.append([])
+                continue
+            # Targets q of the next layer satisfy |q - (l'-1)/2 - y_v| <= 1: a window of <= 3.
+            centre = self.pos[v, 1] + (self.layers[k + 1] - 1) / 2.0
+            lo = max(0, int(np.ceil(centre - 1.0 - 1e-9)))
+            hi = min(self.layers[k + 1] - 1, int(np.floor(centre + 1.0 + 1e-9)))
+            targets.append([int(first[k + 1]) + q for q in range(lo, hi + 1)])
+        self.max_out_degree = max(1, max(len(t) for t in targets))
+        self.out_edges = np.full((self.num_nodes, self.max_out_degree), -1, dtype=np.int64)
+        self.edge_length = np.zeros((self.num_nodes, self.max_out_degree))
+        for v, tgt in enumerate(targets):
+            for d, u in enumerate(tgt):
+                self.out_edges[v, d] = u
+                self.edge_length[v, d] = float(np.hypot(1.0, self.pos[u, 1] - self.pos[v, 1]))
+
+    @property
+    def last_layer(self) -> np.ndarray:
+        """``[num_nodes]`` bool: node lies in the last (goal) layer."""
+        return self.layer_of == len(self.layers) - 1
+
+    def edge_list(self) -> list[tuple[int, int]]:
+        """All directed edges ``(u, v)`` in id order."""
+        return [(u, int(v)) for u in range(self.num_nodes) for v in self.out_edges[u] if v >= 0]
+
+    def reachable(self, node: int) -> np.ndarray:
+        """Sorted ids of the nodes reachable from ``node`` (itself included)."""
+        seen = {node}
+        frontier = [node]
+        while frontier:
+            frontier = [int(u) for v in frontier for u in self.out_edges[v] if u >= 0]
+            frontier = [u for u in dict.fromkeys(frontier) if u not in seen]
+            seen.update(frontier)
+        return np.asarray(sorted(seen), dtype=np.int64)
+
+
+class RobotPaths(NetworkedEnv):
+    __doc__ = __doc__
+
+    env_id = "robot-paths-v0"
+
+    def __init__(
+        self,
+        network: str = "3-3-2",
+        robots_per_start: int = 2,
+        objectives: Sequence[str] | None = None,
+        hover_cost: float = 0.5,
+        horizon: int | None = None,
+        gamma: float | Sequence[float] = 0.9,
+    ) -> None:
+        layers = parse_layers(network)
+        if not isinstance(robots_per_start, (int, np.integer)) or robots_per_start < 1:
+            raise ValueError(f"robots_per_start must be a positive integer, got {robots_per_start!r}")
+        objectives = tuple(OBJECTIVES if objectives is None else objectives)
+        unknown = [o for o in objectives if o not in OBJECTIVES]
+        if unknown or not objectives:
+            raise ValueError(
+                f"unknown objectives {unknown or list(objectives)!r}; choose a non-empty subset "
+                f"of {list(OBJECTIVES)}"
+            )
+        if len(set(objectives)) != len(objectives):
+            raise ValueError(f"objectives {list(objectives)!r} name one objective twice")
+        # Keep the documented order whatever order the user gave.
+        objectives = tuple(o for o in OBJECTIVES if o in objectives)
+        if not np.isfinite(hover_cost) or hover_cost < 0:
+            raise ValueError(f"hover_cost must be a finite number >= 0, got {hover_cost!r}")
+        horizon = 5 * (len(layers) - 1) if horizon is None else horizon
+        if not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+
+        self.road = road = RoadNetwork(layers)
+        num_starts = layers[0]
+        n = num_starts * int(robots_per_start)
+        self.robots_per_start = int(robots_per_start)
+        self.hover_cost = float(hover_cost)
+        #: ``[n]`` start node (= first-layer index) of each robot; also its group index.
+        self.start_of = np.arange(n) // self.robots_per_start
+
+        # Per start node ("group"): the reachable nodes and the local tables over them.
+        reach = [road.reachable(g) for g in range(num_starts)]
+        num_states = max(len(r) for r in reach)
+        num_actions = road.max_out_degree + 1
+        node_of = np.zeros((num_starts, num_states), dtype=np.int64)
+        next_local = np.zeros((num_starts, num_states, num_actions), dtype=np.int64)
+        move_cost = np.zeros((num_starts, num_states, num_actions))
+        for g, nodes in enumerate(reach):
+            local_of = {int(v): k for k, v in enumerate(nodes)}
+            node_of[g, : len(nodes)] = nodes
+            node_of[g, len(nodes) :] = g  # padding: never reached
+            for k in range(num_states):
+                next_local[g, k, :] = k
+                move_cost[g, k, :] = self.hover_cost
+                if k >= len(nodes):
+                    continue
+                for d in range(road.max_out_degree):
+                    u = road.out_edges[nodes[k], d]
+                    if u >= 0:
+                        next_local[g, k, d] = local_of[int(u)]
+                        move_cost[g, k, d] = road.edge_length[nodes[k], d]
+        #: ``[groups, S]`` node id of each local state of a start group.
+        self.node_of = node_of
+        #: ``[groups, S, A]`` next local state; ``[groups, S, A]`` energy cost of the action.
+        self.next_local = next_local
+        self.move_cost = move_cost
+        #: ``[groups, S]`` local state lies in the last layer.
+        self.done_local = road.last_layer[node_of]
+        self.state_counts = np.array([len(reach[g]) for g in self.start_of])
+
+        graph = graphs.from_edges(n, _start_adjacent_pairs(self.start_of))
+        spec = EnvSpec(
+            n=n,
+            graph=graph,
+            num_states=num_states,
+            num_actions=num_actions,
+            objectives=objectives,
+            horizon=int(horizon),
+            gamma=broadcast_gamma(gamma, len(objectives)),
+            state_counts=self.state_counts,
+        )
+        super().__init__(
+            spec,
+            network=network,
+            robots_per_start=self.robots_per_start,
+            objectives=list(objectives),
+            hover_cost=self.hover_cost,
+            horizon=int(horizon),
+            gamma=spec.gamma.tolist(),
+        )
+        self._objective_index = np.array([OBJECTIVES.index(o) for o in objectives])
+        self._jnp = {
+            "start_of": jnp.asarray(self.start_of, jnp.int32),
+            "node_of": jnp.asarray(node_of, jnp.int32),
+            "next_local": jnp.asarray(next_local, jnp.int32),
+            "move_cost": jnp.asarray(move_cost, jnp.float32),
+            "done_local": jnp.asarray(self.done_local),
+            "counted": jnp.asarray(~road.last_layer),
+        }
+
+    # ---- the model -----------------------------------------------------------------------
+    def initial_distribution(self) -> np.ndarray:
+        rho = np.zeros((self.spec.n, self.spec.num_states))
+        rho[:, 0] = 1.0  # local state 0 is the start node (the only reachable first-layer node)
+        return rho
+
+    def reset(self, key: jax.Array, batch_size: int) -> EnvState:
+        del key  # the start is deterministic
+        shape = (batch_size, self.spec.n)
+        return EnvState(jnp.zeros(shape, jnp.int32), jnp.zeros(batch_size, jnp.int32))
+
+    def next_states(self, states: jax.Array, actions: jax.Array) -> jax.Array:
+        """Deterministic move: ``[..., n]`` states and actions → ``[..., n]`` next states."""
+        t = self._jnp
+        return t["next_local"][t["start_of"], states, actions]
+
+    def transition_probs(self, states: jax.Array, actions: jax.Array) -> jax.Array:
+        return jax.nn.one_hot(self.next_states(states, actions), self.spec.num_states)
+
+    def terminal(self, states: jax.Array) -> jax.Array:
+        t = self._jnp
+        return t["done_local"][t["start_of"], states]
+
+    def observation(self, states: jax.Array) -> jax.Array:
+        t = self._jnp
+        return t["node_of"][t["start_of"], states]
+
+    @property
+    def num_observations(self) -> int:
+        return self.road.num_nodes
+
+    def reward(self, states: jax.Array, actions: jax.Array, next_states: jax.Array) -> jax.Array:
+        t = self._jnp
+        active = ~t["done_local"][t["start_of"], states]
+        node = t["node_of"][t["start_of"], next_states]
+        flat = node.reshape(-1, node.shape[-1])
+        counts = jax.vmap(lambda v: jnp.zeros(self.road.num_nodes, jnp.int32).at[v].add(1))(flat)
+        at_node = jnp.take_along_axis(counts, flat, axis=1).reshape(node.shape)
+        congestion = (at_node - 1) * t["counted"][node]
+        energy = t["move_cost"][t["start_of"], states, actions]
+        columns = {
+            "time": jnp.ones(node.shape, jnp.float32),
+            "congestion": congestion.astype(jnp.float32),
+            "energy": energy,
+        }
+        r = jnp.stack([columns[o] for o in self.spec.objectives], axis=-1)
+        return -r * active[..., None]
+
+    def step(
+        self, key: jax.Array, state: EnvState, actions: jax.Array
+    ) -> tuple[EnvState, jax.Array, jax.Array]:
+        del key  # deterministic moves
+        nxt = self.next_states(state.states, actions)
+        rewards = self.reward(state.states, actions, nxt)
+        return EnvState(nxt, state.t + 1), rewards, self.terminal(nxt)
+
+    # ---- rendering -----------------------------------------------------------------------
+    def render_rgb(self, states: np.ndarray | None = None) -> np.ndarray:
+        from netmorl.envs.render import render_robot_paths
+
+        return render_robot_paths(self, states)
+
+    def describe(self) -> dict[str, Any]:
+        """A short summary (layers, nodes, edges, robots, S, A) for listings."""
+        return {
+            "layers": self.road.layers,
+            "nodes": self.road.num_nodes,
+            "edges": len(self.road.edge_list()),
+            "robots": self.spec.n,
+            "local_states": self.spec.num_states,
+            "actions": self.spec.num_actions,
+        }
+
+
+def _start_adjacent_pairs(start_of: np.ndarray) -> np.ndarray:
+    """``[E, 2]`` robot pairs ``i < j`` whose start indices differ by at most 1, built by
+    joining sorted groups (O(E), not O(n²)). Assumes ``start_of`` is sorted."""
+    n = start_of.shape[0]
+    pairs = []
+    for offset in range(1, n):
+        i = np.arange(n - offset)
+        j = i + offset
+        close = start_of[j] - start_of[i] <= 1
+        if not close.any():
+            break  # sorted starts: larger offsets are farther still
+        pairs.append(np.stack([i[close], j[close]], axis=1))
+    return np.concatenate(pairs) if pairs else np.zeros((0, 2), dtype=np.int64)

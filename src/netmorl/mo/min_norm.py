@@ -1,0 +1,218 @@
+"""Min-norm (MGDA) weights and Pareto-stationarity (DESIGN.md sections 1 and 2.5).
+
+Given per-objective gradients ``g^1..g^M`` and their Gram matrix
+``G_{mm'} = <g^m, g^{m'}>``, the min-norm weights solve
+
+    (2.5)   λ̂ = argmin_{λ ∈ Δ_M} λᵀ G λ,    Δ_M = {λ ≥ 0, Σ_m λ_m = 1},
+
+and the Pareto-stationarity measure of section 1 is the optimal value,
+``PS = min_{λ ∈ Δ_M} || Σ_m λ_m g^m ||² = λ̂ᵀ G λ̂``.
+
+The JAX solver is exact (no iterations, no step sizes): closed form for M = 2 and
+active-set enumeration over the faces of the simplex for M ≥ 3. It is meant for the
+small M of multi-objective RL (1..6); the number of faces grows as 2^M.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = ["min_norm_weights", "min_norm_weights_np", "pareto_stationarity"]
+
+# Enumeration solves 2^M - 1 small KKT systems; beyond this it stops being cheap.
+_MAX_ENUMERATED_OBJECTIVES = 10
+
+
+def _check_gram_shape(shape: tuple[int, ...]) -> int:
+    if len(shape) != 2 or shape[0] != shape[1] or shape[0] < 1:
+        raise ValueError(f"gram must be a square [M, M] matrix with M >= 1, got shape {shape}")
+    return int(shape[0])
+
+
+def _two_objective_weights(gram: jax.Array) -> jax.Array:
+    """Exact min-norm weights for M = 2 (closed form of eq. 2.5).
+
+    ``λ_1 = clip((G22 − G12) / (G11 + G22 − 2 G12), 0, 1)``; the denominator is
+    ``||g^1 − g^2||²``. When it is zero the two gradients are equal and every λ is
+    optimal, so the symmetric answer [0.5, 0.5] is returned.
+    """
+    g11, g12, g22 = gram[0, 0], 0.5 * (gram[0, 1] + gram[1, 0]), gram[1, 1]
+    gap = g11 + g22 - 2.0 * g12
+    has_gap = gap > 0
+    # Double-where: keeps the discarded branch (and its gradient) free of 0/0.
+    safe_gap = jnp.where(has_gap, gap, jnp.ones_like(gap))
+    lam1 = jnp.where(has_gap, jnp.clip((g22 - g12) / safe_gap, 0.0, 1.0), 0.5)
+    return jnp.stack([lam1, 1.0 - lam1]).astype(gram.dtype)
+
+
+def _support_masks(num_objectives: int) -> np.ndarray:
+    """All non-empty faces of Δ_M as 0/1 masks: [2^M − 1, M] (a static constant)."""
+    return np.array(
+        [bits for bits in itertools.product((0.0, 1.0), repeat=num_objectives) if any(bits)]
+    )
+
+
+def _enumerated_weights(gram: jax.Array, ridge: float) -> jax.Array:
+    """Exact min-norm weights for M ≥ 3 by enumerating the faces of the simplex.
+
+    The minimiser of a convex quadratic over Δ_M lies in the relative interior of some
+    face S, where it is the minimiser of ``λᵀGλ`` on the affine hull of S:
+
+        [ G_SS  1 ] [λ_S]   [0]
+        [ 1ᵀ    0 ] [ ν ] = [1],     λ_j = 0 for j ∉ S.
+
+    Every face's system is solved at once with static shapes (off-support rows and
+    columns replaced by the identity so that λ_j = 0 there). Each candidate is then
+    mapped onto the simplex (negative entries clipped, renormalised), which makes every
+    candidate a feasible point: the true optimum is among them exactly, and infeasible
+    or ill-conditioned faces can only offer worse points, never wrong ones. The best
+    candidate under the *unregularised* objective wins. Vertices always give a
+    well-posed system, so at least M finite candidates exist.
+
+    gram: [M, M]; returns λ: [M].
+    """
+    num_objectives = gram.shape[0]
+    dtype = gram.dtype
+    gram = 0.5 * (gram + gram.T)
+    # ridge · (trace / M) · I: scale-free regularisation so that a singular G (equal or
+    # zero gradients) still gives non-singular KKT systems on the larger faces.
+    scale = jnp.trace(gram) / num_objectives
+    scale = jnp.where(scale > 0, scale, jnp.ones_like(scale))
+    regularised = gram + ridge * scale * jnp.eye(num_objectives, dtype=dtype)
+
+    masks = jnp.asarray(_support_masks(num_objectives), dtype=dtype)  # [F, M]
+    outer = masks[:, :, None] * masks[:, None, :]  # [F, M, M]
+    off_support = jax.vmap(jnp.diag)(1.0 - masks)  # [F, M, M]
+    top_left = outer * regularised[None] + off_support
+    kkt = jnp.concatenate(
+        [
+            jnp.concatenate([top_left, masks[:, :, None]], axis=2),
+            jnp.concatenate([masks[:, None, :], jnp.zeros_like(masks[:, :1, None])], axis=2),
+        ],
+        axis=1,
+    )  # [F, M + 1, M + 1]
+    rhs = jnp.zeros((masks.shape[0], num_objectives + 1), dtype=dtype).at[:, -1].set(1.0)
+    solution = jnp.linalg.solve(kkt, rhs[..., None])[..., 0]  # [F, M + 1]
+
+    candidates = jnp.clip(solution[:, :num_objectives], 0.0, None) * masks
+    totals = candidates.sum(axis=1, keepdims=True)
+    valid = jnp.all(jnp.isfinite(candidates), axis=1) & (totals[:, 0] > 0)
+    candidates = jnp.where(valid[:, None], candidates / jnp.where(valid[:, None], totals, 1.0), 0.0)
+    objective = jnp.einsum("fm,mk,fk->f", candidates, gram, candidates)
+    objective = jnp.where(valid, objective, jnp.inf)
+    return candidates[jnp.argmin(objective)]
+
+
+def min_norm_weights(gram: jax.Array, ridge: float = 1e-12) -> jax.Array:
+    """Min-norm weights ``λ̂ = argmin_{λ ∈ Δ_M} λᵀ G λ`` (DESIGN.md eq. 2.5), exactly.
+
+    Args:
+        gram: [M, M] symmetric positive semi-definite Gram matrix,
+            ``G_{mm'} = <g^m, g^{m'}>``. Any float dtype; the result has the same dtype.
+        ridge: relative ridge for M ≥ 3, ``G + ridge · (tr G / M) · I`` in the KKT
+            systems only, so that singular G is handled. The returned λ is chosen by the
+            unregularised objective.
+
+    Returns:
+        λ: [M], on the simplex (λ ≥ 0, Σ λ = 1).
+
+    M = 1 gives [1]; M = 2 uses the closed form (equal gradients give [0.5, 0.5]);
+    M ≥ 3 enumerates the 2^M − 1 faces of Δ_M. Pure and shape-static: works under
+    ``jit`` and ``vmap`` (vmap over a batch of [M, M] matrices).
+    """
+    num_objectives = _check_gram_shape(tuple(gram.shape))
+    gram = jnp.asarray(gram)
+    if not jnp.issubdtype(gram.dtype, jnp.floating):
+        gram = gram.astype(jnp.result_type(float))
+    if num_objectives == 1:
+        return jnp.ones((1,), dtype=gram.dtype)
+    if num_objectives == 2:
+        return _two_objective_weights(gram)
+    if num_objectives > _MAX_ENUMERATED_OBJECTIVES:
+        raise ValueError(
+            f"min_norm_weights enumerates 2^M faces; M = {num_objectives} is too large "
+            f"(at most {_MAX_ENUMERATED_OBJECTIVES})"
+        )
+    return _enumerated_weights(gram, ridge)
+
+
+def _flatten_objective_gradients(grads: Any) -> jax.Array:
+    """[M, ...] array, or a pytree whose leaves all lead with M, → [M, D]."""
+    leaves = jax.tree_util.tree_leaves(grads)
+    if not leaves:
+        raise ValueError("grads is empty: expected an array [M, ...] or a pytree of them")
+    num_objectives = jnp.shape(leaves[0])[0] if jnp.ndim(leaves[0]) > 0 else None
+    flat = []
+    for leaf in leaves:
+        leaf = jnp.asarray(leaf)
+        if leaf.ndim == 0 or leaf.shape[0] != num_objectives:
+            raise ValueError(
+                f"every gradient leaf must lead with the objective axis M = {num_objectives}, "
+                f"got shape {leaf.shape}"
+            )
+        flat.append(leaf.reshape(leaf.shape[0], -1))
+    return jnp.concatenate(flat, axis=1)
+
+
+def pareto_stationarity(grads: Any) -> tuple[jax.Array, jax.Array]:
+    """Pareto-stationarity ``PS = min_{λ ∈ Δ_M} || Σ_m λ_m g^m ||²`` (DESIGN.md section 1).
+
+    Args:
+        grads: [M, ...] per-objective gradients (any trailing shape), or a pytree whose
+            leaves all have leading axis M (e.g. one leaf per agent).
+
+    Returns:
+        (ps, λ): ps is a scalar ≥ 0, λ: [M] the min-norm weights of eq. 2.5.
+
+    λ comes from the Gram matrix ``G = g gᵀ``; ps is the squared norm of the combined
+    gradient ``Σ_m λ_m g^m`` itself, which cannot come out negative by rounding the way
+    ``λᵀGλ`` can.
+    """
+    flat = _flatten_objective_gradients(grads)  # [M, D]
+    gram = flat @ flat.T
+    weights = min_norm_weights(gram)
+    combined = weights @ flat
+    return jnp.vdot(combined, combined), weights
+
+
+def min_norm_weights_np(gram: ArrayLike) -> np.ndarray:
+    """Reference min-norm weights in NumPy/float64, by the QP solver DAQP.
+
+    Solves eq. 2.5, ``min ½ λᵀ(2G)λ  s.t.  0 ≤ λ ≤ 1, 1ᵀλ = 1``, with ``daqp.solve``
+    (its automatic proximal regularisation handles singular G). Slow next to
+    :func:`min_norm_weights`; meant as the independent reference in tests.
+
+    gram: [M, M] symmetric PSD; returns λ: [M] float64 on the simplex.
+    """
+    import daqp  # optional: only the reference solver needs it
+
+    matrix = np.asarray(gram, dtype=np.float64)
+    num_objectives = _check_gram_shape(matrix.shape)
+    if not np.all(np.isfinite(matrix)):
+        raise ValueError(f"gram must be finite, got {matrix!r}")
+    if num_objectives == 1:
+        return np.ones(1)
+    matrix = 0.5 * (matrix + matrix.T)
+    # The first M bounds are simple bounds on λ; the last row of A is the equality Σλ = 1.
+    upper = np.concatenate([np.ones(num_objectives), [1.0]])
+    lower = np.concatenate([np.zeros(num_objectives), [1.0]])
+    sense = np.concatenate([np.zeros(num_objectives), [5]]).astype(np.int32)  # 5: equality
+    weights, _, exitflag, _ = daqp.solve(
+        2.0 * matrix,
+        np.zeros(num_objectives),
+        np.ones((1, num_objectives)),
+        upper,
+        lower,
+        sense,
+    )
+    if exitflag < 1:
+        raise RuntimeError(f"daqp failed on gram={matrix!r} (exitflag {exitflag})")
+    # Remove the solver's feasibility slack (~1e-6) so the result is exactly on Δ_M.
+    weights = np.clip(np.asarray(weights, dtype=np.float64), 0.0, None)
+    return weights / weights.sum()

@@ -1,0 +1,175 @@
+"""Pareto filtering, hypervolume, IGD and preference weights (NumPy; DESIGN.md section 2.5).
+
+Convention: objectives are **maximised** by default (the J^m of DESIGN.md section 1 are
+returns), ``maximize=False`` switches to minimisation. Point ``p`` dominates ``q`` under
+maximisation when ``p ≥ q`` in every coordinate and ``p > q`` in at least one.
+Hypervolume and dominance tests run in moocore, which minimises; maximisation is
+handled by negating points (and the reference point).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import jax
+import jax.numpy as jnp
+import moocore
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = [
+    "hypervolume",
+    "igd",
+    "non_dominated",
+    "pareto_front",
+    "random_simplex",
+    "simplex_grid",
+]
+
+
+def _as_points(points: ArrayLike, name: str = "points") -> np.ndarray:
+    """Validate a point set: finite, 2-D [N, d] with d ≥ 1 (N = 0 allowed)."""
+    array = np.asarray(points, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] < 1:
+        raise ValueError(f"{name} must be a 2-D array [N, d] with d >= 1, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {array!r}")
+    return array
+
+
+def _to_minimisation(array: np.ndarray, maximize: bool) -> np.ndarray:
+    return -array if maximize else array
+
+
+def non_dominated(points: ArrayLike, maximize: bool = True) -> np.ndarray:
+    """Mask of the non-dominated rows.
+
+    Args:
+        points: [N, d] objective vectors, one row per solution.
+        maximize: True (default) if larger is better in every coordinate.
+
+    Returns:
+        [N] bool; True where no other row dominates the row. Of exact duplicates of a
+        non-dominated point only the **first** is kept, so the kept rows are distinct
+        and mutually non-dominated.
+    """
+    array = _as_points(points)
+    if array.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    # moocore's keep_weakly=False drops every duplicate but the first, as documented above.
+    mask = moocore.is_nondominated(_to_minimisation(array, maximize), keep_weakly=False)
+    return np.asarray(mask, dtype=bool)
+
+
+def pareto_front(points: ArrayLike, maximize: bool = True) -> np.ndarray:
+    """The non-dominated rows of ``points`` ([N, d]), sorted lexicographically: [K, d].
+
+    Sorting is ascending by the first column, ties by the second, and so on, so the
+    result does not depend on the order of the input rows.
+    """
+    array = _as_points(points)
+    front = array[non_dominated(array, maximize=maximize)]
+    # np.lexsort sorts by the last key first: feed it the columns reversed.
+    return front[np.lexsort(front.T[::-1])]
+
+
+def hypervolume(points: ArrayLike, ref: ArrayLike, maximize: bool = True) -> float:
+    """Hypervolume of the region dominated by ``points`` and bounded by ``ref``.
+
+    ``HV = vol( ∪_p { x : ref ≤ x ≤ p } )`` under maximisation (reverse the inequalities
+    for ``maximize=False``).
+
+    Args:
+        points: [N, d] objective vectors (N = 0 gives 0).
+        ref: [d] reference point; it should be worse than every point of interest.
+            Points not strictly better than ``ref`` in every coordinate contribute 0.
+        maximize: True (default) if larger is better.
+
+    Returns:
+        The hypervolume, a float ≥ 0. Computed by ``moocore.hypervolume``, which
+        minimises: for maximisation both points and ``ref`` are negated.
+    """
+    array = _as_points(points)
+    reference = np.asarray(ref, dtype=np.float64)
+    if reference.shape != (array.shape[1],):
+        raise ValueError(
+            f"ref must have shape ({array.shape[1]},) to match points [N, {array.shape[1]}], "
+            f"got shape {reference.shape}"
+        )
+    if not np.all(np.isfinite(reference)):
+        raise ValueError(f"ref must be finite, got {reference!r}")
+    if array.shape[0] == 0:
+        return 0.0
+    return float(
+        moocore.hypervolume(
+            _to_minimisation(array, maximize), ref=_to_minimisation(reference, maximize)
+        )
+    )
+
+
+def igd(points: ArrayLike, reference_front: ArrayLike) -> float:
+    """Inverted generational distance, by ``moocore.igd``.
+
+    ``IGD(A, R) = (1/|R|) Σ_{r ∈ R} min_{a ∈ A} ||a − r||₂``: the mean distance from each
+    point of the reference front R to its nearest point of A. Lower is better;
+    symmetric in the max/min convention (distances only).
+
+    points: [N, d] with N ≥ 1; reference_front: [K, d] with K ≥ 1.
+    """
+    array = _as_points(points)
+    reference = _as_points(reference_front, name="reference_front")
+    if array.shape[0] == 0 or reference.shape[0] == 0:
+        raise ValueError(
+            f"igd needs non-empty sets, got points {array.shape} and "
+            f"reference_front {reference.shape}"
+        )
+    if reference.shape[1] != array.shape[1]:
+        raise ValueError(
+            f"reference_front must have {array.shape[1]} columns like points, "
+            f"got shape {reference.shape}"
+        )
+    return float(moocore.igd(array, ref=reference))
+
+
+def simplex_grid(num_objectives: int, divisions: int) -> np.ndarray:
+    """All weight vectors with entries k / divisions summing to 1.
+
+    Returns:
+        [C(divisions + M − 1, M − 1), M] float64, rows in lexicographically decreasing
+        order (the first row is the vertex e_1).
+
+    Built by stars and bars: each choice of M − 1 bar positions among
+    divisions + M − 1 slots is one composition of ``divisions`` into M parts.
+    """
+    if num_objectives < 1:
+        raise ValueError(f"num_objectives must be >= 1, got {num_objectives}")
+    if divisions < 1:
+        raise ValueError(f"divisions must be >= 1, got {divisions}")
+    slots = divisions + num_objectives - 1
+    rows = []
+    for bars in itertools.combinations(range(slots), num_objectives - 1):
+        edges = (-1, *bars, slots)
+        rows.append([edges[k + 1] - edges[k] - 1 for k in range(num_objectives)])
+    grid = np.array(rows, dtype=np.float64) / divisions
+    assert grid.shape[0] == math.comb(slots, num_objectives - 1)
+    return grid
+
+
+def random_simplex(key_or_seed: jax.Array | int, count: int, num_objectives: int) -> jax.Array:
+    """``count`` weight vectors drawn uniformly from the simplex Δ_M (Dirichlet(1, …, 1)).
+
+    Args:
+        key_or_seed: a JAX PRNG key, or an int seed (turned into ``jax.random.key``).
+        count: number of vectors.
+        num_objectives: M.
+
+    Returns:
+        [count, M] JAX array; the same key or seed gives the same vectors.
+    """
+    if num_objectives < 1 or count < 0:
+        raise ValueError(
+            f"need num_objectives >= 1 and count >= 0, got {num_objectives} and {count}"
+        )
+    key = jax.random.key(key_or_seed) if isinstance(key_or_seed, int) else key_or_seed
+    return jax.random.dirichlet(key, jnp.ones(num_objectives), shape=(count,))
