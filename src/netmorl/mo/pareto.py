@@ -10,7 +10,6 @@ handled by negating points (and the reference point).
 from __future__ import annotations
 
 import itertools
-import math
 
 import jax
 import jax.numpy as jnp
@@ -151,12 +150,11 @@ def simplex_grid(num_objectives: int, divisions: int) -> np.ndarray:
     for bars in itertools.combinations(range(slots), num_objectives - 1):
         edges = (-1, *bars, slots)
         rows.append([edges[k + 1] - edges[k] - 1 for k in range(num_objectives)])
-    grid = np.array(rows, dtype=np.float64) / divisions
-    assert grid.shape[0] == math.comb(slots, num_objectives - 1)
-    return grid
+    return np.array(rows, dtype=np.float64) / divisions
 
 
-def random_simplex(key_or_seed: jax.Array | int, count: int, num_objectives: int) -> jax.Array:
+def random_simplex(
+    key_or_seed: jax.Array | int, count: int, num_objectives: int) -> jax.Array:
     """``count`` weight vectors drawn uniformly from the simplex Δ_M (Dirichlet(1, …, 1)).
 
     Args:
@@ -171,5 +169,8 @@ def random_simplex(key_or_seed: jax.Array | int, count: int, num_objectives: int
         raise ValueError(
             f"need num_objectives >= 1 and count >= 0, got {num_objectives} and {count}"
         )
-    key = jax.random.key(key_or_seed) if isinstance(key_or_seed, int) else key_or_seed
+    if isinstance(key_or_seed, (int, np.integer)):
+        key = jax.random.key(int(key_or_seed))
+    else:
+        key = key_or_seed
     return jax.random.dirichlet(key, jnp.ones(num_objectives), shape=(count,))

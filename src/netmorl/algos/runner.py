@@ -1,0 +1,104 @@
+"""The thin shell around an algorithm's pure ``update``: iterate, evaluate exactly, time.
+
+Every algorithm (``gtmoac``, ``moac``, ``central``) exposes::
+
+    init(key, env, cfg) -> State                      # State: NamedTuple, State.theta [n, S, A]
+    make_update(env, cfg) -> update                   # jitted, pure
+    update(state, key) -> (state, metrics)            # metrics: dict of arrays
+
+and :func:`train_loop` drives it. The key of iteration ``t`` is ``fold_in(key, t)``, so a run
+resumed at iteration ``t`` from its checkpoint continues with exactly the numbers an
+uninterrupted run would have produced.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+
+from netmorl.envs.base import NetworkedEnv
+
+__all__ = ["exact_metrics", "train_loop", "to_row"]
+
+Update = Callable[[Any, jax.Array], tuple[Any, dict[str, jax.Array]]]
+Callback = Callable[[int, dict[str, Any], Any], None]
+
+
+def to_row(metrics: dict[str, Any]) -> dict[str, Any]:
+    """Device metrics → plain Python (floats, ints, lists) for CSV/JSON."""
+    row: dict[str, Any] = {}
+    for name, value in jax.device_get(metrics).items():
+        arr = np.asarray(value)
+        if arr.ndim == 0:
+            row[name] = arr.item()
+        else:
+            row[name] = arr.tolist()
+    return row
+
+
+def exact_metrics(env: NetworkedEnv, theta: Any) -> dict[str, Any]:
+    """Exact J and Pareto-stationarity at θ, or ``{}`` when ``env`` has no exact evaluator."""
+    from netmorl import exact
+
+    if not exact.supports(env):
+        return {}
+    theta_np = np.asarray(theta, dtype=np.float64)
+    ps, lam = exact.pareto_stationarity(env, theta_np, return_weights=True)
+    return {
+        "J_exact": exact.objectives(env, theta_np).tolist(),
+        "ps_exact": float(ps),
+        "lambda_exact": np.asarray(lam).tolist(),
+    }
+
+
+def train_loop(
+    update: Update,
+    state: Any,
+    key: jax.Array,
+    iterations: int,
+    env: NetworkedEnv,
+    *,
+    start_iteration: int = 0,
+    eval_every: int = 0,
+    callback: Callback | None = None,
+) -> tuple[Any, list[dict[str, Any]]]:
+    """Run ``iterations`` updates from ``start_iteration``.
+
+    Args:
+        update: the algorithm's jitted ``update(state, key) -> (state, metrics)``.
+        state: the algorithm state (``state.theta`` is the policy).
+        key: the run's base key; iteration t uses ``fold_in(key, t)``.
+        iterations: total iterations of the run (the loop stops at this index).
+        env: the environment, for exact evaluation.
+        start_iteration: first iteration to run (a resumed run starts past 0).
+        eval_every: compute exact J and PS every this many iterations (and at the first and
+            the last); 0 evaluates only at the end.
+        callback: called as ``callback(iteration, row, state)`` after each iteration.
+
+    Returns:
+        ``(final_state, rows)`` with one dict per iteration run: ``iteration``,
+        ``wall_time_s`` (seconds of this iteration, including exact evaluation), the
+        algorithm's metrics, and ``J_exact`` / ``ps_exact`` on evaluated iterations.
+    """
+    if iterations < 0:
+        raise ValueError(f"iterations must be >= 0, got {iterations}")
+    rows: list[dict[str, Any]] = []
+    if start_iteration == 0 and iterations > 0:
+        # The θ_0 evaluation that every plot of "improvement from the start" needs.
+        rows.append({"iteration": -1, "wall_time_s": 0.0, **exact_metrics(env, state.theta)})
+    for it in range(start_iteration, iterations):
+        started = time.perf_counter()
+        state, metrics = update(state, jax.random.fold_in(key, it))
+        row = {"iteration": it, **to_row(metrics)}
+        last = it == iterations - 1
+        if last or (eval_every > 0 and (it + 1) % eval_every == 0):
+            row.update(exact_metrics(env, state.theta))
+        row["wall_time_s"] = time.perf_counter() - started
+        rows.append(row)
+        if callback is not None:
+            callback(it, row, state)
+    return state, rows

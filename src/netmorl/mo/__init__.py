@@ -1,0 +1,27 @@
+"""Multi-objective tools: min-norm (MGDA) weights, Pareto-stationarity, Pareto filtering,
+hypervolume, IGD and preference weights (DESIGN.md section 2.5).
+
+Convention: objectives are maximised unless a function takes ``maximize=False``.
+"""
+
+from netmorl.mo.min_norm import min_norm_weights, min_norm_weights_np, pareto_stationarity
+from netmorl.mo.pareto import (
+    hypervolume,
+    igd,
+    non_dominated,
+    pareto_front,
+    random_simplex,
+    simplex_grid,
+)
+
+__all__ = [
+    "hypervolume",
+    "igd",
+    "min_norm_weights",
+    "min_norm_weights_np",
+    "non_dominated",
+    "pareto_front",
+    "pareto_stationarity",
+    "random_simplex",
+    "simplex_grid",
+]
