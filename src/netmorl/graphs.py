@@ -131,19 +131,35 @@ class InteractionGraph:
         kappa = int(kappa)
         key = ("nbh", kappa)
         if key not in self._cache:
-            members = [self._ball(i, kappa) for i in range(self.n)]
-            width = max(len(m) for m in members)
-            index = np.empty((self.n, width), dtype=np.int32)
-            mask = np.zeros((self.n, width), dtype=bool)
-            for i, m in enumerate(members):
-                index[i, : len(m)] = m
-                index[i, len(m) :] = i
-                mask[i, : len(m)] = True
-            self._cache[key] = Neighbourhoods(index=index, mask=mask, kappa=kappa)
+            self._cache[key] = self._padded_balls(kappa)
         return self._cache[key]  # type: ignore[no-any-return]
 
+    def _padded_balls(self, kappa: int) -> Neighbourhoods:
+        """All κ-balls at once through boolean sparse powers ``(I + A)^κ`` (vectorized: at
+        10^5 agents a per-agent breadth-first search in Python takes seconds)."""
+        step = (self.adjacency() + sp.identity(self.n, format="csr", dtype=np.int8)).astype(bool)
+        reach = sp.identity(self.n, format="csr", dtype=bool)
+        for _ in range(min(kappa, self.n)):
+            nxt = (reach @ step).astype(bool).tocsr()
+            if nxt.nnz == reach.nnz:
+                break  # every ball has stopped growing
+            reach = nxt
+        reach.sort_indices()
+        sizes = np.diff(reach.indptr)
+        width = int(sizes.max())
+        rows = np.repeat(np.arange(self.n), sizes)
+        cols = reach.indices.astype(np.int64)
+        pos = np.arange(cols.size) - reach.indptr[rows]
+        # Slot 0 holds the agent itself; the others follow in increasing id order.
+        slot = np.where(cols == rows, 0, np.where(cols < rows, pos + 1, pos))
+        index = np.repeat(np.arange(self.n, dtype=np.int32)[:, None], width, axis=1)
+        index[rows, slot] = cols
+        mask = np.arange(width)[None, :] < sizes[:, None]
+        return Neighbourhoods(index=index, mask=mask, kappa=kappa)
+
     def _ball(self, i: int, radius: int) -> list[int]:
-        """Agent i first, then the others within ``radius`` hops in increasing id order."""
+        """Agent i first, then the others within ``radius`` hops in increasing id order (the
+        slow, obvious form; the tests check :meth:`neighbourhoods` against it)."""
         seen = {i}
         frontier = [i]
         for _ in range(radius):
@@ -180,15 +196,14 @@ def from_edges(n: int, edges: Iterable[Sequence[int]]) -> InteractionGraph:
         bad = int(arr.min()) if arr.min() < 0 else int(arr.max())
         raise ValueError(f"edge endpoint {bad} is out of range for a graph on {n} agents")
     arr = arr[arr[:, 0] != arr[:, 1]]
-    both = np.concatenate([arr, arr[:, ::-1]], axis=0)
-    both = np.unique(both, axis=0) if both.size else both
-    order = np.lexsort((both[:, 1], both[:, 0])) if both.size else np.zeros(0, dtype=np.int64)
-    both = both[order]
+    # Both directions, deduplicated and sorted by (row, col) through one 1-D key: much faster
+    # than a lexicographic unique on pairs at 10^5 agents.
+    keys = np.unique(np.concatenate([arr[:, 0] * n + arr[:, 1], arr[:, 1] * n + arr[:, 0]]))
+    rows, cols = keys // n, keys % n
     indptr = np.zeros(n + 1, dtype=np.int64)
-    if both.size:
-        np.add.at(indptr, both[:, 0] + 1, 1)
+    np.add.at(indptr, rows + 1, 1)
     indptr = np.cumsum(indptr)
-    return InteractionGraph(n=int(n), indptr=indptr, indices=both[:, 1].astype(np.int32))
+    return InteractionGraph(n=int(n), indptr=indptr, indices=cols.astype(np.int32))
 
 
 def from_adjacency(adjacency: Any) -> InteractionGraph:

@@ -82,3 +82,35 @@ def discounted_returns(rewards: jax.Array, gamma: jax.Array) -> jax.Array:
     powers = gamma[None, :] ** jnp.arange(horizon)[:, None]  # [H, M]
     shape = (horizon,) + (1,) * (rewards.ndim - 2) + (rewards.shape[-1],)
     return jnp.sum(rewards * powers.reshape(shape), axis=0)
+
+
+def policy_gradient(
+    theta: jax.Array, states: jax.Array, actions: jax.Array, coef: jax.Array
+) -> jax.Array:
+    """Score-function gradient of the product softmax policy, per objective.
+
+    Computes, for every agent i and objective m (DESIGN section 2.4),
+    ``g_i^m = (1/B) Σ_b Σ_t coef[t, b, i, m] · ∇_{θ_i} log π_i(a_i^{b,t} | s_i^{b,t})``
+    where ``coef`` already holds the discount and the critic value (e.g.
+    ``γ_m^t (Q̂ − baseline)``). Because ``∇_{θ_i[s,·]} log π_i(a|s) = e_a − π_i(·|s)`` and
+    ``π_i(·|s)`` does not depend on t or b, the sum splits into one scatter-add:
+    ``g_i[s, a] = N_i[s, a] − π_i(a|s) Σ_{a'} N_i[s, a']`` with
+    ``N_i[s, a] = (1/B) Σ_{b,t: s_i=s, a_i=a} coef``: no ``[H, B, n, A, M]`` intermediate.
+
+    Args:
+        theta: ``[n, S, A]`` logits.
+        states: ``[H, B, n]`` visited local states.
+        actions: ``[H, B, n]`` actions taken.
+        coef: ``[H, B, n, M]`` per-step weights.
+
+    Returns:
+        ``[M, n, S, A]`` gradient estimates.
+    """
+    n, num_states, num_actions = theta.shape
+    batch = states.shape[1]
+    agent = jnp.broadcast_to(jnp.arange(n), states.shape)
+    counts = jnp.zeros((n, num_states, num_actions, coef.shape[-1]), coef.dtype)
+    counts = counts.at[agent, states, actions].add(coef) / batch
+    probs = jax.nn.softmax(theta, axis=-1)
+    grad = counts - probs[..., None] * counts.sum(axis=2, keepdims=True)
+    return jnp.moveaxis(grad, -1, 0)

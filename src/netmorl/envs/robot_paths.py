@@ -99,24 +99,55 @@ class RoadNetwork:
         local = np.arange(self.num_nodes) - self.layer_start[self.layer_of]
         size = np.asarray(self.layers)[self.layer_of]
         self.pos = np.stack([self.layer_of, local - (size - 1) / 2.0], axis=1).astype(np.float64)
-        targets: list[list[int]] = []
-        for v in range(self.num_nodes):
-            k = int(self.layer_of[v])
-            if k + 1 == len(self.layers):
-                targets.append([])
-                continue
-            # Targets q of the next layer satisfy |q - (l'-1)/2 - y_v| <= 1: a window of <= 3.
-            centre = self.pos[v, 1] + (self.layers[k + 1] - 1) / 2.0
-            lo = max(0, int(np.ceil(centre - 1.0 - 1e-9)))
-            hi = min(self.layers[k + 1] - 1, int(np.floor(centre + 1.0 + 1e-9)))
-            targets.append([int(first[k + 1]) + q for q in range(lo, hi + 1)])
-        self.max_out_degree = max(1, max(len(t) for t in targets))
-        self.out_edges = np.full((self.num_nodes, self.max_out_degree), -1, dtype=np.int64)
-        self.edge_length = np.zeros((self.num_nodes, self.max_out_degree))
-        for v, tgt in enumerate(targets):
-            for d, u in enumerate(tgt):
-                self.out_edges[v, d] = u
-                self.edge_length[v, d] = float(np.hypot(1.0, self.pos[u, 1] - self.pos[v, 1]))
+        # Targets q of the next layer satisfy |q − (l'−1)/2 − y_v| ≤ 1: a window [lo, hi] of at
+        # most 3 consecutive nodes (empty where the next layer is too narrow).
+        sizes = np.asarray(self.layers)
+        has_next = self.layer_of + 1 < len(self.layers)
+        next_size = np.where(has_next, sizes[np.minimum(self.layer_of + 1, len(sizes) - 1)], 0)
+        centre = self.pos[:, 1] + (next_size - 1) / 2.0
+        self.window_lo = np.maximum(0, np.ceil(centre - 1.0 - 1e-9)).astype(np.int64)
+        self.window_hi = np.minimum(next_size - 1, np.floor(centre + 1.0 + 1e-9)).astype(np.int64)
+        width = np.where(has_next, np.maximum(self.window_hi - self.window_lo + 1, 0), 0)
+        self.max_out_degree = max(1, int(width.max()))
+        d = np.arange(self.max_out_degree)
+        next_first = first[np.minimum(self.layer_of + 1, len(self.layers))]
+        self.out_edges = np.where(
+            d[None, :] < width[:, None], (next_first + self.window_lo)[:, None] + d[None, :], -1
+        ).astype(np.int64)
+        dy = self.pos[np.maximum(self.out_edges, 0), 1] - self.pos[:, 1:2]
+        self.edge_length = np.where(self.out_edges >= 0, np.hypot(1.0, dy), 0.0)
+
+    def reachable_intervals(self) -> tuple[np.ndarray, np.ndarray]:
+        """Reachable nodes of every start as one interval per layer.
+
+        Windows move monotonically with the source node and consecutive non-empty windows
+        touch, so the nodes reachable from first-layer node g in layer k form an interval.
+
+        Returns:
+            ``(lo, hi)``, each ``[l_1, K]`` layer-local indices; an empty layer has hi < lo.
+        """
+        num_starts, num_layers = self.layers[0], len(self.layers)
+        lo = np.zeros((num_starts, num_layers), dtype=np.int64)
+        hi = np.full((num_starts, num_layers), -1, dtype=np.int64)
+        lo[:, 0] = hi[:, 0] = np.arange(num_starts)
+        for k in range(num_layers - 1):
+            nodes = slice(self.layer_start[k], self.layer_start[k] + self.layers[k])
+            w_lo, w_hi = self.window_lo[nodes], self.window_hi[nodes]
+            size = self.layers[k]
+            nonempty = w_lo <= w_hi
+            # first non-empty node at or after p / last at or before p (size / −1 when none)
+            idx = np.where(nonempty, np.arange(size), size)
+            first_ne = np.minimum.accumulate(idx[::-1])[::-1]
+            idx = np.where(nonempty, np.arange(size), -1)
+            last_ne = np.maximum.accumulate(idx)
+            a, b = lo[:, k], hi[:, k]
+            alive = b >= a
+            p0 = first_ne[np.clip(a, 0, size - 1)]
+            p1 = last_ne[np.clip(b, 0, size - 1)]
+            alive &= (p0 <= p1) & (p0 < size) & (p1 >= 0)
+            lo[:, k + 1] = np.where(alive, w_lo[np.clip(p0, 0, size - 1)], 0)
+            hi[:, k + 1] = np.where(alive, w_hi[np.clip(p1, 0, size - 1)], -1)
+        return lo, hi
 
     @property
     def last_layer(self) -> np.ndarray:
@@ -181,26 +212,35 @@ class RobotPaths(NetworkedEnv):
         self.start_of = np.arange(n) // self.robots_per_start
 
         # Per start node ("group"): the reachable nodes and the local tables over them.
-        reach = [road.reachable(g) for g in range(num_starts)]
-        num_states = max(len(r) for r in reach)
+        lo, hi = road.reachable_intervals()
+        per_layer = np.maximum(hi - lo + 1, 0)  # [groups, K]
+        counts = per_layer.sum(axis=1)
+        num_states = int(counts.max())
         num_actions = road.max_out_degree + 1
-        node_of = np.zeros((num_starts, num_states), dtype=np.int64)
-        next_local = np.zeros((num_starts, num_states, num_actions), dtype=np.int64)
-        move_cost = np.zeros((num_starts, num_states, num_actions))
-        for g, nodes in enumerate(reach):
-            local_of = {int(v): k for k, v in enumerate(nodes)}
-            node_of[g, : len(nodes)] = nodes
-            node_of[g, len(nodes) :] = g  # padding: never reached
-            for k in range(num_states):
-                next_local[g, k, :] = k
-                move_cost[g, k, :] = self.hover_cost
-                if k >= len(nodes):
-                    continue
-                for d in range(road.max_out_degree):
-                    u = road.out_edges[nodes[k], d]
-                    if u >= 0:
-                        next_local[g, k, d] = local_of[int(u)]
-                        move_cost[g, k, d] = road.edge_length[nodes[k], d]
+        local = np.arange(num_states)
+        valid = local[None, :] < counts[:, None]  # [groups, S]
+        node_of = np.repeat(np.arange(num_starts)[:, None], num_states, axis=1)  # padding: start
+        offset = np.cumsum(per_layer, axis=1) - per_layer
+        groups = np.arange(num_starts)
+        for k in range(len(layers)):
+            for r in range(int(per_layer[:, k].max(initial=0))):
+                has = r < per_layer[:, k]
+                node_of[groups[has], offset[has, k] + r] = road.layer_start[k] + lo[has, k] + r
+        # Local index of a target node: its rank in the group's sorted reachable list, found
+        # by one searchsorted over the keys group * num_nodes + node (sorted row by row).
+        keys = (np.arange(num_starts)[:, None] * road.num_nodes + node_of)[valid]
+        row_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        targets = road.out_edges[node_of]  # [groups, S, D]
+        has_edge = (targets >= 0) & valid[..., None]
+        target_keys = np.arange(num_starts)[:, None, None] * road.num_nodes + targets
+        target_local = np.searchsorted(keys, target_keys) - row_start[:, None, None]
+        stay = np.broadcast_to(local[None, :, None], targets.shape)
+        next_local = np.concatenate(
+            [np.where(has_edge, target_local, stay), local[None, :, None].repeat(num_starts, 0)],
+            axis=2,
+        ).astype(np.int64)
+        move_cost = np.full((num_starts, num_states, num_actions), self.hover_cost)
+        move_cost[..., :-1] = np.where(has_edge, road.edge_length[node_of], self.hover_cost)
         #: ``[groups, S]`` node id of each local state of a start group.
         self.node_of = node_of
         #: ``[groups, S, A]`` next local state; ``[groups, S, A]`` energy cost of the action.
@@ -208,7 +248,7 @@ class RobotPaths(NetworkedEnv):
         self.move_cost = move_cost
         #: ``[groups, S]`` local state lies in the last layer.
         self.done_local = road.last_layer[node_of]
-        self.state_counts = np.array([len(reach[g]) for g in self.start_of])
+        self.state_counts = counts[self.start_of]
 
         graph = graphs.from_edges(n, _start_adjacent_pairs(self.start_of))
         spec = EnvSpec(
