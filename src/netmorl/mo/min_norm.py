@@ -15,6 +15,7 @@ small M of multi-objective RL (1..6); the number of faces grows as 2^M.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from typing import Any
 
@@ -38,8 +39,8 @@ def _check_gram_shape(shape: tuple[int, ...]) -> int:
 def _two_objective_weights(gram: jax.Array) -> jax.Array:
     """Exact min-norm weights for M = 2 (closed form of eq. 2.5).
 
-    ``λ_1 = clip((G22 − G12) / (G11 + G22 − 2 G12), 0, 1)``; the denominator is
-    ``||g^1 − g^2||²``. When it is zero the two gradients are equal and every λ is
+    ``λ_1 = clip((G22 - G12) / (G11 + G22 - 2 G12), 0, 1)``; the denominator is
+    ``||g^1 - g^2||²``. When it is zero the two gradients are equal and every λ is
     optimal, so the symmetric answer [0.5, 0.5] is returned.
     """
     g11, g12, g22 = gram[0, 0], 0.5 * (gram[0, 1] + gram[1, 0]), gram[1, 1]
@@ -52,7 +53,7 @@ def _two_objective_weights(gram: jax.Array) -> jax.Array:
 
 
 def _support_masks(num_objectives: int) -> np.ndarray:
-    """All non-empty faces of Δ_M as 0/1 masks: [2^M − 1, M] (a static constant)."""
+    """All non-empty faces of Δ_M as 0/1 masks: [2^M - 1, M] (a static constant)."""
     return np.array(
         [bits for bits in itertools.product((0.0, 1.0), repeat=num_objectives) if any(bits)]
     )
@@ -65,13 +66,18 @@ def _enumerated_weights(gram: jax.Array, ridge: float) -> jax.Array:
     face S, where it is the minimiser of ``λᵀGλ`` on the affine hull of S:
 
         [ G_SS  1 ] [λ_S]   [0]
-        [ 1ᵀ    0 ] [ ν ] = [1],     λ_j = 0 for j ∉ S.
+        [ 1ᵀ    0 ] [nu ] = [1],     λ_j = 0 for j ∉ S.
+
+    The bordered system is used rather than ``G_SS⁻¹ 1`` because it stays non-singular
+    whenever the gradients on S are affinely independent, even if G_SS is singular
+    (e.g. g and -g, optimum 0), and by Carathéodory some optimal point has such a
+    support. The ridge is only a backstop for the remaining degenerate faces.
 
     Every face's system is solved at once with static shapes (off-support rows and
     columns replaced by the identity so that λ_j = 0 there). Each candidate is then
     mapped onto the simplex (negative entries clipped, renormalised), which makes every
-    candidate a feasible point: the true optimum is among them exactly, and infeasible
-    or ill-conditioned faces can only offer worse points, never wrong ones. The best
+    candidate a feasible point: the true optimum is among them, and infeasible or
+    ill-conditioned faces can only offer worse points, never wrong ones. The best
     candidate under the *unregularised* objective wins. Vertices always give a
     well-posed system, so at least M finite candidates exist.
 
@@ -109,37 +115,50 @@ def _enumerated_weights(gram: jax.Array, ridge: float) -> jax.Array:
     return candidates[jnp.argmin(objective)]
 
 
-def min_norm_weights(gram: jax.Array, ridge: float = 1e-12) -> jax.Array:
+@functools.partial(jax.jit, static_argnames=("ridge",))
+def _min_norm_weights_jit(gram: jax.Array, ridge: float) -> jax.Array:
+    # Compiled once per (M, dtype): the enumeration is dozens of small ops, slow eagerly.
+    num_objectives = gram.shape[0]
+    if num_objectives == 1:
+        return jnp.ones((1,), dtype=gram.dtype)
+    if num_objectives == 2:
+        weights = _two_objective_weights(gram)
+    else:
+        weights = _enumerated_weights(gram, ridge)
+    # A NaN/inf Gram (e.g. diverged gradients) must surface as NaN weights, not as a
+    # plausible-looking λ that a jitted training loop would silently keep using.
+    return jnp.where(jnp.all(jnp.isfinite(gram)), weights, jnp.nan)
+
+
+def min_norm_weights(gram: ArrayLike, ridge: float = 1e-12) -> jax.Array:
     """Min-norm weights ``λ̂ = argmin_{λ ∈ Δ_M} λᵀ G λ`` (DESIGN.md eq. 2.5), exactly.
 
     Args:
         gram: [M, M] symmetric positive semi-definite Gram matrix,
-            ``G_{mm'} = <g^m, g^{m'}>``. Any float dtype; the result has the same dtype.
+            ``G_{mm'} = <g^m, g^{m'}>``. Any float dtype; the result has the same dtype
+            (integers are promoted to the default float).
         ridge: relative ridge for M ≥ 3, ``G + ridge · (tr G / M) · I`` in the KKT
             systems only, so that singular G is handled. The returned λ is chosen by the
             unregularised objective.
 
     Returns:
-        λ: [M], on the simplex (λ ≥ 0, Σ λ = 1).
+        λ: [M], on the simplex (λ ≥ 0, Σ λ = 1); all NaN if gram is not finite (M ≥ 2).
 
     M = 1 gives [1]; M = 2 uses the closed form (equal gradients give [0.5, 0.5]);
-    M ≥ 3 enumerates the 2^M − 1 faces of Δ_M. Pure and shape-static: works under
+    M ≥ 3 enumerates the 2^M - 1 faces of Δ_M. Pure and shape-static: works under
     ``jit`` and ``vmap`` (vmap over a batch of [M, M] matrices).
     """
-    num_objectives = _check_gram_shape(tuple(gram.shape))
     gram = jnp.asarray(gram)
-    if not jnp.issubdtype(gram.dtype, jnp.floating):
-        gram = gram.astype(jnp.result_type(float))
-    if num_objectives == 1:
-        return jnp.ones((1,), dtype=gram.dtype)
-    if num_objectives == 2:
-        return _two_objective_weights(gram)
+    num_objectives = _check_gram_shape(tuple(gram.shape))
     if num_objectives > _MAX_ENUMERATED_OBJECTIVES:
         raise ValueError(
             f"min_norm_weights enumerates 2^M faces; M = {num_objectives} is too large "
             f"(at most {_MAX_ENUMERATED_OBJECTIVES})"
         )
-    return _enumerated_weights(gram, ridge)
+    if not jnp.issubdtype(gram.dtype, jnp.floating):
+        gram = gram.astype(jnp.result_type(float))
+    weights: jax.Array = _min_norm_weights_jit(gram, ridge=float(ridge))
+    return weights
 
 
 def _flatten_objective_gradients(grads: Any) -> jax.Array:
@@ -214,5 +233,6 @@ def min_norm_weights_np(gram: ArrayLike) -> np.ndarray:
     if exitflag < 1:
         raise RuntimeError(f"daqp failed on gram={matrix!r} (exitflag {exitflag})")
     # Remove the solver's feasibility slack (~1e-6) so the result is exactly on Δ_M.
-    weights = np.clip(np.asarray(weights, dtype=np.float64), 0.0, None)
-    return weights / weights.sum()
+    feasible: np.ndarray = np.clip(np.asarray(weights, dtype=np.float64), 0.0, None)
+    normalised: np.ndarray = feasible / feasible.sum()
+    return normalised

@@ -9,10 +9,10 @@ handled by negating points (and the reference point).
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import jax
-import jax.numpy as jnp
 import moocore
 import numpy as np
 from numpy.typing import ArrayLike
@@ -70,13 +70,14 @@ def pareto_front(points: ArrayLike, maximize: bool = True) -> np.ndarray:
     array = _as_points(points)
     front = array[non_dominated(array, maximize=maximize)]
     # np.lexsort sorts by the last key first: feed it the columns reversed.
-    return front[np.lexsort(front.T[::-1])]
+    sorted_front: np.ndarray = front[np.lexsort(front.T[::-1])]
+    return sorted_front
 
 
 def hypervolume(points: ArrayLike, ref: ArrayLike, maximize: bool = True) -> float:
     """Hypervolume of the region dominated by ``points`` and bounded by ``ref``.
 
-    ``HV = vol( ∪_p { x : ref ≤ x ≤ p } )`` under maximisation (reverse the inequalities
+    ``HV = vol( union_p { x : ref ≤ x ≤ p } )`` under maximisation (reverse the inequalities
     for ``maximize=False``).
 
     Args:
@@ -110,7 +111,7 @@ def hypervolume(points: ArrayLike, ref: ArrayLike, maximize: bool = True) -> flo
 def igd(points: ArrayLike, reference_front: ArrayLike) -> float:
     """Inverted generational distance, by ``moocore.igd``.
 
-    ``IGD(A, R) = (1/|R|) Σ_{r ∈ R} min_{a ∈ A} ||a − r||₂``: the mean distance from each
+    ``IGD(A, R) = (1/|R|) Σ_{r ∈ R} min_{a ∈ A} ||a - r||₂``: the mean distance from each
     point of the reference front R to its nearest point of A. Lower is better;
     symmetric in the max/min convention (distances only).
 
@@ -135,11 +136,11 @@ def simplex_grid(num_objectives: int, divisions: int) -> np.ndarray:
     """All weight vectors with entries k / divisions summing to 1.
 
     Returns:
-        [C(divisions + M − 1, M − 1), M] float64, rows in lexicographically decreasing
-        order (the first row is the vertex e_1).
+        [C(divisions + M - 1, M - 1), M] float64, rows in lexicographically increasing
+        order (the first row is the vertex e_M, the last e_1).
 
-    Built by stars and bars: each choice of M − 1 bar positions among
-    divisions + M − 1 slots is one composition of ``divisions`` into M parts.
+    Built by stars and bars: each choice of M - 1 bar positions among
+    divisions + M - 1 slots is one composition of ``divisions`` into M parts.
     """
     if num_objectives < 1:
         raise ValueError(f"num_objectives must be >= 1, got {num_objectives}")
@@ -153,8 +154,15 @@ def simplex_grid(num_objectives: int, divisions: int) -> np.ndarray:
     return np.array(rows, dtype=np.float64) / divisions
 
 
-def random_simplex(
-    key_or_seed: jax.Array | int, count: int, num_objectives: int) -> jax.Array:
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _dirichlet_ones(key: jax.Array, count: int, num_objectives: int) -> jax.Array:
+    # Dirichlet(1, …, 1) is normalised i.i.d. Exp(1): exact, and far cheaper to compile
+    # than jax.random.dirichlet's general gamma sampler.
+    draws = jax.random.exponential(key, (count, num_objectives))
+    return draws / draws.sum(axis=1, keepdims=True)
+
+
+def random_simplex(key_or_seed: jax.Array | int, count: int, num_objectives: int) -> jax.Array:
     """``count`` weight vectors drawn uniformly from the simplex Δ_M (Dirichlet(1, …, 1)).
 
     Args:
@@ -163,7 +171,8 @@ def random_simplex(
         num_objectives: M.
 
     Returns:
-        [count, M] JAX array; the same key or seed gives the same vectors.
+        [count, M] JAX array (default float dtype); the same key or seed gives the same
+        vectors.
     """
     if num_objectives < 1 or count < 0:
         raise ValueError(
@@ -173,4 +182,5 @@ def random_simplex(
         key = jax.random.key(int(key_or_seed))
     else:
         key = key_or_seed
-    return jax.random.dirichlet(key, jnp.ones(num_objectives), shape=(count,))
+    weights: jax.Array = _dirichlet_ones(key, int(count), int(num_objectives))
+    return weights
