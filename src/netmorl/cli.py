@@ -1,0 +1,734 @@
+"""The ``netmorl`` command.
+
+::
+
+    netmorl envs                                        registered environments, arguments
+    netmorl show robot-paths-v0 --network 3-3-2 --out net.png
+    netmorl train --algo gtmoac --network 3-3-2 --kappa 1 --iterations 500 --out runs/a
+    netmorl train --out runs/a --resume                 continue from the checkpoint
+    netmorl sweep --algo gtmoac --seeds 0-9 --grid kappa=0,1,2 --backend ray --out sweeps/k
+    netmorl reproduce paper --quick --out study         the paper's study, report.md + plots
+    netmorl reproduce scale --quick --out scale
+    netmorl front --network 3-3-2 --preferences 6 --out front
+    netmorl plot runs/a                                 plots of a run or a sweep
+
+Every error of the user's making (a bad option value, an unknown environment or algorithm,
+a preference of the wrong length, a missing or unreadable run directory) prints one line,
+``netmorl <command>: error: ...``, on stderr and exits with status 2; everything is validated
+before any results directory is created. ``NETMORL_DEBUG=1`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+from typer.core import TyperCommand, TyperGroup
+
+__all__ = ["app", "main"]
+
+_OUT = Console()
+
+
+# ---- one-line errors ---------------------------------------------------------------------
+class _Group(TyperGroup):
+    """The root group: any error of the user's making is one line on stderr and status 2."""
+
+    def main(  # type: ignore[override]
+        self,
+        args: Any = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        **extra: Any,
+    ) -> Any:
+        try:
+            code = super().main(
+                args=args,
+                prog_name=prog_name,
+                complete_var=complete_var,
+                standalone_mode=False,
+                **extra,
+            )
+        except typer.Abort:
+            _fail("netmorl: aborted", 130, standalone_mode)
+            raise
+        except Exception as err:
+            if _is_usage_error(err) and not err.format_message().strip():  # type: ignore[attr-defined]
+                # "no arguments: show the help": the help is printed already.
+                _fail("", err.exit_code, standalone_mode)  # type: ignore[attr-defined]
+                raise
+            if _is_usage_error(err):  # click's: bad option, bad type, missing argument, ...
+                ctx = getattr(err, "ctx", None)
+                where = ctx.command_path if ctx is not None else "netmorl"
+                message = f"{where}: error: {err.format_message()}"  # type: ignore[attr-defined]
+                value = _offending_value(err, sys.argv[1:] if args is None else list(args))
+                if value is not None and repr(value) not in message:
+                    message += f" (got {value!r})"
+                _fail(message, err.exit_code, standalone_mode)  # type: ignore[attr-defined]
+                raise
+            if not isinstance(err, (ValueError, FileNotFoundError, NotADirectoryError)):
+                raise  # a bug, not a bad input: keep the traceback
+            if os.environ.get("NETMORL_DEBUG"):
+                raise
+            argv = sys.argv[1:] if args is None else list(args)
+            _fail(f"{_command_path(argv)}: error: {err}", 2, standalone_mode)
+            raise
+        if not standalone_mode:
+            return code
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+def _is_usage_error(err: BaseException) -> bool:
+    """A click ``ClickException`` (typer may vendor click, so match the interface)."""
+    return hasattr(err, "format_message") and isinstance(getattr(err, "exit_code", None), int)
+
+
+def _offending_value(err: BaseException, argv: list[str]) -> str | None:
+    """The text given to the option a usage error is about (click does not always say)."""
+    param = getattr(err, "param", None)
+    names = set(getattr(param, "opts", []) or [])
+    for k, arg in enumerate(argv):
+        name, sep, value = str(arg).partition("=")
+        if name in names:
+            if sep:
+                return value
+            if k + 1 < len(argv):
+                return str(argv[k + 1])
+    return None
+
+
+def _command_path(argv: list[str]) -> str:
+    """``netmorl train`` / ``netmorl reproduce paper``: the command words of ``argv``."""
+    words = ["netmorl"]
+    for arg in argv:
+        if str(arg).startswith("-"):
+            break
+        words.append(str(arg))
+        if words[-1] != "reproduce":
+            break
+    return " ".join(words)
+
+
+def _fail(message: str, code: int, standalone_mode: bool) -> None:
+    """Print ``message`` as one line on stderr and exit with ``code`` (standalone mode)."""
+    if not standalone_mode:
+        return
+    if message:
+        typer.echo(" ".join(str(message).split()), err=True)
+    sys.exit(code)
+
+
+app = typer.Typer(
+    cls=_Group,
+    name="netmorl",
+    help="Multi-objective multi-agent RL on networks: GT-MOAC, baselines, experiments.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+reproduce_app = typer.Typer(
+    help="Reproduce the paper's study, or its extension to wide networks.",
+    no_args_is_help=True,
+)
+app.add_typer(reproduce_app, name="reproduce")
+
+
+# ---- help texts generated from the algorithms' Config dataclasses ------------------------
+def _algorithm_fields() -> dict[str, tuple[list[str], list[Any]] | None]:
+    """``{algo: (preset names, ConfigField list)}``, ``None`` where it cannot be imported."""
+    import importlib
+
+    from netmorl.algos import ALGORITHMS
+    from netmorl.experiments.spec import config_fields
+
+    out: dict[str, tuple[list[str], list[Any]] | None] = {}
+    for name in ALGORITHMS:
+        try:
+            module = importlib.import_module(f"netmorl.algos.{name}")
+            out[name] = (sorted(module.PRESETS), list(config_fields(module.Config).values()))
+        except Exception:  # an algorithm that cannot be imported is listed as such
+            out[name] = None
+    return out
+
+
+def set_help() -> str:
+    """The help of ``--set``: what it takes and every algorithm's field names."""
+    lines = [
+        "FIELD=VALUE: any config field of --algo, applied on top of --preset (repeatable). "
+        "Tuples take comma-separated values (preference=1,0,0); 'none' where None is allowed. "
+        "Fields (documented below):"
+    ]
+    for name, entry in _algorithm_fields().items():
+        fields = ", ".join(f.name for f in entry[1]) if entry else "(not available)"
+        lines.append(f"{name}: {fields}")
+    return escape("\n\n".join(lines))
+
+
+def config_help() -> str:
+    """Every algorithm's ``Config`` fields (type, value in the ``default`` preset, one-line
+    documentation) and presets: the epilog of ``train --help`` and ``sweep --help``."""
+    paragraphs = []
+    for name, entry in _algorithm_fields().items():
+        if entry is None:
+            paragraphs.append(f"{name}: not available")
+            continue
+        presets, fields = entry
+        lines = [f"{name} config fields (presets: {', '.join(presets)}):"]
+        lines += [
+            f"  {f.name} ({f.type_text} = {f.default!r}): {f.doc.replace('``', '')}" for f in fields
+        ]
+        paragraphs.append("\n".join(lines))
+    return escape("\n\n".join(paragraphs))
+
+
+class _ConfigHelpCommand(TyperCommand):
+    """A command whose help documents every ``Config`` field (``--set`` and the epilog),
+    generated when help is shown, so that the CLI starts without importing the algorithms."""
+
+    def format_help(self, ctx: Any, formatter: Any) -> None:
+        for param in self.params:
+            if param.name == "set_":
+                param.help = set_help()  # type: ignore[attr-defined]
+        self.epilog = config_help()
+        super().format_help(ctx, formatter)
+
+
+# ---- options shared by several commands --------------------------------------------------
+EnvOption = Annotated[str, typer.Option("--env", help="A registered environment id.")]
+NetworkOption = Annotated[
+    str | None,
+    typer.Option("--network", help="Road network layer string (robot-paths): 3-3-2, 5-5-5-3."),
+]
+EnvArgOption = Annotated[
+    list[str] | None,
+    typer.Option("--env-arg", "--arg", help="An environment argument KEY=VALUE (repeatable)."),
+]
+AlgoOption = Annotated[str, typer.Option("--algo", help="gtmoac, moac or central.")]
+PresetOption = Annotated[
+    str,
+    typer.Option(
+        "--preset",
+        help="A preset of the algorithm (gtmoac: default, paper, independent, scalarized).",
+    ),
+]
+SetOption = Annotated[
+    list[str] | None, typer.Option("--set", help="FIELD=VALUE (the fields are listed here).")
+]
+EvalEveryOption = Annotated[
+    int,
+    typer.Option("--eval-every", help="Exact J and PS every N iterations (0: start and end)."),
+]
+CheckpointOption = Annotated[
+    int, typer.Option("--checkpoint-every", help="Checkpoint every N iterations (0: at the end).")
+]
+ProgressOption = Annotated[
+    bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
+]
+BackendOption = Annotated[str, typer.Option("--backend", help="serial, process or ray.")]
+WorkersOption = Annotated[
+    int | None, typer.Option("--workers", help="Parallel runs (default: the CPU count).")
+]
+
+
+# ---- shared option parsing ---------------------------------------------------------------
+def _env_kwargs(network: str | None, env_args: list[str] | None) -> dict[str, Any]:
+    """Environment arguments from ``--network`` and ``--env-arg KEY=VALUE``."""
+    from netmorl.experiments.spec import parse_assignment, parse_env_value
+
+    kwargs: dict[str, Any] = {}
+    for text in env_args or []:
+        key, value = parse_assignment(text, "environment argument")
+        kwargs[key] = parse_env_value(value)
+    if network is not None:
+        if "network" in kwargs:
+            raise ValueError("network is given twice (--network and --env-arg network=...)")
+        kwargs["network"] = network
+    return kwargs
+
+
+def _overrides(explicit: dict[str, Any], settings: list[str] | None) -> dict[str, Any]:
+    """Config overrides from the explicit options (those given) and ``--set field=value``."""
+    from netmorl.experiments.spec import parse_assignment
+
+    overrides = {name: value for name, value in explicit.items() if value is not None}
+    for text in settings or []:
+        key, value = parse_assignment(text, "--set")
+        if key in overrides:
+            raise ValueError(f"config field {key} is given twice ({text!r})")
+        overrides[key] = value
+    return overrides
+
+
+def _preference(text: str | None) -> tuple[float, ...] | None:
+    """``"1,0,0"`` → ``(1.0, 0.0, 0.0)``."""
+    if text is None:
+        return None
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(
+            f"bad preference {text!r}: expected comma-separated numbers, one per objective"
+        ) from None
+    if not values:
+        raise ValueError(f"bad preference {text!r}: expected comma-separated numbers")
+    return values
+
+
+def _given(ctx: Any, name: str) -> bool:
+    """The option was given on the command line (or in the environment), not defaulted."""
+    source = ctx.get_parameter_source(name)
+    return getattr(source, "name", "") in ("COMMANDLINE", "ENVIRONMENT")
+
+
+def _num(value: Any) -> str:
+    if value is None:
+        return "-"
+    if value != 0 and (abs(value) < 1e-3 or abs(value) >= 1e4):
+        return f"{value:.3e}"
+    return f"{value:.4f}"
+
+
+def _print_summary(summary: dict[str, Any], where: Path) -> None:
+    """The end of ``train``: objectives at θ0 and at the end, λ, PS, budget."""
+    count = len(summary["objectives"])
+    table = Table(title=f"{summary['algo']}/{summary.get('preset', '')} seed {summary['seed']}")
+    table.add_column("objective")
+    table.add_column("J at θ0", justify="right")
+    label = "exact" if summary["J_exact"] else "sampled"
+    table.add_column(f"J final ({label})", justify="right")
+    table.add_column("λ", justify="right")
+    initial = summary.get("J_initial") or [None] * count
+    final = summary.get("J") or [None] * count
+    lam = summary.get("lambda") or [None] * count
+    for name, j0, j, weight in zip(summary["objectives"], initial, final, lam, strict=True):
+        table.add_row(name, _num(j0), _num(j), _num(weight))
+    _OUT.print(table)
+    ps_label = "exact" if summary.get("pareto_stationarity_exact") else "sampled"
+    _OUT.print(
+        f"Pareto-stationarity ({ps_label}): {_num(summary.get('pareto_stationarity_initial'))}"
+        f" → {_num(summary['pareto_stationarity'])}; {summary['iterations']} iterations, "
+        f"{summary['agent_steps']} agent-steps, {summary['wall_time_s']:.1f} s"
+    )
+    typer.echo(f"wrote {where}")
+
+
+# ---- envs, show --------------------------------------------------------------------------
+@app.command()
+def envs() -> None:
+    """List the registered environments with their arguments and defaults."""
+    from netmorl.envs import env_arguments, registry
+
+    table = Table(title="registered environments")
+    table.add_column("id")
+    table.add_column("arguments (default)")
+    table.add_column("description")
+    for env_id, constructor in sorted(registry().items()):
+        args = ", ".join(f"{k}={v!r}" for k, v in env_arguments(env_id).items())
+        doc = (constructor.__doc__ or "").strip().splitlines()
+        table.add_row(env_id, escape(args), escape(doc[0] if doc else ""))
+    _OUT.print(table)
+
+
+@app.command()
+def show(
+    env: Annotated[str, typer.Argument(help="A registered environment id (netmorl envs).")],
+    out: Annotated[Path, typer.Option("--out", help="The PNG file to write.")],
+    network: NetworkOption = None,
+    env_arg: EnvArgOption = None,
+    states: Annotated[
+        str | None,
+        typer.Option("--states", help="Each agent's local state, comma-separated (default: ρ)."),
+    ] = None,
+) -> None:
+    """Draw an environment (its network and agents) to a PNG file."""
+    from netmorl.envs import make
+    from netmorl.envs.render import save_png
+
+    if out.suffix.lower() != ".png":
+        raise ValueError(f"--out {str(out)!r} must be a .png file")
+    environment = make(env, **_env_kwargs(network, env_arg))
+    state_values = None
+    if states is not None:
+        try:
+            state_values = [int(v) for v in states.split(",")]
+        except ValueError:
+            raise ValueError(
+                f"bad --states {states!r}: expected comma-separated integers"
+            ) from None
+        if len(state_values) != environment.spec.n:
+            raise ValueError(
+                f"--states {states!r} has {len(state_values)} entries, the environment has "
+                f"{environment.spec.n} agents"
+            )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_png(environment, out, state_values)
+    typer.echo(f"wrote {out}")
+
+
+# ---- train -------------------------------------------------------------------------------
+#: The options of ``train`` that make up its run spec (compared on ``--resume``).
+_SPEC_OPTIONS = (
+    "env", "network", "env_arg", "algo", "preset", "kappa", "reward_hop", "batch_size",
+    "critic_lr", "actor_lr", "lambda_momentum", "features", "lambda_mode",
+    "consensus_rounds", "preference", "baseline", "set_", "iterations", "seed", "eval_every",
+)  # fmt: skip
+
+
+@app.command(cls=_ConfigHelpCommand)
+def train(
+    ctx: typer.Context,
+    env: EnvOption = "robot-paths-v0",
+    network: NetworkOption = None,
+    env_arg: EnvArgOption = None,
+    algo: AlgoOption = "gtmoac",
+    preset: PresetOption = "default",
+    kappa: Annotated[
+        int | None, typer.Option("--kappa", help="κ, critic neighbourhood radius (gtmoac).")
+    ] = None,
+    reward_hop: Annotated[
+        int | None, typer.Option("--reward-hop", help="κ_r, reward neighbourhood (gtmoac).")
+    ] = None,
+    batch_size: Annotated[
+        int | None, typer.Option("--batch-size", help="B, episodes per iteration.")
+    ] = None,
+    critic_lr: Annotated[
+        float | None, typer.Option("--critic-lr", help="α_w ∈ (0, 1], critic step.")
+    ] = None,
+    actor_lr: Annotated[
+        float | None, typer.Option("--actor-lr", help="Actor step (applied × n).")
+    ] = None,
+    lambda_momentum: Annotated[
+        float | None,
+        typer.Option("--lambda-momentum", help="η_λ ∈ (0, 1], momentum of λ (1: plain MGDA)."),
+    ] = None,
+    features: Annotated[
+        str | None,
+        typer.Option("--features", help="Critic features: additive, local, pairwise, joint."),
+    ] = None,
+    lambda_mode: Annotated[
+        str | None,
+        typer.Option("--lambda-mode", help="Pareto weights: central, consensus, fixed."),
+    ] = None,
+    consensus_rounds: Annotated[
+        int | None, typer.Option("--consensus-rounds", help="K, consensus rounds (gtmoac).")
+    ] = None,
+    preference: Annotated[
+        str | None,
+        typer.Option("--preference", help="Fixed weights, one per objective: 1,0,0 (gtmoac)."),
+    ] = None,
+    baseline: Annotated[
+        bool | None,
+        typer.Option("--baseline/--no-baseline", help="Subtract the state baseline (gtmoac)."),
+    ] = None,
+    set_: SetOption = None,
+    iterations: Annotated[int, typer.Option("--iterations", help="Updates in the run.")] = 500,
+    seed: Annotated[int, typer.Option("--seed", help="The run's seed.")] = 0,
+    eval_every: EvalEveryOption = 10,
+    checkpoint_every: CheckpointOption = 50,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="The run directory (default runs/<run name>).")
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")
+    ] = False,
+    progress: ProgressOption = True,
+) -> None:
+    """Train one algorithm on one environment into a run directory.
+
+    Options given explicitly (--kappa, ...) and --set FIELD=VALUE override the
+    preset; a field the algorithm does not have is an error.
+
+    --resume --out DIR continues DIR from its checkpoint with the spec saved in
+    DIR/config.json (options repeated from the first command must agree).
+    """
+    from netmorl.experiments.run import CONFIG_FILE, run
+    from netmorl.experiments.spec import RunSpec
+    from netmorl.experiments.store import read_json
+
+    explicit = {
+        "kappa": kappa,
+        "reward_hop": reward_hop,
+        "batch_size": batch_size,
+        "critic_lr": critic_lr,
+        "actor_lr": actor_lr,
+        "lambda_momentum": lambda_momentum,
+        "features": features,
+        "lambda_mode": lambda_mode,
+        "consensus_rounds": consensus_rounds,
+        "preference": _preference(preference),
+        "baseline": baseline,
+    }
+
+    def spec_from_options(base: dict[str, Any] | None) -> RunSpec:
+        """The spec of the options; on top of ``base`` only those given explicitly."""
+        data = dict(base or {})
+
+        def use(name: str) -> bool:
+            return base is None or _given(ctx, name)
+
+        scalars = {"env_id": ("env", env), "algo": ("algo", algo), "preset": ("preset", preset),
+                   "iterations": ("iterations", iterations), "seed": ("seed", seed),
+                   "eval_every": ("eval_every", eval_every)}  # fmt: skip
+        for key, (option, value) in scalars.items():
+            if use(option):
+                data[key] = value
+        data["env_kwargs"] = {**data.get("env_kwargs", {}), **_env_kwargs(network, env_arg)}
+        data["overrides"] = {**data.get("overrides", {}), **_overrides(explicit, set_)}
+        return RunSpec.from_dict(data)
+
+    if resume and out is not None:
+        if not out.is_dir():
+            raise FileNotFoundError(f"run directory {out} does not exist")
+        config = read_json(out / CONFIG_FILE)
+        if not isinstance(config, dict) or "spec" not in config:
+            raise ValueError(f"{out / CONFIG_FILE} is not a run config")
+        saved = RunSpec.from_dict(config["spec"])
+        spec = spec_from_options(saved.to_dict())
+        if spec != saved:
+            raise ValueError(
+                f"--resume continues {out} as it was started ({saved.run_name()}); the options "
+                f"given describe another run ({spec.run_name()})"
+            )
+    else:
+        spec = spec_from_options(None)
+    target = out if out is not None else Path("runs") / spec.run_name()
+    summary = run(spec, target, resume=resume, progress=progress, checkpoint_every=checkpoint_every)
+    _print_summary(summary, target)
+
+
+# ---- sweep -------------------------------------------------------------------------------
+@app.command(cls=_ConfigHelpCommand)
+def sweep(
+    out: Annotated[Path, typer.Option("--out", help="The sweep directory.")],
+    env: EnvOption = "robot-paths-v0",
+    network: NetworkOption = None,
+    env_arg: EnvArgOption = None,
+    algo: AlgoOption = "gtmoac",
+    preset: PresetOption = "default",
+    set_: SetOption = None,
+    grid: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--grid",
+            help="KEY=V1,V2,... (repeatable; the runs are the product). KEY is a config "
+            "field, preset, or env.ARG; separate values with ';' when they hold commas.",
+        ),
+    ] = None,
+    seeds: Annotated[
+        str, typer.Option("--seeds", help="Seeds of each grid point: 0-9, 0,3,7, 0-2,10.")
+    ] = "0",
+    iterations: Annotated[int, typer.Option("--iterations", help="Updates per run.")] = 500,
+    eval_every: EvalEveryOption = 10,
+    checkpoint_every: CheckpointOption = 50,
+    backend: BackendOption = "serial",
+    workers: WorkersOption = None,
+    address: Annotated[
+        str | None,
+        typer.Option("--address", help="Join this Ray cluster (ray backend; else a local Ray)."),
+    ] = None,
+    progress: ProgressOption = True,
+) -> None:
+    """Run a grid of configs × seeds into one store, skipping finished runs.
+
+    Writes DIR/runs/<run name>/ per run and DIR/results.csv, one row per run.
+    A run that fails is retried once, then recorded as failed with its error
+    (exit status 1). A re-run completes only what is missing.
+    """
+    from netmorl.experiments import sweep as sweeps
+    from netmorl.experiments.spec import RunSpec
+
+    base = RunSpec(
+        env_id=env,
+        env_kwargs=_env_kwargs(network, env_arg),
+        algo=algo,
+        preset=preset,
+        overrides=_overrides({}, set_),
+        iterations=iterations,
+        seed=0,
+        eval_every=eval_every,
+    )
+    axes: dict[str, list[str]] = {}
+    for text in grid or []:
+        key, values = sweeps.parse_grid(text)
+        if key in axes:
+            raise ValueError(f"grid key {key} is given twice")
+        axes[key] = values
+    specs = sweeps.grid_specs(base, axes, sweeps.parse_seeds(seeds))
+    rows = sweeps.sweep(
+        specs,
+        out,
+        backend=backend,
+        workers=workers,
+        address=address,
+        progress=progress,
+        checkpoint_every=checkpoint_every,
+    )
+    table = Table(title=f"{len(rows)} runs in {out}")
+    for column in ("run", "status", "pareto_stationarity"):
+        table.add_column(column)
+    for row in rows:
+        table.add_row(row["run_name"], row["status"], _num(row.get("pareto_stationarity")))
+    _OUT.print(table)
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        typer.echo(
+            f"netmorl sweep: {len(failed)} of {len(rows)} runs failed; their errors are in "
+            f"{out / sweeps.RESULTS_FILE}",
+            err=True,
+        )
+        raise typer.Exit(1)
+
+
+# ---- reproduce ---------------------------------------------------------------------------
+StudyOutOption = Annotated[
+    Path, typer.Option("--out", help="The study directory (report.md, plots, runs).")
+]
+
+
+def _reproduce(
+    which: str, out: Path, quick: bool, backend: str, workers: int | None, progress: bool
+) -> None:
+    """Run a study (it prints its tables) and say where the report is."""
+    from netmorl.experiments import study  # type: ignore[attr-defined]
+
+    function = study.reproduce_paper if which == "paper" else study.reproduce_scale
+    try:
+        report = function(out, quick=quick, backend=backend, workers=workers, progress=progress)
+    except RuntimeError as err:  # runs of the study failed; the errors are in results.csv
+        typer.echo(f"netmorl reproduce {which}: {' '.join(str(err).split())}", err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"wrote {report}")
+
+
+@reproduce_app.command("paper")
+def reproduce_paper(
+    out: StudyOutOption,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="3 seeds and short runs: minutes, not hours.")
+    ] = False,
+    backend: BackendOption = "serial",
+    workers: WorkersOption = None,
+    progress: ProgressOption = True,
+) -> None:
+    """GT-MOAC against exact central MGDA (3-3-2) and MOAC (5-5-5-3): report.md and plots."""
+    _reproduce("paper", out, quick, backend, workers, progress)
+
+
+@reproduce_app.command("scale")
+def reproduce_scale(
+    out: StudyOutOption,
+    quick: Annotated[bool, typer.Option("--quick", help="2 seeds and short runs.")] = False,
+    backend: BackendOption = "serial",
+    workers: WorkersOption = None,
+    progress: ProgressOption = True,
+) -> None:
+    """GT-MOAC against MOAC on wide networks (n = 20 … 400 robots): report.md and plots."""
+    _reproduce("scale", out, quick, backend, workers, progress)
+
+
+# ---- front -------------------------------------------------------------------------------
+def _preferences(text: str) -> int | list[tuple[float, ...]]:
+    """``"6"`` → 6 (that many, spread over the simplex); ``"1,0;0.5,0.5;0,1"`` → vectors."""
+    text = text.strip()
+    if text.isdigit():
+        if int(text) < 1:
+            raise ValueError(f"bad --preferences {text!r}: need at least one")
+        return int(text)
+    vectors = [_preference(part) for part in text.split(";")]
+    if any(v is None for v in vectors) or len({len(v or ()) for v in vectors}) != 1:
+        raise ValueError(f"bad --preferences {text!r}: the vectors differ in length")
+    return [v for v in vectors if v is not None]
+
+
+@app.command()
+def front(
+    out: Annotated[Path, typer.Option("--out", help="The front directory.")],
+    env: EnvOption = "robot-paths-v0",
+    network: NetworkOption = None,
+    env_arg: EnvArgOption = None,
+    preferences: Annotated[
+        str,
+        typer.Option(
+            "--preferences",
+            help="How many preference vectors (spread over the simplex), or explicit ones "
+            "separated by ';': 1,0,0;0,1,0.",
+        ),
+    ] = "6",
+    starts: Annotated[int, typer.Option("--starts", help="Random starts per preference.")] = 2,
+    iterations: Annotated[int, typer.Option("--iterations", help="Updates per run.")] = 300,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the starts and the runs.")] = 0,
+) -> None:
+    """Trace a Pareto front with GT-MOAC over preferences and random starts; keep the
+    non-dominated points, report their hypervolume and plot them."""
+    from netmorl.envs import make
+    from netmorl.experiments import front as fronts  # type: ignore[attr-defined]
+
+    kwargs = _env_kwargs(network, env_arg)
+    chosen = _preferences(preferences)
+    count = make(env, **kwargs).spec.num_objectives
+    if not isinstance(chosen, int) and len(chosen[0]) != count:
+        raise ValueError(
+            f"preference {list(chosen[0])} has {len(chosen[0])} entries but {env} has "
+            f"{count} objectives"
+        )
+    if starts < 1 or iterations < 1 or seed < 0:
+        raise ValueError(
+            f"need --starts >= 1, --iterations >= 1, --seed >= 0; got {starts}, {iterations}, "
+            f"{seed}"
+        )
+    result = fronts.trace_front(
+        env,
+        kwargs,
+        preferences=chosen,
+        starts=starts,
+        iterations=iterations,
+        seed=seed,
+        out_dir=out,
+    )
+    points = len(result.nondominated)
+    _OUT.print(
+        f"{points} non-dominated points; hypervolume {result.hypervolume:.6g} against the "
+        f"reference point {list(result.reference_point)}"
+    )
+    typer.echo(f"wrote {out}")
+
+
+# ---- plot --------------------------------------------------------------------------------
+@app.command()
+def plot(
+    directory: Annotated[Path, typer.Argument(help="A run directory or a sweep directory.")],
+) -> None:
+    """Draw the plots of a run (metrics.csv) or of a sweep (results.csv) into it."""
+    from netmorl.experiments import plots
+    from netmorl.experiments.run import CONFIG_FILE
+    from netmorl.experiments.sweep import RESULTS_FILE, RUNS_DIR
+
+    if not directory.is_dir():
+        raise FileNotFoundError(f"{directory} does not exist or is not a directory")
+    if (directory / CONFIG_FILE).is_file():
+        written = plots.plot_run(directory)
+    elif (directory / RESULTS_FILE).is_file() or (directory / RUNS_DIR).is_dir():
+        written = plots.plot_sweep(directory)
+    else:
+        raise FileNotFoundError(
+            f"{directory} is neither a run directory (no {CONFIG_FILE}) nor a sweep directory "
+            f"(no {RESULTS_FILE})"
+        )
+    for path in written:
+        typer.echo(f"wrote {path}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """The ``netmorl`` entry point (``python -m netmorl`` too)."""
+    app(args=argv, prog_name="netmorl")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,22 @@
+"""Experiments: run specs, the results store, sweeps, the paper's study, plots, fronts.
+
+* :mod:`~netmorl.experiments.spec`: :class:`RunSpec`, what one run is (JSON-able, named);
+* :mod:`~netmorl.experiments.store`: atomic writes and careful reads of the store's files;
+* :mod:`~netmorl.experiments.run`: :func:`run` one spec into a directory (config.json,
+  metrics.csv, checkpoint.npz, summary.json; DESIGN section 7), :func:`load_run` it back,
+  resume exactly from the checkpoint;
+* :mod:`~netmorl.experiments.sweep`: :func:`sweep` many specs serially, on processes or on
+  Ray into one store with ``results.csv``; finished runs are skipped on a re-run;
+* :mod:`~netmorl.experiments.study`, :mod:`~netmorl.experiments.front`,
+  :mod:`~netmorl.experiments.plots`: the paper's study, Pareto fronts, figures.
+
+The functions :func:`netmorl.experiments.run.run` and :func:`netmorl.experiments.sweep.sweep`
+share their modules' names, so they are not re-exported here (the modules stay reachable as
+``netmorl.experiments.run`` and ``netmorl.experiments.sweep``).
+"""
+
+from netmorl.experiments.run import RunResult, load_run
+from netmorl.experiments.spec import RunSpec
+from netmorl.experiments.sweep import load_results
+
+__all__ = ["RunResult", "RunSpec", "load_results", "load_run"]

@@ -1,0 +1,646 @@
+"""One run, start to finish, in one directory that survives crashes (DESIGN section 7).
+
+:func:`run` trains ``spec.algo`` on ``spec.make_env()`` and writes ``out_dir/``:
+
+* ``config.json``: the spec, the full algorithm config, the environment's arguments;
+* ``metrics.csv``: one row per iteration (row ``-1`` is θ_0), columns ``iteration``,
+  ``wall_time_s``, ``J_sample_<objective>``, ``J_exact_<objective>``, ``ps_sample``,
+  ``ps_exact``, ``lambda_<objective>``, ``lambda_exact_<objective>``, ``td_error``,
+  ``agent_steps``, ``lambda_disagreement``, ``comm_*`` (empty where a row has no value:
+  exact values exist on evaluated rows only);
+* ``checkpoint.npz``: the algorithm state's arrays, the next iteration, the loop key, the spec
+  and every metrics row so far, written every ``checkpoint_every`` iterations and at the end;
+* ``summary.json``: written last, so its presence means the run finished (fields below).
+
+Every write is atomic (:mod:`netmorl.experiments.store`). Everything is built and validated
+(environment, config, initial state, update) before the directory is created, so a bad spec
+leaves nothing behind. The key of iteration ``t`` is ``fold_in(key, t)``
+(:func:`netmorl.algos.runner.train_loop`), so ``resume=True`` continues from the checkpoint
+with exactly the numbers of an uninterrupted run; only ``wall_time_s`` differs.
+
+The run's keys are those of the algorithms' own ``train``: ``init_key, loop_key =
+split(PRNGKey(seed))``, so ``run`` and ``netmorl.algos.<algo>.train(PRNGKey(seed), ...)``
+give the same θ.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from netmorl.experiments import store
+from netmorl.experiments.spec import RunSpec
+
+__all__ = [
+    "CHECKPOINT_FILE",
+    "CONFIG_FILE",
+    "METRICS_FILE",
+    "SUMMARY_FIELDS",
+    "SUMMARY_FILE",
+    "Checkpoint",
+    "RunResult",
+    "flatten_row",
+    "is_finished",
+    "load_checkpoint",
+    "load_run",
+    "load_summary",
+    "metrics_columns",
+    "run",
+    "run_keys",
+    "summarize",
+]
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.csv"
+SUMMARY_FILE = "summary.json"
+CHECKPOINT_FILE = "checkpoint.npz"
+_CHECKPOINT_FORMAT = "netmorl-checkpoint-v1"
+
+#: The fields every ``summary.json`` holds (DESIGN section 7).
+SUMMARY_FIELDS: tuple[str, ...] = (
+    "algo",
+    "env",
+    "seed",
+    "iterations",
+    "objectives",
+    "J",
+    "J_exact",
+    "pareto_stationarity",
+    "lambda",
+    "wall_time_s",
+    "agent_steps",
+    "netmorl_version",
+)
+
+#: Metrics with one entry per objective: flattened to ``<name>_<objective>`` columns.
+_PER_OBJECTIVE = ("J_sample", "J_exact", "lambda", "lambda_exact", "td_error")
+#: Column order of ``metrics.csv``; other metrics follow in the order they first appear.
+_LEADING = (
+    "iteration",
+    "wall_time_s",
+    "J_sample",
+    "J_exact",
+    "ps_sample",
+    "ps_exact",
+    "lambda",
+    "lambda_exact",
+    "td_error",
+    "agent_steps",
+    "lambda_disagreement",
+)
+
+Progress = Callable[[int, dict[str, Any]], None]
+
+
+# ---- results -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunResult:
+    """A run directory read back (:func:`load_run`).
+
+    Attributes:
+        spec: the run's spec.
+        rows: the rows of ``metrics.csv``, one dict per iteration: ``iteration`` an int, each
+            other column a number, or ``None`` where the row has no value.
+        summary: ``summary.json``, or ``None`` while the run is unfinished.
+        path: the run directory.
+        objectives: the objective names, in reward order.
+    """
+
+    spec: RunSpec
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any] | None
+    path: Path
+    objectives: tuple[str, ...]
+
+    def column(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(iterations [T'], values [T'])`` of one ``metrics.csv`` column, over the rows
+        that have a value."""
+        pairs = [(r["iteration"], r[name]) for r in self.rows if r.get(name) is not None]
+        its = np.array([p[0] for p in pairs], dtype=np.int64)
+        return its, np.array([p[1] for p in pairs], dtype=np.float64)
+
+    def per_objective(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(iterations [T'], values [T', M])`` of a per-objective metric (``J_exact``,
+        ``J_sample``, ``lambda``, ...) over the rows that have all M values."""
+        keys = [f"{name}_{o}" for o in self.objectives]
+        kept = [r for r in self.rows if all(r.get(k) is not None for k in keys)]
+        its = np.array([r["iteration"] for r in kept], dtype=np.int64)
+        values = np.array([[r[k] for k in keys] for r in kept], dtype=np.float64)
+        return its, values.reshape(len(kept), len(keys))
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A checkpoint read back (:func:`load_checkpoint`).
+
+    Attributes:
+        state: the algorithm state (same tree, shapes and dtypes as ``init`` gives).
+        iteration: the next iteration to run (the number done).
+        key: the loop key (``[2]`` uint32).
+        rows: the metrics rows so far, as :func:`netmorl.algos.runner.train_loop` made them.
+    """
+
+    state: Any
+    iteration: int
+    key: np.ndarray
+    rows: list[dict[str, Any]]
+
+
+# ---- the run -----------------------------------------------------------------------------
+def run_keys(seed: int) -> tuple[jax.Array, jax.Array]:
+    """``(init_key, loop_key) = split(PRNGKey(seed))``, as the algorithms' ``train`` does."""
+    init_key, loop_key = jax.random.split(jax.random.PRNGKey(seed))
+    return init_key, loop_key
+
+
+def run(
+    spec: RunSpec,
+    out_dir: str | Path,
+    *,
+    resume: bool = False,
+    progress: bool | Progress = True,
+    checkpoint_every: int = 50,
+) -> dict[str, Any]:
+    """Train one run into ``out_dir`` (module docstring for the files).
+
+    Args:
+        spec: what to run.
+        out_dir: the run directory (created, parents too).
+        resume: continue from ``out_dir/checkpoint.npz``. A finished run returns its summary
+            without training.
+        progress: ``True`` for a rich progress bar on stderr (iteration, objectives, PS),
+            ``False`` for none, or a callable ``progress(iteration, row)``.
+        checkpoint_every: write the checkpoint and ``metrics.csv`` every this many
+            iterations (0: only at the end).
+
+    Returns:
+        The summary (the contents of ``summary.json``).
+
+    Raises:
+        ValueError: a bad spec, a directory that already holds a run (without ``resume``),
+            a corrupt checkpoint or one of another spec, a diverged run (non-finite
+            objectives).
+        FileNotFoundError: ``resume`` and no checkpoint in ``out_dir``.
+    """
+    from netmorl import algos
+    from netmorl.algos import runner
+
+    if (
+        isinstance(checkpoint_every, bool)
+        or not isinstance(checkpoint_every, int)
+        or (checkpoint_every < 0)
+    ):
+        raise ValueError(f"checkpoint_every must be an integer >= 0, got {checkpoint_every!r}")
+    path = Path(out_dir)
+    env, cfg = spec.validate()
+    module = algos.get(spec.algo)
+    init_key, loop_key = run_keys(spec.seed)
+    initial = module.init(init_key, env, cfg)
+    update = _cached_update(spec.algo, env, cfg)
+    objectives = tuple(env.spec.objectives)
+
+    if resume:
+        ckpt = load_checkpoint(path, spec, template=initial)
+        if not np.array_equal(ckpt.key, np.asarray(loop_key)):
+            raise ValueError(f"{path / CHECKPOINT_FILE} holds another key than seed {spec.seed}")
+        state, prior_rows, start = ckpt.state, ckpt.rows, ckpt.iteration
+        if start >= spec.iterations and (path / SUMMARY_FILE).is_file():
+            try:
+                return load_summary(path)
+            except ValueError:
+                pass  # rewrite it below from the checkpoint's rows
+    else:
+        if path.exists() and not path.is_dir():
+            raise ValueError(f"{path} exists and is not a directory")
+        held = [name for name in (SUMMARY_FILE, CHECKPOINT_FILE) if (path / name).exists()]
+        if held:
+            raise ValueError(
+                f"{path} already holds a run ({', '.join(held)}); resume it or choose another "
+                "directory"
+            )
+        state, prior_rows, start = initial, [], 0
+
+    # Everything that can be checked has been: only now does anything touch the disk.
+    path.mkdir(parents=True, exist_ok=True)
+    store.atomic_write_json(path / CONFIG_FILE, _config_record(spec, env, cfg, checkpoint_every))
+
+    new_rows: list[dict[str, Any]] = []
+    first_row: list[dict[str, Any]] = []  # the θ_0 row, computed when first needed
+
+    def rows_so_far() -> list[dict[str, Any]]:
+        if start == 0 and not first_row:
+            # The same row train_loop puts first (it keeps it to itself until it returns).
+            first_row.append(
+                {"iteration": -1, "wall_time_s": 0.0, **runner.exact_metrics(env, initial.theta)}
+            )
+        return prior_rows + first_row + new_rows
+
+    def on_iteration(it: int, row: dict[str, Any], current: Any) -> None:
+        _check_finite(it, row)
+        new_rows.append(row)
+        notify(it, row)
+        done = it + 1
+        if checkpoint_every and done % checkpoint_every == 0 and done < spec.iterations:
+            rows = rows_so_far()
+            _save_checkpoint(path, spec, current, loop_key, done, rows)
+            _write_metrics(path, rows, objectives)
+
+    with _progress(progress, spec, start) as notify:
+        state, loop_rows = runner.train_loop(
+            update,
+            state,
+            loop_key,
+            spec.iterations,
+            env,
+            start_iteration=start,
+            eval_every=spec.eval_every,
+            callback=on_iteration,
+        )
+    rows = prior_rows + loop_rows
+    _save_checkpoint(path, spec, state, loop_key, spec.iterations, rows)
+    _write_metrics(path, rows, objectives)
+    summary = summarize(spec, env, rows)
+    store.atomic_write_json(path / SUMMARY_FILE, summary)
+    return summary
+
+
+def _cached_update(algo: str, env: Any, cfg: Any) -> Any:
+    """``make_update(env, cfg)``, shared by the runs of this process with the same
+    environment instance and config (seeds differ only in the key), so a sweep compiles
+    each configuration once rather than once per seed."""
+    from netmorl import algos
+
+    try:
+        key = (algo, id(env), hash(cfg))
+    except TypeError:  # a config with unhashable values: no sharing
+        return algos.get(algo).make_update(env, cfg)
+    cached = _UPDATES.get(key)
+    if cached is None or cached[0] is not env or cached[1] != cfg:
+        cached = (env, cfg, algos.get(algo).make_update(env, cfg))
+        _UPDATES[key] = cached
+        while len(_UPDATES) > 8:
+            _UPDATES.pop(next(iter(_UPDATES)))
+    return cached[2]
+
+
+_UPDATES: dict[tuple[str, int, int], tuple[Any, Any, Any]] = {}
+
+
+def _check_finite(iteration: int, row: dict[str, Any]) -> None:
+    """A diverged run stops with a clear error instead of writing NaN results."""
+    for name in ("J_sample", "J_exact", "ps_sample", "ps_exact"):
+        value = row.get(name)
+        if value is not None and not np.all(np.isfinite(np.asarray(value, dtype=np.float64))):
+            raise ValueError(
+                f"iteration {iteration}: {name} = {value} is not finite (the run diverged; "
+                "try a smaller actor_lr)"
+            )
+
+
+def _config_record(spec: RunSpec, env: Any, cfg: Any, checkpoint_every: int) -> dict[str, Any]:
+    from netmorl import __version__
+
+    return {
+        "run_name": spec.run_name(),
+        "spec": spec.to_dict(),
+        "config": dataclasses.asdict(cfg),
+        "env": {
+            "id": spec.env_id,
+            "kwargs": env.kwargs,
+            "n": env.spec.n,
+            "objectives": list(env.spec.objectives),
+            "horizon": env.spec.horizon,
+            "gamma": env.spec.gamma.tolist(),
+        },
+        "checkpoint_every": checkpoint_every,
+        "netmorl_version": __version__,
+    }
+
+
+def summarize(spec: RunSpec, env: Any, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The summary of a finished run's rows (DESIGN section 7).
+
+    ``J`` and ``pareto_stationarity`` are exact where the last row has exact values (the
+    environment has an exact evaluator), else the sampled estimates; ``J_exact`` and
+    ``pareto_stationarity_exact`` say which. ``wall_time_s`` and ``agent_steps`` are totals
+    over the iterations (over every resumed part, too); ``wall_time_first_s`` is iteration 0
+    alone, which includes the compilation.
+    """
+    from netmorl import __version__
+
+    steps = [r for r in rows if r["iteration"] >= 0]
+    last = steps[-1] if steps else {}
+    first = next((r for r in rows if r["iteration"] == -1), {})
+    exact = "J_exact" in last
+    ps_exact = "ps_exact" in last
+    return {
+        "run_name": spec.run_name(),
+        "algo": spec.algo,
+        "preset": spec.preset,
+        "overrides": dict(spec.overrides),
+        "env": spec.env_id,
+        "env_kwargs": env.kwargs,
+        "seed": spec.seed,
+        "iterations": spec.iterations,
+        "n_agents": env.spec.n,
+        "objectives": list(env.spec.objectives),
+        "J": last.get("J_exact") if exact else last.get("J_sample"),
+        "J_exact": exact,
+        "pareto_stationarity": last.get("ps_exact") if ps_exact else last.get("ps_sample"),
+        "pareto_stationarity_exact": ps_exact,
+        "lambda": last.get("lambda", last.get("lambda_exact")),
+        "J_initial": first.get("J_exact"),
+        "pareto_stationarity_initial": first.get("ps_exact"),
+        "wall_time_s": float(sum(r.get("wall_time_s", 0.0) for r in steps)),
+        # Iteration 0 includes compiling the update and the exact evaluator.
+        "wall_time_first_s": float(steps[0].get("wall_time_s", 0.0)) if steps else 0.0,
+        "agent_steps": int(sum(r.get("agent_steps", 0) for r in steps)),
+        "status": "ok",
+        "netmorl_version": __version__,
+    }
+
+
+# ---- metrics.csv -------------------------------------------------------------------------
+def flatten_row(row: dict[str, Any], objectives: Sequence[str]) -> dict[str, Any]:
+    """A metrics row as ``metrics.csv`` columns: a per-objective vector ``J_exact [M]``
+    becomes ``J_exact_<objective>``; any other vector ``x [k]`` becomes ``x_0 … x_{k-1}``."""
+    flat: dict[str, Any] = {}
+    for name, value in row.items():
+        if isinstance(value, (list, tuple, np.ndarray)):
+            values = np.asarray(value).reshape(-1).tolist()
+            if name in _PER_OBJECTIVE and len(values) == len(objectives):
+                labels = list(objectives)
+            else:
+                labels = [str(k) for k in range(len(values))]
+            for label, item in zip(labels, values, strict=True):
+                flat[f"{name}_{label}"] = item
+        else:
+            flat[name] = value
+    return flat
+
+
+def metrics_columns(flat_rows: Sequence[dict[str, Any]], objectives: Sequence[str]) -> list[str]:
+    """The ``metrics.csv`` header: the documented leading columns that occur, then the rest
+    in the order they first appear."""
+    seen: dict[str, None] = {}
+    for row in flat_rows:
+        seen.update(dict.fromkeys(row))
+    ordered: list[str] = []
+    for name in _LEADING:
+        names = [f"{name}_{o}" for o in objectives] if name in _PER_OBJECTIVE else [name]
+        ordered.extend(n for n in names if n in seen)
+    ordered.extend(n for n in seen if n not in ordered)
+    return ordered
+
+
+def _write_metrics(path: Path, rows: Sequence[dict[str, Any]], objectives: Sequence[str]) -> None:
+    flat = [flatten_row(r, objectives) for r in rows]
+    store.atomic_write_csv(path / METRICS_FILE, flat, metrics_columns(flat, objectives))
+
+
+def _parse_cell(text: str) -> int | float | None:
+    if text == "":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
+
+
+# ---- checkpoint --------------------------------------------------------------------------
+def _save_checkpoint(
+    path: Path, spec: RunSpec, state: Any, key: jax.Array, iteration: int, rows: Sequence[Any]
+) -> None:
+    leaves_with_paths, _ = jax.tree_util.tree_flatten_with_path(state)
+    arrays: dict[str, Any] = {
+        "format": np.array(_CHECKPOINT_FORMAT),
+        "spec": np.array(spec.to_json()),
+        "iteration": np.array(iteration, dtype=np.int64),
+        "key": np.asarray(key),
+        "rows": np.array(json.dumps(list(rows))),
+        "state_paths": np.array(
+            json.dumps([jax.tree_util.keystr(p) for p, _ in leaves_with_paths])
+        ),
+    }
+    for k, (_, leaf) in enumerate(leaves_with_paths):
+        arrays[f"state_{k}"] = np.asarray(leaf)
+    store.atomic_save_npz(path / CHECKPOINT_FILE, arrays)
+
+
+def load_checkpoint(out_dir: str | Path, spec: RunSpec, *, template: Any) -> Checkpoint:
+    """Read ``out_dir/checkpoint.npz`` of a run of ``spec``.
+
+    Args:
+        out_dir: the run directory.
+        spec: the spec the checkpoint must have been written for.
+        template: an initial state of the algorithm (``init``), whose tree, shapes and
+            dtypes the saved state must have.
+
+    Raises:
+        FileNotFoundError: no run directory or no checkpoint in it.
+        ValueError: the checkpoint is corrupt, of another format, or of another spec.
+    """
+    path = Path(out_dir)
+    if not path.is_dir():
+        raise FileNotFoundError(f"run directory {path} does not exist")
+    file = path / CHECKPOINT_FILE
+    if not file.is_file():
+        raise FileNotFoundError(f"no checkpoint to resume in {path} (no {CHECKPOINT_FILE})")
+    data = store.read_npz(file)
+    try:
+        if str(data["format"]) != _CHECKPOINT_FORMAT:
+            raise ValueError(f"format {str(data['format'])!r}, expected {_CHECKPOINT_FORMAT!r}")
+        saved = RunSpec.from_json(str(data["spec"]))
+        iteration = int(data["iteration"])
+        rows = json.loads(str(data["rows"]))
+        paths = json.loads(str(data["state_paths"]))
+        key = np.asarray(data["key"])
+        loaded = [data[f"state_{k}"] for k in range(len(paths))]
+    except (KeyError, ValueError, TypeError) as err:
+        raise ValueError(f"{file} is corrupt ({type(err).__name__}: {err})") from None
+    if saved != spec:
+        raise ValueError(
+            f"{file} belongs to another run ({saved.run_name()}), not {spec.run_name()}"
+        )
+    if not 0 <= iteration <= spec.iterations or not isinstance(rows, list):
+        raise ValueError(f"{file} is corrupt (iteration {iteration} of {spec.iterations})")
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    if len(leaves) != len(loaded):
+        raise ValueError(f"{file} holds {len(loaded)} state arrays, the algorithm {len(leaves)}")
+    for name, want, got in zip(paths, leaves, loaded, strict=True):
+        want = np.asarray(want)
+        if want.shape != got.shape or want.dtype != got.dtype:
+            raise ValueError(
+                f"{file}: state{name} is {got.dtype}{list(got.shape)}, the algorithm expects "
+                f"{want.dtype}{list(want.shape)}"
+            )
+    restored = [_like(want, got) for want, got in zip(leaves, loaded, strict=True)]
+    state = jax.tree_util.tree_unflatten(treedef, restored)
+    return Checkpoint(state=state, iteration=iteration, key=key, rows=rows)
+
+
+def _like(template: Any, saved: np.ndarray) -> Any:
+    """A saved leaf as the kind of value the algorithm keeps there: NumPy stays NumPy (and
+    float64 stays float64, which ``jnp.asarray`` would narrow), JAX arrays become JAX arrays,
+    Python scalars Python scalars."""
+    if isinstance(template, np.ndarray):
+        return saved
+    if isinstance(template, np.generic):
+        return saved[()]
+    if isinstance(template, (bool, int, float)):
+        return type(template)(saved.item())
+    return jax.numpy.asarray(saved)
+
+
+# ---- reading runs back -------------------------------------------------------------------
+def load_summary(out_dir: str | Path) -> dict[str, Any]:
+    """``out_dir/summary.json``, checked to hold the fields of :data:`SUMMARY_FIELDS`.
+
+    Raises:
+        FileNotFoundError: no summary (the run is unfinished or the directory is no run).
+        ValueError: the summary is unreadable or lacks fields.
+    """
+    file = Path(out_dir) / SUMMARY_FILE
+    summary = store.read_json(file)
+    if not isinstance(summary, dict):
+        raise ValueError(f"{file} is not a JSON object")
+    missing = [name for name in SUMMARY_FIELDS if name not in summary]
+    if missing:
+        raise ValueError(f"{file} lacks {missing}")
+    return summary
+
+
+def is_finished(out_dir: str | Path, spec: RunSpec | None = None) -> bool:
+    """``out_dir`` holds a valid summary (of ``spec``, when given, as ``config.json`` says)."""
+    path = Path(out_dir)
+    try:
+        summary = load_summary(path)
+        if spec is None:
+            return True
+        config = store.read_json(path / CONFIG_FILE)
+        return (
+            isinstance(config, dict)
+            and config.get("spec") == spec.to_dict()
+            and summary["iterations"] == spec.iterations
+        )
+    except (FileNotFoundError, ValueError):
+        return False
+
+
+def load_run(out_dir: str | Path) -> RunResult:
+    """Read a run directory (finished or not) back.
+
+    Raises:
+        FileNotFoundError: ``out_dir`` does not exist or holds no ``config.json``.
+        ValueError: a file of the run is unreadable.
+    """
+    path = Path(out_dir)
+    if not path.is_dir():
+        raise FileNotFoundError(f"run directory {path} does not exist")
+    if not (path / CONFIG_FILE).is_file():
+        raise FileNotFoundError(f"{path} is not a run directory (no {CONFIG_FILE})")
+    config = store.read_json(path / CONFIG_FILE)
+    try:
+        spec = RunSpec.from_dict(config["spec"])
+        objectives = tuple(config["env"]["objectives"])
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"{path / CONFIG_FILE} is not a run config (missing {err})") from None
+    rows: list[dict[str, Any]] = []
+    if (path / METRICS_FILE).is_file():
+        try:
+            rows = [
+                {name: _parse_cell(text) for name, text in row.items()}
+                for row in store.read_csv(path / METRICS_FILE)
+            ]
+        except (ValueError, TypeError) as err:
+            raise ValueError(f"{path / METRICS_FILE} is not a metrics table ({err})") from None
+    summary = load_summary(path) if (path / SUMMARY_FILE).exists() else None
+    return RunResult(spec=spec, rows=rows, summary=summary, path=path, objectives=objectives)
+
+
+# ---- progress ----------------------------------------------------------------------------
+class _NoProgress:
+    def __enter__(self) -> Progress:
+        return lambda it, row: None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+class _CallbackProgress(_NoProgress):
+    def __init__(self, callback: Progress) -> None:
+        self.callback = callback
+
+    def __enter__(self) -> Progress:
+        return self.callback
+
+
+class _RichProgress:
+    """A rich bar on stderr: iteration, objectives (exact where evaluated), PS."""
+
+    def __init__(self, spec: RunSpec, start: int) -> None:
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+        )
+
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(bar_width=16),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("{task.fields[info]}"),
+            console=Console(stderr=True),
+        )
+        self.task = self.bar.add_task(
+            f"{spec.algo}/{spec.preset} s{spec.seed}",
+            total=spec.iterations,
+            completed=start,
+            info="",
+        )
+
+    def __enter__(self) -> Progress:
+        self.bar.start()
+        return self.update
+
+    def __exit__(self, *exc: object) -> None:
+        self.bar.stop()
+
+    def update(self, iteration: int, row: dict[str, Any]) -> None:
+        self.bar.update(self.task, completed=iteration + 1, info=describe_row(row))
+
+
+def describe_row(row: dict[str, Any]) -> str:
+    """``J=[-3.21 -1.02] PS=1.2e-03`` (exact), or ``J≈… PS≈…`` from the sampled estimates."""
+    parts = []
+    for name, exact in (("J_exact", True), ("J_sample", False)):
+        if row.get(name) is not None:
+            values = " ".join(f"{v:.3f}" for v in np.atleast_1d(row[name]))
+            parts.append(f"J{'=' if exact else '≈'}[{values}]")
+            break
+    for name, exact in (("ps_exact", True), ("ps_sample", False)):
+        value = row.get(name)
+        if value is not None and math.isfinite(value):
+            parts.append(f"PS{'=' if exact else '≈'}{value:.2e}")
+            break
+    return " ".join(parts)
+
+
+def _progress(progress: bool | Progress, spec: RunSpec, start: int) -> Any:
+    if callable(progress):
+        return _CallbackProgress(progress)
+    if progress:
+        return _RichProgress(spec, start)
+    return _NoProgress()

@@ -1,0 +1,477 @@
+"""What one run is: environment, algorithm, preset, config overrides, budget and seed.
+
+A :class:`RunSpec` is plain data (JSON round trip, equality, a stable name) and knows how to
+build what it names: :meth:`RunSpec.make_env` and :meth:`RunSpec.config` (the algorithm's
+preset with the overrides applied and validated by the ``Config`` itself). Overrides may be
+given as text, as the command line does (``{"kappa": "2"}``); they are parsed with the type of
+the ``Config`` field (:func:`parse_field_value`), so ``{"kappa": "2"}`` and ``{"kappa": 2}``
+are the same spec with the same name.
+
+Also here, because the command line and the sweeps share them: the documentation of a
+``Config``'s fields (:func:`config_fields`), ``key=value`` parsing (:func:`parse_assignment`,
+:func:`parse_env_value`).
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import functools
+import hashlib
+import inspect
+import json
+import re
+import textwrap
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal, Union
+
+__all__ = [
+    "ConfigField",
+    "RunSpec",
+    "cached_env",
+    "config_class",
+    "config_fields",
+    "parse_assignment",
+    "parse_env_value",
+    "parse_field_value",
+]
+
+
+@dataclass(frozen=True)
+class ConfigField:
+    """One field of an algorithm's ``Config``, for help texts and parsing.
+
+    Attributes:
+        name: the field name (``kappa``).
+        type: the resolved type annotation.
+        default: the value in the ``default`` preset.
+        doc: the field's one-line documentation (its ``#:`` comment or docstring).
+    """
+
+    name: str
+    type: Any
+    default: Any
+    doc: str
+
+    @property
+    def type_text(self) -> str:
+        """The annotation as a short string (``int``, ``tuple[float, ...] | None``)."""
+        text = self.type if isinstance(self.type, str) else _type_text(self.type)
+        return text.replace("typing.", "")
+
+
+# ---- the algorithm's Config --------------------------------------------------------------
+def config_class(algo: str) -> type:
+    """The ``Config`` dataclass of an algorithm (``ValueError`` for an unknown name)."""
+    from netmorl import algos
+
+    return typing.cast(type, algos.get(algo).Config)
+
+
+def config_fields(config_cls: type) -> dict[str, ConfigField]:
+    """The fields of a ``Config`` dataclass with their types, defaults and documentation.
+
+    The documentation is read from the source: a ``#:`` comment block right above the field
+    (Sphinx style, as the algorithms write them), or a string right below it, or an entry of
+    an ``Attributes:`` section in the class docstring.
+    """
+    hints = typing.get_type_hints(config_cls)
+    docs = _field_docs(config_cls)
+    out: dict[str, ConfigField] = {}
+    for f in dataclasses.fields(config_cls):
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            default = None
+        out[f.name] = ConfigField(f.name, hints.get(f.name, Any), default, docs.get(f.name, ""))
+    return out
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """``{field: one-line doc}`` from the class source and docstring (best effort)."""
+    docs: dict[str, str] = _attributes_section(inspect.getdoc(cls) or "")
+    try:
+        lines, _ = inspect.getsourcelines(cls)
+    except (OSError, TypeError):
+        return docs
+    source = textwrap.dedent("".join(lines))
+    lines = source.splitlines()
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return docs
+    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+    for pos, node in enumerate(body):
+        if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
+            continue
+        name = node.target.id
+        comment: list[str] = []
+        row = node.lineno - 2  # 0-based index of the line above
+        while row >= 0 and lines[row].strip().startswith("#:"):
+            comment.insert(0, lines[row].strip()[2:].strip())
+            row -= 1
+        if comment:
+            docs[name] = " ".join(comment)
+            continue
+        following = body[pos + 1] if pos + 1 < len(body) else None
+        if (
+            isinstance(following, ast.Expr)
+            and isinstance(following.value, ast.Constant)
+            and isinstance(following.value.value, str)
+        ):
+            docs[name] = " ".join(following.value.value.split())
+    return docs
+
+
+def _attributes_section(doc: str) -> dict[str, str]:
+    """Entries ``name: text`` of a Google-style ``Attributes:`` section."""
+    out: dict[str, str] = {}
+    inside = False
+    current = ""
+    for line in doc.splitlines():
+        if line.strip() == "Attributes:":
+            inside = True
+            continue
+        if not inside:
+            continue
+        if line and not line.startswith(" "):
+            break  # the next section
+        match = re.match(r"^\s{2,8}(\w+)(?:\s*\([^)]*\))?:\s*(.*)$", line)
+        if match:
+            current = match.group(1)
+            out[current] = match.group(2).strip()
+        elif current and line.strip():
+            out[current] = f"{out[current]} {line.strip()}"
+    return out
+
+
+def _type_text(tp: Any) -> str:
+    if isinstance(tp, type):
+        return tp.__name__
+    return str(tp)
+
+
+# ---- parsing values ----------------------------------------------------------------------
+_TRUE = {"true", "yes", "on", "1"}
+_FALSE = {"false", "no", "off", "0"}
+
+
+def parse_field_value(name: str, text: str, tp: Any) -> Any:
+    """Parse the text of a config value with the field's type.
+
+    ``bool`` takes true/false/yes/no/on/off/1/0; ``int`` and ``float`` the usual literals;
+    ``Literal[...]`` one of its values; ``tuple[...]`` / ``list[...]`` comma-separated items;
+    ``X | None`` also ``none``; anything else is read as JSON, or kept as text.
+
+    Raises:
+        ValueError: naming the field and the value when the text does not fit the type.
+    """
+    try:
+        return _parse(text.strip(), tp)
+    except (ValueError, TypeError):
+        raise ValueError(
+            f"bad value {text!r} for {name}: expected {_type_text(tp).replace('typing.', '')}"
+        ) from None
+
+
+def _parse(text: str, tp: Any) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return _json_or_text(text)
+    if origin in (Union, types.UnionType):
+        if type(None) in args and text.lower() in {"none", "null", ""}:
+            return None
+        for option in (a for a in args if a is not type(None)):
+            try:
+                return _parse(text, option)
+            except (ValueError, TypeError):
+                continue
+        raise ValueError(text)
+    if origin is Literal:
+        for option in args:
+            if isinstance(option, str):
+                if text == option:
+                    return option
+                continue
+            try:
+                if _parse(text, type(option)) == option:
+                    return option
+            except (ValueError, TypeError):
+                continue
+        raise ValueError(text)
+    if tp is bool:
+        if text.lower() in _TRUE:
+            return True
+        if text.lower() in _FALSE:
+            return False
+        raise ValueError(text)
+    if tp is int:
+        return int(text)
+    if tp is float:
+        return float(text)
+    if tp is str:
+        return text
+    if origin in (tuple, list) or tp in (tuple, list):
+        items = [item.strip() for item in text.strip("()[]").split(",") if item.strip()]
+        if args and not (len(args) == 2 and args[1] is Ellipsis) and len(args) != len(items):
+            raise ValueError(text)
+        if not args:
+            parsed = [_json_or_text(item) for item in items]
+        elif len(args) == 2 and args[1] is Ellipsis:
+            parsed = [_parse(item, args[0]) for item in items]
+        else:
+            parsed = [_parse(item, a) for item, a in zip(items, args, strict=True)]
+        return tuple(parsed) if (origin or tp) is tuple else parsed
+    return _json_or_text(text)
+
+
+def _json_or_text(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_env_value(text: str) -> Any:
+    """The value of an environment argument given as text: JSON where it parses (``3``,
+    ``0.5``, ``true``, ``[1, 2]``), a list for comma-separated items (``time,energy``), else
+    the text itself (``3-3-2``, ``ring``)."""
+    text = text.strip()
+    value = _json_or_text(text)
+    if isinstance(value, str) and "," in value:
+        return [_json_or_text(item.strip()) for item in value.split(",") if item.strip()]
+    return value
+
+
+def parse_assignment(text: str, what: str = "option") -> tuple[str, str]:
+    """``"key=value"`` → ``("key", "value")``; a clear error naming ``text`` otherwise."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip() or not re.fullmatch(r"[A-Za-z_][\w.]*", key.strip()):
+        raise ValueError(f"bad {what} {text!r}: expected key=value, such as kappa=2")
+    return key.strip(), value.strip()
+
+
+def _json_normal(value: Any, what: str) -> Any:
+    """``value`` as JSON would give it back (tuples → lists); an error if not JSON-able."""
+    try:
+        return json.loads(json.dumps(value, allow_nan=True))
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{what} must be JSON-able (numbers, text, lists), got {value!r}"
+        ) from None
+
+
+# ---- the run spec ------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class RunSpec:
+    """One run: ``algo`` (preset + overrides) on ``env_id`` (env_kwargs), ``iterations``
+    iterations from ``seed``, exact evaluation every ``eval_every`` iterations.
+
+    Attributes:
+        env_id: a registered environment id (``robot-paths-v0``).
+        env_kwargs: its arguments, JSON-able (``{"network": "3-3-2"}``).
+        algo: ``gtmoac``, ``moac`` or ``central``.
+        preset: a key of the algorithm's ``PRESETS``.
+        overrides: ``Config`` field → value, applied on top of the preset. Text values are
+            parsed with the field's type; values are stored as JSON gives them back.
+        iterations: updates in the run (≥ 1).
+        seed: the run's seed (≥ 0); the key of iteration t is ``fold_in(key, t)``.
+        eval_every: exact J and Pareto-stationarity every this many iterations (and at the
+            start and the end); 0 evaluates only at the start and the end.
+    """
+
+    env_id: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    algo: str
+    preset: str = "default"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    iterations: int = 500
+    seed: int = 0
+    eval_every: int = 10
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.env_id, str) or not self.env_id:
+            raise ValueError(f"env_id must be a registered environment id, got {self.env_id!r}")
+        for name in ("iterations", "seed", "eval_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if self.eval_every < 0:
+            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
+        if not isinstance(self.env_kwargs, dict):
+            raise ValueError(f"env_kwargs must be a dict, got {self.env_kwargs!r}")
+        if not isinstance(self.overrides, dict):
+            raise ValueError(f"overrides must be a dict, got {self.overrides!r}")
+        object.__setattr__(self, "env_kwargs", _json_normal(self.env_kwargs, "env_kwargs"))
+        object.__setattr__(self, "overrides", self._typed_overrides())
+        self.config()  # every value is checked by the Config itself, now, not mid-run
+
+    def _typed_overrides(self) -> dict[str, Any]:
+        fields = config_fields(config_class(self.algo))
+        typed: dict[str, Any] = {}
+        for name in sorted(self.overrides):
+            if name not in fields:
+                raise ValueError(
+                    f"algorithm {self.algo!r} has no config field {name!r}; "
+                    f"its fields: {sorted(fields)}"
+                )
+            value = self.overrides[name]
+            if isinstance(value, str):
+                value = parse_field_value(name, value, fields[name].type)
+            typed[name] = _json_normal(value, f"override {name}")
+        return typed
+
+    # ---- building what it names ---------------------------------------------------------
+    def config(self) -> Any:
+        """The algorithm's ``Config``: ``PRESETS[preset]`` with the overrides applied.
+
+        Raises:
+            ValueError: an unknown preset, or a value the ``Config`` rejects.
+        """
+        from netmorl import algos
+
+        module = algos.get(self.algo)
+        presets: dict[str, Any] = module.PRESETS
+        if self.preset not in presets:
+            raise ValueError(
+                f"unknown preset {self.preset!r} for {self.algo}; choose one of {sorted(presets)}"
+            )
+        base = presets[self.preset]
+        fields = config_fields(type(base))
+        values = {name: _as_field_type(v, fields[name].type) for name, v in self.overrides.items()}
+        try:
+            return dataclasses.replace(base, **values)
+        except TypeError as err:  # a value of the wrong kind that __post_init__ trips over
+            raise ValueError(f"bad config for {self.algo}: {err}") from None
+
+    def make_env(self) -> Any:
+        """The environment, ``netmorl.make(env_id, **env_kwargs)``."""
+        from netmorl.envs import make
+
+        return make(self.env_id, **self.env_kwargs)
+
+    def validate(self) -> tuple[Any, Any]:
+        """Build the environment (a shared instance, :func:`cached_env`) and the config and
+        check them against each other.
+
+        Returns:
+            ``(env, config)``.
+
+        Raises:
+            ValueError: e.g. a preference whose length is not the number of objectives.
+        """
+        env = cached_env(self.env_id, json.dumps(self.env_kwargs, sort_keys=True))
+        cfg = self.config()
+        num_objectives = env.spec.num_objectives
+        preference = getattr(cfg, "preference", None)
+        if preference is not None and len(preference) != num_objectives:
+            raise ValueError(
+                f"preference {list(preference)} has {len(preference)} entries but "
+                f"{self.env_id} has {num_objectives} objectives {list(env.spec.objectives)}"
+            )
+        return env, cfg
+
+    # ---- identity -----------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able data (:meth:`from_dict` gives the spec back)."""
+        return {
+            "env_id": self.env_id,
+            "env_kwargs": dict(self.env_kwargs),
+            "algo": self.algo,
+            "preset": self.preset,
+            "overrides": dict(self.overrides),
+            "iterations": self.iterations,
+            "seed": self.seed,
+            "eval_every": self.eval_every,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunSpec:
+        """The spec of :meth:`to_dict` data (``ValueError`` for missing or unknown keys)."""
+        if not isinstance(data, dict):
+            raise ValueError(f"a run spec must be a JSON object, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown run spec key(s) {unknown}; expected {sorted(known)}")
+        missing = sorted({"env_id", "algo"} - set(data))
+        if missing:
+            raise ValueError(f"run spec lacks {missing}")
+        return cls(**data)
+
+    def to_json(self) -> str:
+        """The spec as canonical JSON text (sorted keys)."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str | dict[str, Any]) -> RunSpec:
+        """The spec of :meth:`to_json` text (or of its parsed dict)."""
+        if isinstance(text, dict):
+            return cls.from_dict(text)
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"run spec is not valid JSON: {err}") from None
+        return cls.from_dict(data)
+
+    def __hash__(self) -> int:
+        return hash(self.to_json())
+
+    def digest(self) -> str:
+        """8 hex digits of the SHA-256 of :meth:`to_json`: equal specs, equal digests."""
+        return hashlib.sha256(self.to_json().encode()).hexdigest()[:8]
+
+    def run_name(self) -> str:
+        """A stable, filesystem-safe name, unique per spec, readable where it can be:
+        ``gtmoac-default-network=3-3-2-kappa=2-s0-1a2b3c4d`` (the digest makes it unique)."""
+        parts = [self.algo, self.preset]
+        for key, value in [*sorted(self.env_kwargs.items()), *sorted(self.overrides.items())]:
+            parts.append(f"{key}={_short(value)}")
+        readable = re.sub(r"[^A-Za-z0-9._=,+-]", "_", "-".join(parts))[:96]
+        return f"{readable}-s{self.seed}-{self.digest()}"
+
+
+@functools.lru_cache(maxsize=8)
+def cached_env(env_id: str, env_kwargs_json: str) -> Any:
+    """One shared environment per ``(env_id, kwargs)`` in this process.
+
+    Environments are immutable once built, and what is compiled for one (the exact
+    evaluator, an algorithm's jitted update) is cached per instance, so the runs of a sweep
+    that share an environment share that work instead of compiling it again.
+    """
+    from netmorl.envs import make
+
+    return make(env_id, **json.loads(env_kwargs_json))
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, list):
+        return ",".join(_short(v) for v in value)
+    if isinstance(value, bool):
+        return str(value).lower()
+    return str(value)
+
+
+def _as_field_type(value: Any, tp: Any) -> Any:
+    """JSON data back to the field's Python type: lists to tuples where the field is a
+    tuple (JSON has no tuples); everything else as it is."""
+    origin = typing.get_origin(tp)
+    if origin in (Union, types.UnionType):
+        if value is None:
+            return None
+        for option in typing.get_args(tp):
+            if typing.get_origin(option) is tuple or option is tuple:
+                return _as_field_type(value, option)
+        return value
+    if (origin is tuple or tp is tuple) and isinstance(value, list):
+        return tuple(value)
+    return value

@@ -1,0 +1,585 @@
+"""Sweeps: many runs into one store, serially, on local processes, or as Ray tasks.
+
+A sweep directory holds::
+
+    out_dir/sweep.json            the specs of the sweep (and the backend)
+    out_dir/runs/<run_name>/      one run directory per spec (netmorl.experiments.run)
+    out_dir/results.csv           one row per run: run_name, algo, preset, seed, env.<arg>,
+                                  the overrides, status (ok|failed), error, attempts,
+                                  J_<objective>, J_exact, pareto_stationarity,
+                                  lambda_<objective>, wall_time_s, agent_steps
+
+``results.csv`` is rewritten (atomically) after every finished run, so a killed sweep leaves
+a valid table of what it finished. Re-running the sweep **skips finished runs** (a valid
+``summary.json`` of the same spec; their ``attempts`` is 0), resumes unfinished ones from
+their checkpoints and runs the rest. A run that raises is tried once more (``retries``), from
+its checkpoint when it has one, and then recorded as ``failed`` with its error: never
+silently dropped.
+
+Backends:
+
+* ``serial``: in this process, one after another;
+* ``process``: a :class:`~concurrent.futures.ProcessPoolExecutor` with the ``spawn`` start
+  method (JAX is not fork-safe), ``workers`` processes;
+* ``ray`` (the ``ray`` extra): each run a Ray task with one CPU (``max_retries=1`` covers a
+  crashed worker; exceptions are retried by the task itself). ``address`` joins an existing
+  cluster (``ray.init(address=...)``, the run directories should then be on a filesystem the
+  nodes share; a task also ships its files back and the driver writes those that did not
+  arrive); without it a local Ray with ``workers`` CPUs is started and shut down at the end.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import multiprocessing
+import os
+import re
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+from netmorl.experiments import store
+from netmorl.experiments.run import (
+    CHECKPOINT_FILE,
+    CONFIG_FILE,
+    METRICS_FILE,
+    SUMMARY_FILE,
+    describe_row,
+    is_finished,
+    load_summary,
+    run,
+)
+from netmorl.experiments.spec import RunSpec
+
+__all__ = [
+    "BACKENDS",
+    "RESULTS_FILE",
+    "SWEEP_FILE",
+    "grid_specs",
+    "load_results",
+    "parse_grid",
+    "parse_seeds",
+    "results_columns",
+    "sweep",
+]
+
+BACKENDS: tuple[str, ...] = ("serial", "process", "ray")
+RESULTS_FILE = "results.csv"
+SWEEP_FILE = "sweep.json"
+RUNS_DIR = "runs"
+
+Outcome = dict[str, Any]
+
+
+# ---- building the specs ------------------------------------------------------------------
+def parse_seeds(text: str) -> list[int]:
+    """``"0-9"`` → 0…9, ``"0,3,7"`` → [0, 3, 7], ``"4"`` → [4]; ranges and lists mix
+    (``"0-2,10"``)."""
+    seeds: list[int] = []
+    for part in (p.strip() for p in str(text).split(",")):
+        match = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if not match:
+            raise ValueError(f"bad seeds {text!r}: expected e.g. 0-9, 0,3,7 or 4")
+        lo = int(match.group(1))
+        hi = int(match.group(2)) if match.group(2) is not None else lo
+        if hi < lo:
+            raise ValueError(f"bad seeds {text!r}: range {part} runs backwards")
+        seeds.extend(range(lo, hi + 1))
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"bad seeds {text!r}: a seed appears twice")
+    return seeds
+
+
+def parse_grid(text: str) -> tuple[str, list[str]]:
+    """``"kappa=0,1,2"`` → ``("kappa", ["0", "1", "2"])``.
+
+    Values are separated by ``,``, or by ``;`` when a value itself holds commas
+    (``"preference=1,0;0,1"``). The key is a config field, ``preset``, or ``env.<argument>``
+    for an environment argument (``env.network=3-3-2,5-5-5-3``).
+    """
+    key, sep, values = str(text).partition("=")
+    key = key.strip()
+    if not sep or not re.fullmatch(r"[A-Za-z_][\w]*(\.[A-Za-z_]\w*)?", key):
+        raise ValueError(f"bad grid {text!r}: expected key=v1,v2,..., such as kappa=0,1,2")
+    separator = ";" if ";" in values else ","
+    items = [v.strip() for v in values.split(separator)]
+    if not items or any(not v for v in items):
+        raise ValueError(f"bad grid {text!r}: an empty value")
+    if len(set(items)) != len(items):
+        raise ValueError(f"bad grid {text!r}: a value appears twice")
+    return key, items
+
+
+def grid_specs(
+    base: RunSpec, grid: Mapping[str, Sequence[Any]], seeds: Sequence[int]
+) -> list[RunSpec]:
+    """One spec per point of the grid's product and seed (seeds vary fastest).
+
+    Args:
+        base: the spec every run starts from.
+        grid: key → values; a key is ``preset``, ``env.<argument>`` or a config field
+            (values as text are parsed with the field's type, or as JSON for environment
+            arguments).
+        seeds: the seeds of each grid point.
+
+    Raises:
+        ValueError: an unknown key or a bad value (naming it).
+    """
+    from netmorl.experiments.spec import parse_env_value
+
+    if not seeds:
+        raise ValueError("a sweep needs at least one seed")
+    keys = list(grid)
+    specs: list[RunSpec] = []
+    for values in itertools.product(*(grid[k] for k in keys)):
+        preset = base.preset
+        env_kwargs = dict(base.env_kwargs)
+        overrides = dict(base.overrides)
+        for key, value in zip(keys, values, strict=True):
+            if key == "preset":
+                preset = str(value)
+            elif key.startswith("env."):
+                name = key[len("env.") :]
+                env_kwargs[name] = parse_env_value(value) if isinstance(value, str) else value
+            elif key in ("seed", "iterations", "eval_every", "algo"):
+                raise ValueError(
+                    f"grid key {key!r} is not a config field; use the sweep's own option for it"
+                )
+            else:
+                overrides[key] = value
+        for seed in seeds:
+            specs.append(
+                RunSpec(
+                    env_id=base.env_id,
+                    env_kwargs=env_kwargs,
+                    algo=base.algo,
+                    preset=preset,
+                    overrides=overrides,
+                    iterations=base.iterations,
+                    seed=int(seed),
+                    eval_every=base.eval_every,
+                )
+            )
+    return specs
+
+
+# ---- one task ----------------------------------------------------------------------------
+def _execute(
+    spec_data: dict[str, Any],
+    run_dir: str,
+    retries: int,
+    checkpoint_every: int,
+    ship_files: bool = False,
+) -> Outcome:
+    """Run one spec into ``run_dir`` (in whichever process or node the backend chose),
+    trying ``1 + retries`` times; never raises.
+
+    Returns:
+        ``{"run_name", "status": "ok"|"failed", "error", "attempts", "summary", "files"}``
+        with ``files`` the run's files as bytes when ``ship_files`` (for Ray clusters whose
+        nodes do not share the driver's filesystem).
+    """
+    spec = RunSpec.from_dict(spec_data)
+    path = Path(run_dir)
+    error = ""
+    for attempt in range(1, retries + 2):
+        try:
+            _clear_stale(path)
+            resume = (path / CHECKPOINT_FILE).is_file()
+            summary = run(
+                spec, path, resume=resume, progress=False, checkpoint_every=checkpoint_every
+            )
+        except Exception as err:  # any failure of a run is recorded, not raised
+            error = f"{type(err).__name__}: {err}".splitlines()[0]
+            continue
+        files: dict[str, bytes] = {}
+        if ship_files:
+            for name in (CONFIG_FILE, METRICS_FILE, CHECKPOINT_FILE, SUMMARY_FILE):
+                files[name] = (path / name).read_bytes()
+        return {
+            "run_name": spec.run_name(),
+            "status": "ok",
+            "error": "",
+            "attempts": attempt,
+            "summary": summary,
+            "files": files,
+        }
+    return {
+        "run_name": spec.run_name(),
+        "status": "failed",
+        "error": error,
+        "attempts": retries + 1,
+        "summary": None,
+        "files": {},
+    }
+
+
+def _clear_stale(path: Path) -> None:
+    """A summary.json that :func:`is_finished` rejected (unreadable, or of another spec) would
+    block a fresh run; it is removed, the checkpoint is kept (it is checked on resume)."""
+    summary = path / SUMMARY_FILE
+    if summary.exists():
+        summary.unlink()
+
+
+# ---- the sweep ---------------------------------------------------------------------------
+def sweep(
+    specs: Sequence[RunSpec],
+    out_dir: str | Path,
+    *,
+    backend: str = "serial",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: bool | Callable[[Outcome], None] = True,
+    retries: int = 1,
+    checkpoint_every: int = 50,
+) -> list[dict[str, Any]]:
+    """Run every spec into ``out_dir/runs/<run_name>`` (module docstring for the store).
+
+    Args:
+        specs: the runs (distinct).
+        out_dir: the sweep directory.
+        backend: ``serial``, ``process`` or ``ray``.
+        workers: parallel runs (default: the CPU count); ignored by ``serial``.
+        address: a Ray cluster to join (``ray`` only).
+        progress: ``True`` for a rich bar of runs done, ``False`` for none, or a callable
+            given each run's outcome.
+        retries: extra attempts of a run that raises.
+        checkpoint_every: checkpoint interval of each run.
+
+    Returns:
+        The rows of ``results.csv``, in the order of ``specs``.
+
+    Raises:
+        ValueError: no specs, duplicate specs, a bad spec (every spec is validated before
+            anything is written), a bad backend or worker count.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {list(BACKENDS)}")
+    if workers is not None and (
+        isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
+    ):
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if address is not None and backend != "ray":
+        raise ValueError(f"address {address!r} needs the ray backend, not {backend!r}")
+    if not isinstance(retries, int) or retries < 0:
+        raise ValueError(f"retries must be an integer >= 0, got {retries!r}")
+    specs = list(specs)
+    if not specs:
+        raise ValueError("a sweep needs at least one run spec")
+    names = [s.run_name() for s in specs]
+    if len(set(names)) != len(names):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise ValueError(f"the sweep lists the same run twice: {twice}")
+    objectives: dict[str, tuple[str, ...]] = {}
+    for spec in specs:
+        env, _ = spec.validate()
+        objectives[spec.run_name()] = tuple(env.spec.objectives)
+    if backend == "ray":
+        _import_ray()  # a missing extra is reported before anything is written
+
+    root = Path(out_dir)
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"{root} exists and is not a directory")
+    (root / RUNS_DIR).mkdir(parents=True, exist_ok=True)
+    from netmorl import __version__
+
+    store.atomic_write_json(
+        root / SWEEP_FILE,
+        {"specs": [s.to_dict() for s in specs], "backend": backend, "netmorl_version": __version__},
+    )
+
+    outcomes: dict[str, Outcome] = {}
+    pending: list[RunSpec] = []
+    for spec in specs:
+        run_dir = root / RUNS_DIR / spec.run_name()
+        if is_finished(run_dir, spec):
+            outcomes[spec.run_name()] = {
+                "run_name": spec.run_name(),
+                "status": "ok",
+                "error": "",
+                "attempts": 0,
+                "summary": load_summary(run_dir),
+            }
+        else:
+            pending.append(spec)
+
+    columns = results_columns(specs, objectives)
+
+    def write_results() -> list[dict[str, Any]]:
+        rows = [
+            _result_row(s, outcomes[s.run_name()], objectives[s.run_name()])
+            for s in specs
+            if s.run_name() in outcomes
+        ]
+        store.atomic_write_csv(root / RESULTS_FILE, rows, columns)
+        return rows
+
+    with _sweep_progress(progress, len(specs), len(outcomes)) as notify:
+        write_results()
+        for outcome in _dispatch(
+            backend, pending, root, workers, address, retries, checkpoint_every
+        ):
+            outcomes[outcome["run_name"]] = outcome
+            write_results()
+            notify(outcome)
+    return [_result_row(s, outcomes[s.run_name()], objectives[s.run_name()]) for s in specs]
+
+
+def _dispatch(
+    backend: str,
+    specs: Sequence[RunSpec],
+    root: Path,
+    workers: int | None,
+    address: str | None,
+    retries: int,
+    checkpoint_every: int,
+) -> Iterator[Outcome]:
+    """The outcome of each spec, as each finishes."""
+    if not specs:
+        return
+    jobs = [(s.to_dict(), str((root / RUNS_DIR / s.run_name()).resolve())) for s in specs]
+    if backend == "serial":
+        for data, run_dir in jobs:
+            yield _execute(data, run_dir, retries, checkpoint_every)
+    elif backend == "process":
+        yield from _dispatch_processes(jobs, workers, retries, checkpoint_every)
+    else:
+        yield from _dispatch_ray(jobs, workers, address, retries, checkpoint_every)
+
+
+def _dispatch_processes(
+    jobs: Sequence[tuple[dict[str, Any], str]],
+    workers: int | None,
+    retries: int,
+    checkpoint_every: int,
+) -> Iterator[Outcome]:
+    context = multiprocessing.get_context("spawn")  # JAX's threads do not survive a fork
+    count = min(workers or os.cpu_count() or 1, len(jobs))
+    with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
+        futures = {
+            pool.submit(_execute, data, run_dir, retries, checkpoint_every): data
+            for data, run_dir in jobs
+        }
+        for future in as_completed(futures):
+            try:
+                yield future.result()
+            except Exception as err:  # the worker process died (BrokenProcessPool, ...)
+                yield _crashed(futures[future], err)
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("the ray backend needs Ray: pip install 'netmorl[ray]'") from None
+    return ray
+
+
+def _dispatch_ray(
+    jobs: Sequence[tuple[dict[str, Any], str]],
+    workers: int | None,
+    address: str | None,
+    retries: int,
+    checkpoint_every: int,
+) -> Iterator[Outcome]:
+    ray = _import_ray()
+    started = False
+    if not ray.is_initialized():
+        with warnings.catch_warnings():
+            # Ray starts its daemons with subprocess (fork and exec at once), which JAX's
+            # fork warning cannot tell from a bare fork.
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
+            if address is not None:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(
+                    num_cpus=workers or os.cpu_count() or 1,
+                    include_dashboard=False,
+                    log_to_driver=False,
+                )
+        started = True
+    try:
+        # max_retries: a crashed worker process; exceptions are retried inside _execute.
+        task = ray.remote(num_cpus=1, max_retries=1)(_execute)
+        refs = {
+            task.remote(data, run_dir, retries, checkpoint_every, True): (data, run_dir)
+            for data, run_dir in jobs
+        }
+        waiting = list(refs)
+        while waiting:
+            done, waiting = ray.wait(waiting, num_returns=1)
+            for ref in done:
+                data, run_dir = refs[ref]
+                try:
+                    outcome = ray.get(ref)
+                except Exception as err:  # the task's worker died twice, or Ray failed
+                    yield _crashed(data, err)
+                    continue
+                _receive_files(Path(run_dir), outcome.pop("files", {}))
+                yield outcome
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _receive_files(run_dir: Path, files: Mapping[str, bytes]) -> None:
+    """Write the files a remote task shipped back where they did not arrive (a node that
+    does not share the driver's filesystem); on a shared filesystem there is nothing to do."""
+    if not files or (run_dir / SUMMARY_FILE).is_file():
+        return
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name in (CONFIG_FILE, METRICS_FILE, CHECKPOINT_FILE, SUMMARY_FILE):  # summary last
+        if name in files:
+            store.atomic_write_bytes(run_dir / name, files[name])
+
+
+def _crashed(spec_data: dict[str, Any], err: BaseException) -> Outcome:
+    spec = RunSpec.from_dict(spec_data)
+    message = f"{type(err).__name__}: {err}".splitlines()[0]
+    return {
+        "run_name": spec.run_name(),
+        "status": "failed",
+        "error": message,
+        "attempts": 0,
+        "summary": None,
+    }
+
+
+# ---- results.csv -------------------------------------------------------------------------
+def results_columns(specs: Sequence[RunSpec], objectives: Mapping[str, Sequence[str]]) -> list[str]:
+    """The header of ``results.csv`` for these specs (module docstring)."""
+    env_keys = sorted({k for s in specs for k in s.env_kwargs})
+    override_keys = sorted({k for s in specs for k in s.overrides})
+    names: dict[str, None] = {}
+    for spec in specs:
+        names.update(dict.fromkeys(objectives[spec.run_name()]))
+    return [
+        "run_name",
+        "algo",
+        "preset",
+        "seed",
+        "iterations",
+        *(f"env.{k}" for k in env_keys),
+        *override_keys,
+        "status",
+        "error",
+        "attempts",
+        *(f"J_{o}" for o in names),
+        "J_exact",
+        "pareto_stationarity",
+        *(f"lambda_{o}" for o in names),
+        "wall_time_s",
+        "agent_steps",
+    ]
+
+
+def _cell(value: Any) -> Any:
+    if isinstance(value, list):
+        return ",".join(str(v) for v in value)
+    return value
+
+
+def _result_row(spec: RunSpec, outcome: Outcome, objectives: Sequence[str]) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "run_name": spec.run_name(),
+        "algo": spec.algo,
+        "preset": spec.preset,
+        "seed": spec.seed,
+        "iterations": spec.iterations,
+        **{f"env.{k}": _cell(v) for k, v in spec.env_kwargs.items()},
+        **{k: _cell(v) for k, v in spec.overrides.items()},
+        "status": outcome["status"],
+        "error": outcome["error"],
+        "attempts": outcome["attempts"],
+    }
+    summary = outcome.get("summary")
+    if summary:
+        for name, value in zip(objectives, summary.get("J") or [], strict=False):
+            row[f"J_{name}"] = value
+        for name, value in zip(objectives, summary.get("lambda") or [], strict=False):
+            row[f"lambda_{name}"] = value
+        row["J_exact"] = summary.get("J_exact")
+        row["pareto_stationarity"] = summary.get("pareto_stationarity")
+        row["wall_time_s"] = summary.get("wall_time_s")
+        row["agent_steps"] = summary.get("agent_steps")
+    return row
+
+
+def load_results(out_dir: str | Path) -> list[dict[str, Any]]:
+    """The rows of ``out_dir/results.csv``: numbers as numbers, empty cells as ``None``.
+
+    Raises:
+        FileNotFoundError: no such sweep directory or no results.csv in it.
+        ValueError: an unreadable results.csv.
+    """
+    root = Path(out_dir)
+    if not root.is_dir():
+        raise FileNotFoundError(f"sweep directory {root} does not exist")
+    rows = store.read_csv(root / RESULTS_FILE)
+    return [{k: _number(v) for k, v in row.items()} for row in rows]
+
+
+def _number(text: str) -> Any:
+    if text == "":
+        return None
+    if text in ("True", "False"):
+        return text == "True"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            continue
+    return text
+
+
+# ---- progress ----------------------------------------------------------------------------
+@contextlib.contextmanager
+def _sweep_progress(
+    progress: bool | Callable[[Outcome], None], total: int, done: int
+) -> Iterator[Callable[[Outcome], None]]:
+    if callable(progress):
+        yield progress
+        return
+    if not progress:
+        yield lambda outcome: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(
+        TextColumn("runs"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[info]}"),
+        console=Console(stderr=True),
+    )
+    task = bar.add_task("runs", total=total, completed=done, info="")
+    failed = 0
+
+    def notify(outcome: Outcome) -> None:
+        nonlocal failed
+        failed += outcome["status"] != "ok"
+        summary = outcome.get("summary") or {}
+        exact = summary.get("J_exact", False)
+        info = describe_row(
+            {
+                "J_exact" if exact else "J_sample": summary.get("J"),
+                "ps_exact" if exact else "ps_sample": summary.get("pareto_stationarity"),
+            }
+        )
+        text = (
+            f"{outcome['run_name'][:40]} {info}"
+            if outcome["status"] == "ok"
+            else (f"{outcome['run_name'][:40]} FAILED")
+        )
+        if failed:
+            text += f" ({failed} failed)"
+        bar.update(task, advance=1, info=text)
+
+    with bar:
+        yield notify
