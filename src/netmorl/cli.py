@@ -725,6 +725,29 @@ def plot(
         typer.echo(f"wrote {path}")
 
 
+# ---- bench -------------------------------------------------------------------------------
+@app.command(
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
+    add_help_option=False,
+)
+def bench(ctx: typer.Context) -> None:
+    """Throughput and scaling benchmark (benchmarks/throughput.py in a source checkout); every
+    option is passed on: --agents 100,1000,10000,100000 --quick --json FILE --repeats N.
+    `netmorl bench --help` lists them."""
+    import importlib
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    if not (root / "benchmarks" / "throughput.py").is_file():
+        raise FileNotFoundError(
+            f"netmorl bench needs the source checkout's benchmarks/ folder; none at {root}"
+        )
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    throughput = importlib.import_module("benchmarks.throughput")
+    raise typer.Exit(throughput.main(list(ctx.args)))
+
+
 def main(argv: list[str] | None = None) -> None:
     """The ``netmorl`` entry point (``python -m netmorl`` too)."""
     app(args=argv, prog_name="netmorl")

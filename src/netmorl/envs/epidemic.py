@@ -105,3 +105,10 @@ class Epidemic(LocalEnv):
         self.kwargs = dict(n=n, topology=topology, beta=beta, delta=delta,
                            delta_treated=delta_treated, protection=protection,
                            seed_every=seed_every, horizon=horizon, gamma=gamma, seed=seed)
+
+    def render_rgb(self, states: np.ndarray | None = None) -> np.ndarray:
+        """``[H, W, 3]`` uint8: the contact network (spring layout), susceptible agents blue,
+        infected red; ``states: [n]`` (default: the start). Needs the ``plot`` extra."""
+        from netmorl.envs.render import render_graph_states
+
+        return render_graph_states(self, states, state_names=("susceptible", "infected"))

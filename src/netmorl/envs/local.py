@@ -20,7 +20,7 @@ the result. Example (a two-state, two-objective toy on a ring)::
         return jnp.array([1.0 - p1, p1])
 
     def reward(nbr, mask, a, nxt):         # objective 0 wants state 1, objective 1 saves effort
-        return jnp.array([nxt == 1, -(a == 1)], dtype=jnp.float32)
+        return jnp.stack([nxt == 1, -1.0 * (a == 1)]).astype(jnp.float32)
 
     env = LocalEnv(netmorl.graphs.ring(4), num_states=2, num_actions=2,
                    objectives=("reach", "effort"), horizon=3,
