@@ -1,0 +1,76 @@
+site_name: netmorl
+site_description: Multi-objective multi-agent reinforcement learning on networks (GT-MOAC)
+repo_name: netmorl
+docs_dir: docs
+site_dir: site
+strict: true
+
+exclude_docs: |
+  hooks.py
+  study/*/report.md
+  study/*/runs/
+  study/*/results.csv
+  study/*/sweep.json
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+  palette:
+    - scheme: default
+
+nav:
+  - Getting started: index.md
+  - GT-MOAC: gtmoac.md
+  - Environments:
+      - robot-paths-v0: envs/robot-paths.md
+      - epidemic-v0: envs/epidemic.md
+      - Your own (LocalEnv): envs/local.md
+  - Reproduced study: study.md
+  - CLI reference: cli.md
+  - API reference:
+      - Environments: api/envs.md
+      - Exact evaluation: api/exact.md
+      - Multi-objective tools: api/mo.md
+      - Algorithms: api/algos.md
+      - Experiments: api/experiments.md
+      - Graphs and testing: api/graphs.md
+
+hooks:
+  - docs/hooks.py
+
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.arithmatex:
+      generic: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+
+extra_javascript:
+  - javascripts/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: google
+            docstring_options:
+              warn_unknown_params: false
+              warn_missing_types: false
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            heading_level: 2
+            members_order: source
+            show_signature_annotations: true
+            separate_signature: true
+            merge_init_into_class: true
+            filters: ["!^_"]

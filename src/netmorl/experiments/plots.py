@@ -1,0 +1,685 @@
+"""Plots of runs, sweeps, studies and Pareto fronts (the ``plot`` extra: matplotlib).
+
+Every figure is drawn with the non-interactive Agg backend and written atomically (rendered to
+memory, then moved into place), so a crash never leaves a half-written PNG.
+
+What is drawn, for a group of runs that differ only in their seed (a *method*):
+
+* objectives per iteration: exact ``J^m`` where the run evaluated it (sampled estimates,
+  labelled as such, otherwise), mean ± std over seeds as a band;
+* Pareto-stationarity per iteration on log-log axes (exact where evaluated), the geometric
+  mean over seeds with a ×/÷ geometric-std band, a ``c/T`` guide line (the O(1/T) rate of
+  GT-MOAC) and the value at θ₀;
+* the Pareto weights λ per iteration, mean ± std over seeds;
+* wall time per run, one bar per method (mean, error bar = std over seeds).
+
+The x axis counts updates of θ: the θ₀ evaluation (metrics row ``iteration = −1``) sits at 0
+and metrics row ``iteration = t`` at ``t + 1``.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "RunCurves",
+    "curves_from_rows",
+    "method_label",
+    "plot_front",
+    "plot_lambda",
+    "plot_objectives",
+    "plot_pareto_stationarity",
+    "plot_run",
+    "plot_scale",
+    "plot_sweep",
+    "plot_wall_time",
+]
+
+_MISSING_MATPLOTLIB = (
+    "plotting needs matplotlib, which is not installed; install the plot extra: "
+    "pip install 'netmorl[plot]'"
+)
+
+
+def _pyplot() -> Any:
+    """Import ``matplotlib.pyplot`` on the Agg backend, or fail with one clear line."""
+    try:
+        import matplotlib
+    except ImportError:  # pragma: no cover - exercised only without the extra
+        raise ImportError(_MISSING_MATPLOTLIB) from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig: Any, path: str | os.PathLike[str], *, dpi: int = 130) -> Path:
+    """Render ``fig`` to PNG in memory, write it atomically (parents created), close it."""
+    from netmorl.experiments import store
+
+    plt = _pyplot()
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    try:
+        fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    return store.atomic_write_bytes(target, buffer.getvalue())
+
+
+# ---- data: one run's curves ------------------------------------------------------------------
+@dataclass
+class RunCurves:
+    """The per-iteration series of one run, as arrays aligned on ``updates``.
+
+    Attributes:
+        objectives: the ``M`` objective names.
+        updates: ``[T]`` number of θ updates done at each row (θ₀ is 0).
+        J: ``[T, M]`` objectives (exact where evaluated, else NaN; see ``J_is_exact``).
+        J_is_exact: True if ``J`` holds exact values, False if only sampled estimates exist.
+        ps: ``[T]`` Pareto-stationarity (NaN where not evaluated).
+        ps_is_exact: as ``J_is_exact`` for ``ps``.
+        lam: ``[T, M]`` Pareto weights λ (NaN where the row has none).
+        wall_time_s: wall time of the whole run, seconds.
+        agent_steps: agent-steps of the whole run.
+        seed: the run's seed (for labels), or None.
+        first_iteration_s: wall time of iteration 0, which includes tracing and compiling
+            the update (NaN when the rows do not include it).
+    """
+
+    objectives: tuple[str, ...]
+    updates: np.ndarray
+    J: np.ndarray
+    J_is_exact: bool
+    ps: np.ndarray
+    ps_is_exact: bool
+    lam: np.ndarray
+    wall_time_s: float
+    agent_steps: float
+    seed: int | None = None
+    first_iteration_s: float = math.nan
+
+
+def _number(value: Any) -> float:
+    """A CSV/JSON cell as a float; empty cells and None are NaN."""
+    if value is None or value == "":
+        return math.nan
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _vector(row: Mapping[str, Any], key: str, objectives: Sequence[str]) -> np.ndarray:
+    """``[M]`` vector of a row, stored either flat (``J_exact_time`` …, the metrics.csv form)
+    or as a list under ``key`` (the in-memory form); NaN where absent."""
+    value = row.get(key)
+    if isinstance(value, (list, tuple, np.ndarray)) and len(value) == len(objectives):
+        return np.asarray([_number(v) for v in value], dtype=np.float64)
+    return np.asarray([_number(row.get(f"{key}_{name}")) for name in objectives])
+
+
+def curves_from_rows(
+    rows: Sequence[Mapping[str, Any]],
+    objectives: Sequence[str],
+    summary: Mapping[str, Any] | None = None,
+) -> RunCurves:
+    """Turn metrics rows (one per iteration, row ``iteration = −1`` for θ₀) into arrays.
+
+    Exact values are preferred; a run whose rows carry no exact value at all falls back to the
+    sampled estimates (``J_sample``, ``ps_sample``) and says so in ``J_is_exact`` /
+    ``ps_is_exact``. Wall time and agent-steps come from ``summary`` when given.
+    """
+    objectives = tuple(objectives)
+    ordered = sorted(rows, key=lambda r: _number(r.get("iteration")))
+    updates = np.asarray([_number(r.get("iteration")) + 1.0 for r in ordered])
+    J_exact = np.stack([_vector(r, "J_exact", objectives) for r in ordered]) if ordered else None
+    if J_exact is None:
+        J_exact = np.zeros((0, len(objectives)))
+    J_is_exact = bool(np.isfinite(J_exact).any())
+    J = J_exact
+    if not J_is_exact and ordered:
+        J = np.stack([_vector(r, "J_sample", objectives) for r in ordered])
+    ps = np.asarray([_number(r.get("ps_exact")) for r in ordered])
+    ps_is_exact = bool(np.isfinite(ps).any())
+    if not ps_is_exact:
+        ps = np.asarray([_number(r.get("ps_sample")) for r in ordered])
+    lam = (
+        np.stack([_vector(r, "lambda", objectives) for r in ordered])
+        if ordered
+        else np.zeros((0, len(objectives)))
+    )
+    summary = dict(summary or {})
+    wall = _number(summary.get("wall_time_s"))
+    if not math.isfinite(wall):
+        wall = float(np.nansum([_number(r.get("wall_time_s")) for r in ordered]))
+    steps = _number(summary.get("agent_steps"))
+    if not math.isfinite(steps):
+        steps = float(np.nansum([_number(r.get("agent_steps")) for r in ordered]))
+    seed = summary.get("seed")
+    first = [_number(r.get("wall_time_s")) for r in ordered if _number(r.get("iteration")) == 0]
+    return RunCurves(
+        objectives=objectives,
+        updates=updates,
+        J=J,
+        J_is_exact=J_is_exact,
+        ps=ps,
+        ps_is_exact=ps_is_exact,
+        lam=lam,
+        wall_time_s=wall,
+        agent_steps=steps,
+        seed=None if seed is None else int(seed),
+        first_iteration_s=first[0] if first else math.nan,
+    )
+
+
+def _aligned(curves: Sequence[RunCurves], attr: str) -> tuple[np.ndarray, np.ndarray]:
+    """Stack one series of several runs on the union of their update counts.
+
+    Returns ``(updates [T], values [R, T, ...])`` with NaN where a run has no row."""
+    updates = np.unique(np.concatenate([c.updates for c in curves]))
+    first = getattr(curves[0], attr)
+    out = np.full((len(curves), updates.size, *first.shape[1:]), np.nan)
+    for r, c in enumerate(curves):
+        out[r, np.searchsorted(updates, c.updates)] = getattr(c, attr)
+    return updates, out
+
+
+def _nan_stats(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and std over axis 0 ignoring NaN, plus the mask of entries any run has."""
+    present = np.isfinite(values).any(axis=0)
+    safe = np.where(np.isfinite(values), values, 0.0)
+    count = np.maximum(np.isfinite(values).sum(axis=0), 1)
+    mean = safe.sum(axis=0) / count
+    var = (np.where(np.isfinite(values), (values - mean) ** 2, 0.0)).sum(axis=0) / count
+    return mean, np.sqrt(var), present
+
+
+# ---- labels and colours -----------------------------------------------------------------------
+_GREEK = {"kappa": "κ", "reward_hop": "κ_r", "eta_theta": "η_θ", "eta_lambda": "η_λ"}
+
+
+def method_label(algo: str, preset: str = "default", overrides: Mapping[str, Any] | None = None):
+    """A short legend label: ``"gtmoac (paper, κ=1)"``, ``"central"``, ``"moac"``."""
+    parts = [] if preset == "default" else [preset]
+    for key, value in sorted((overrides or {}).items()):
+        parts.append(f"{_GREEK.get(key, key)}={value}")
+    return algo if not parts else f"{algo} ({', '.join(parts)})"
+
+
+def _colours(labels: Sequence[str]) -> dict[str, Any]:
+    plt = _pyplot()
+    cmap = plt.get_cmap("tab10")
+    return {label: cmap(k % 10) for k, label in enumerate(labels)}
+
+
+def _seed_note(groups: Mapping[str, Sequence[RunCurves]]) -> str:
+    counts = sorted({len(v) for v in groups.values()})
+    if counts == [1]:
+        return "one seed"
+    if len(counts) == 2 and counts[0] == 1:
+        return f"{counts[1]} seeds (one run where a method is deterministic)"
+    return f"{'/'.join(str(c) for c in counts)} seeds"
+
+
+# ---- figures ----------------------------------------------------------------------------------
+def plot_objectives(
+    groups: Mapping[str, Sequence[RunCurves]], path: str | os.PathLike[str], *, title: str = ""
+) -> Path:
+    """One panel per objective: ``J^m`` against updates, mean ± std over seeds per method."""
+    plt = _pyplot()
+    objectives = _objectives_of(groups)
+    colours = _colours(list(groups))
+    fig, axes = plt.subplots(
+        1, len(objectives), figsize=(4.2 * len(objectives), 3.6), squeeze=False
+    )
+    exact = all(c.J_is_exact for runs in groups.values() for c in runs)
+    for m, name in enumerate(objectives):
+        ax = axes[0, m]
+        for label, runs in groups.items():
+            updates, values = _aligned(runs, "J")
+            mean, std, present = _nan_stats(values[:, :, m])
+            x, mu, sd = updates[present], mean[present], std[present]
+            ax.plot(x, mu, color=colours[label], label=label, lw=1.6)
+            if len(runs) > 1:
+                ax.fill_between(x, mu - sd, mu + sd, color=colours[label], alpha=0.2, lw=0)
+        ax.set_title(f"{name}")
+        ax.set_xlabel("updates of θ")
+        ax.set_ylabel(f"J[{name}] ({'exact' if exact else 'sampled estimate'})")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8, loc="best")
+    what = f"objectives (higher is better), mean ± std over {_seed_note(groups)}"
+    fig.suptitle(_title(title, what))
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_pareto_stationarity(
+    groups: Mapping[str, Sequence[RunCurves]], path: str | os.PathLike[str], *, title: str = ""
+) -> Path:
+    """Pareto-stationarity against updates, log-log, with a ``c/T`` guide and PS(θ₀).
+
+    The band is the geometric mean ×/÷ the geometric std over seeds (a mean ± std band would
+    cross zero on a log axis). The guide passes through the largest method mean at the first
+    evaluated update count, so it shows the slope of O(1/T), not a fitted constant."""
+    plt = _pyplot()
+    colours = _colours(list(groups))
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    exact = all(c.ps_is_exact for runs in groups.values() for c in runs)
+    anchors: list[tuple[float, float]] = []
+    start_values: list[float] = []
+    t_max = 1.0
+    for label, runs in groups.items():
+        updates, values = _aligned(runs, "ps")
+        at_start = values[:, updates == 0].ravel()
+        start_values.extend(v for v in at_start if np.isfinite(v) and v > 0)
+        keep = updates >= 1
+        updates, values = updates[keep], values[:, keep]
+        logs = np.log(np.where(values > 0, values, np.nan))
+        mean, std, present = _nan_stats(logs)
+        if not present.any():
+            continue
+        x, mu, sd = updates[present], mean[present], std[present]
+        ax.plot(x, np.exp(mu), color=colours[label], label=label, lw=1.6, marker=".", ms=3)
+        if len(runs) > 1:
+            ax.fill_between(x, np.exp(mu - sd), np.exp(mu + sd), color=colours[label], alpha=0.2)
+        anchors.append((float(x[0]), float(np.exp(mu[0]))))
+        t_max = max(t_max, float(x[-1]))
+    if start_values:
+        ax.axhline(
+            float(np.exp(np.mean(np.log(start_values)))),
+            color="0.4",
+            ls=":",
+            lw=1.2,
+            label="PS(θ₀), uniform start",
+        )
+    if anchors:
+        t0 = min(a[0] for a in anchors)
+        c = max(value * t for t, value in anchors if t == t0)
+        guide = np.geomspace(t0, max(t_max, t0 * 2), 50)
+        ax.plot(guide, c / guide, color="k", ls="--", lw=1.0, label="c/T guide (O(1/T) rate)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("updates of θ, T (log)")
+    kind = "exact" if exact else "sampled estimate"
+    ax.set_ylabel(f"Pareto-stationarity PS(θ), {kind} (log)")
+    _plain_log_ticks(ax.xaxis)
+    ax.grid(alpha=0.3, which="both")
+    if ax.get_legend_handles_labels()[0]:  # PS = 0 everywhere leaves nothing on a log axis
+        ax.legend(fontsize=8, loc="best")
+    ax.set_title(
+        _title(
+            title,
+            "PS(θ) = min_λ ‖Σₘ λₘ ∇Jᵐ(θ)‖², geometric mean ×/÷ geometric std over "
+            f"{_seed_note(groups)}",
+            wrap=True,
+        ),
+        fontsize=9,
+    )
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_lambda(
+    groups: Mapping[str, Sequence[RunCurves]], path: str | os.PathLike[str], *, title: str = ""
+) -> Path:
+    """One panel per objective: the Pareto weight λ_m against updates, mean ± std over seeds."""
+    plt = _pyplot()
+    objectives = _objectives_of(groups)
+    colours = _colours(list(groups))
+    fig, axes = plt.subplots(
+        1, len(objectives), figsize=(4.2 * len(objectives), 3.4), squeeze=False, sharey=True
+    )
+    for m, name in enumerate(objectives):
+        ax = axes[0, m]
+        for label, runs in groups.items():
+            updates, values = _aligned(runs, "lam")
+            mean, std, present = _nan_stats(values[:, :, m])
+            if not present.any():
+                continue
+            x, mu, sd = updates[present], mean[present], std[present]
+            ax.plot(x, mu, color=colours[label], label=label, lw=1.4)
+            if len(runs) > 1:
+                ax.fill_between(x, mu - sd, mu + sd, color=colours[label], alpha=0.2, lw=0)
+        ax.set_title(f"λ[{name}]")
+        ax.set_xlabel("updates of θ")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("Pareto weight λ_m (simplex)")
+    axes[0, 0].legend(fontsize=8, loc="best")
+    fig.suptitle(_title(title, f"Pareto weights, mean ± std over {_seed_note(groups)}"))
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_wall_time(
+    groups: Mapping[str, Sequence[RunCurves]], path: str | os.PathLike[str], *, title: str = ""
+) -> Path:
+    """One bar per method: wall time of a run in seconds (mean over seeds, std error bar),
+    split into the first iteration (tracing + JIT compilation, hatched) and the rest."""
+    plt = _pyplot()
+    labels = list(groups)
+    colours = _colours(labels)
+    totals = [np.asarray([c.wall_time_s for c in groups[k]]) for k in labels]
+    firsts = [np.nan_to_num(np.asarray([c.first_iteration_s for c in groups[k]])) for k in labels]
+    means = np.asarray([t.mean() for t in totals])
+    stds = np.asarray([t.std() for t in totals])
+    first_means = np.asarray([f.mean() for f in firsts])
+    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(labels), 4.2))
+    x = np.arange(len(labels))
+    rest = means - first_means
+    ax.bar(x, rest, color=[colours[k] for k in labels])
+    ax.bar(x, first_means, bottom=rest, color=[colours[k] for k in labels], alpha=0.35,
+           hatch="//", edgecolor="0.3")
+    ax.errorbar(x, means, yerr=stds, fmt="none", ecolor="k", capsize=4)
+    for k in range(len(labels)):
+        ax.annotate(f"{means[k]:.3g} s\n({rest[k]:.3g} s after 1st)", (x[k], means[k] + stds[k]),
+                    ha="center", va="bottom", fontsize=7, xytext=(0, 2),
+                    textcoords="offset points")
+    ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("wall time per run (s)")
+    ax.set_ylim(0, float(np.max(means + stds)) * 1.25 or 1.0)
+    ax.grid(alpha=0.3, axis="y")
+    from matplotlib.patches import Patch
+
+    ax.legend(
+        handles=[
+            Patch(facecolor="0.45", label="iterations after the first"),
+            Patch(facecolor="0.85", hatch="//", edgecolor="0.3",
+                  label="first iteration (trace + JIT compile)"),
+        ],
+        fontsize=7,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.45),
+        ncol=2,
+    )
+    ax.set_title(
+        _title(title, f"wall time per run (training + exact evaluation), mean ± std over "
+               f"{_seed_note(groups)}", wrap=True),
+        fontsize=9,
+    )
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_scale(
+    table: Mapping[str, Mapping[int, Sequence[RunCurves]]],
+    out_dir: str | os.PathLike[str],
+    *,
+    title: str = "",
+) -> list[Path]:
+    """Final objectives and wall time against the number of agents n (log x).
+
+    Args:
+        table: method label → n → the runs (seeds) of that method at that n.
+        out_dir: where ``scale_objectives.png`` and ``scale_wall_time.png`` go.
+    """
+    plt = _pyplot()
+    out = Path(out_dir)
+    labels = list(table)
+    colours = _colours(labels)
+    objectives = _objectives_of(
+        {k: [c for runs in v.values() for c in runs] for k, v in table.items()}
+    )
+    all_n = sorted({n for per_n in table.values() for n in per_n})
+    fig, axes = plt.subplots(
+        1, len(objectives), figsize=(4.2 * len(objectives), 3.6), squeeze=False
+    )
+    for m, name in enumerate(objectives):
+        ax = axes[0, m]
+        for label in labels:
+            ns = sorted(table[label])
+            finals = [[_final(c.J)[m] for c in table[label][n]] for n in ns]
+            mu = np.asarray([np.nanmean(f) for f in finals])
+            sd = np.asarray([np.nanstd(f) for f in finals])
+            ax.errorbar(ns, mu, yerr=sd, color=colours[label], label=label, marker="o",
+                        capsize=3, lw=1.4)
+            starts = [np.nanmean([_first(c.J)[m] for c in table[label][n]]) for n in ns]
+            ax.plot(ns, starts, color="0.5", ls=":", marker="x", lw=1.0,
+                    label="θ₀ (uniform start)" if label == labels[0] else None)
+        ax.set_xscale("log")
+        _n_ticks(ax, all_n)
+        ax.set_xlabel("robots n (log)")
+        ax.set_ylabel(f"final J[{name}] (exact, mean over robots)")
+        ax.set_title(name)
+        ax.grid(alpha=0.3, which="both")
+    axes[0, 0].legend(fontsize=8, loc="best")
+    fig.suptitle(_title(title, "final objectives against n, mean ± std over seeds"))
+    fig.tight_layout()
+    paths = [save_figure(fig, out / "scale_objectives.png")]
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for label in labels:
+        ns = sorted(table[label])
+        walls = [[c.wall_time_s for c in table[label][n]] for n in ns]
+        steady = [[c.wall_time_s - np.nan_to_num(c.first_iteration_s) for c in table[label][n]]
+                  for n in ns]
+        ax.errorbar(ns, [np.mean(w) for w in walls], yerr=[np.std(w) for w in walls],
+                    color=colours[label], label=f"{label}: whole run", marker="o", capsize=3)
+        ax.plot(ns, [np.mean(w) for w in steady], color=colours[label], ls="--", marker="s",
+                ms=4, label=f"{label}: after the 1st iteration (no compile)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    _n_ticks(ax, all_n)
+    ax.set_xlabel("robots n (log)")
+    ax.set_ylabel("wall time per run (s, log)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    ax.set_title(_title(title, "wall time per run against n, mean (± std) over seeds", wrap=True),
+                 fontsize=9)
+    fig.tight_layout()
+    paths.append(save_figure(fig, out / "scale_wall_time.png"))
+    return paths
+
+
+def plot_front(
+    points: np.ndarray,
+    nondominated: np.ndarray,
+    objectives: Sequence[str],
+    path: str | os.PathLike[str],
+    *,
+    modes: Sequence[str] | None = None,
+    reference_point: np.ndarray | None = None,
+    start_points: np.ndarray | None = None,
+    title: str = "",
+) -> Path:
+    """Scatter of final objective vectors; non-dominated points bold, dominated ones faded.
+
+    Args:
+        points: ``[P, M]`` final objectives (maximised).
+        nondominated: ``[P]`` bool mask of the non-dominated points.
+        objectives: the ``M`` names.
+        path: output PNG.
+        modes: ``[P]`` weighting mode of each point (one marker per mode).
+        reference_point: ``[M]`` hypervolume reference point, drawn as a cross.
+        start_points: ``[R, M]`` objectives at the starts θ₀, drawn as grey stars.
+    """
+    plt = _pyplot()
+    points = np.asarray(points, dtype=np.float64)
+    mask = np.asarray(nondominated, dtype=bool)
+    num_obj = points.shape[1]
+    if num_obj < 2:
+        raise ValueError(f"a front needs at least 2 objectives, got {num_obj}")
+    modes = list(modes) if modes is not None else ["final point"] * len(points)
+    kinds = list(dict.fromkeys(modes))
+    markers = dict(zip(kinds, "os^Dv<>", strict=False))
+    colours = _colours(kinds)
+    pairs = [(a, b) for a in range(num_obj) for b in range(a + 1, num_obj)]
+    fig, axes = plt.subplots(1, len(pairs), figsize=(4.8 * len(pairs), 4.4), squeeze=False)
+    mode_arr = np.asarray(modes)
+    for k, (a, b) in enumerate(pairs):
+        ax = axes[0, k]
+        if start_points is not None and len(start_points):
+            sp = np.asarray(start_points)
+            ax.scatter(sp[:, a], sp[:, b], marker="*", s=60, color="0.6",
+                       label="starts θ₀", zorder=1)
+        for kind in kinds:
+            sel = mode_arr == kind
+            if (sel & ~mask).any():
+                ax.scatter(points[sel & ~mask, a], points[sel & ~mask, b], marker=markers[kind],
+                           color=colours[kind], alpha=0.25, s=22, zorder=2,
+                           label=f"{kind} (dominated)")
+            if (sel & mask).any():
+                ax.scatter(points[sel & mask, a], points[sel & mask, b], marker=markers[kind],
+                           color=colours[kind], edgecolor="k", s=40, zorder=3,
+                           label=f"{kind} (non-dominated)")
+        if num_obj == 2 and mask.any():
+            front = points[mask]
+            front = front[np.argsort(front[:, a])]
+            ax.plot(front[:, a], front[:, b], color="k", lw=0.8, alpha=0.6, zorder=2)
+        if reference_point is not None:
+            ax.scatter([reference_point[a]], [reference_point[b]], marker="x", color="r",
+                       s=50, label="hypervolume reference", zorder=4)
+        ax.set_xlabel(f"J[{objectives[a]}] (higher is better)")
+        ax.set_ylabel(f"J[{objectives[b]}] (higher is better)")
+        ax.grid(alpha=0.3)
+    axes[0, -1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    what = f"Pareto front: {int(mask.sum())} non-dominated of {len(points)} final points"
+    fig.suptitle(f"{title}\n{what}" if title else what, fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def _objectives_of(groups: Mapping[str, Sequence[RunCurves]]) -> tuple[str, ...]:
+    names = {c.objectives for runs in groups.values() for c in runs}
+    if len(names) != 1:
+        raise ValueError(f"runs plotted together must share their objectives, got {sorted(names)}")
+    return names.pop()
+
+
+def _final(values: np.ndarray) -> np.ndarray:
+    """Last row of ``[T, M]`` with a finite value in every column (NaN row if none)."""
+    finite = np.isfinite(values).all(axis=1)
+    return values[np.flatnonzero(finite)[-1]] if finite.any() else np.full(values.shape[1], np.nan)
+
+
+def _first(values: np.ndarray) -> np.ndarray:
+    finite = np.isfinite(values).all(axis=1)
+    return values[np.flatnonzero(finite)[0]] if finite.any() else np.full(values.shape[1], np.nan)
+
+
+def _title(title: str, what: str, *, wrap: bool = False) -> str:
+    """``"<env>: <what>"``, on two lines (wrapped at ~60 characters) for narrow figures."""
+    if not wrap:
+        return f"{title}: {what}" if title else what
+    import textwrap
+
+    return "\n".join([title, *textwrap.wrap(what, 60)] if title else textwrap.wrap(what, 60))
+
+
+def _n_ticks(ax: Any, values: Sequence[int]) -> None:
+    """Ticks at exactly the n that were run, as plain numbers, on a log x axis."""
+    from matplotlib.ticker import NullFormatter, NullLocator
+
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xticks(list(values), [str(v) for v in values])
+
+
+def _plain_log_ticks(axis: Any) -> None:
+    """Log-axis ticks as plain numbers (1, 10, 100) rather than 10^k."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
+def method_figures(
+    groups: Mapping[str, Sequence[RunCurves]],
+    out_dir: str | os.PathLike[str],
+    *,
+    prefix: str = "",
+    title: str = "",
+) -> list[Path]:
+    """The four figures of a set of methods: objectives, PS, λ, wall time (``prefix`` first)."""
+    out = Path(out_dir)
+    return [
+        plot_objectives(groups, out / f"{prefix}objectives.png", title=title),
+        plot_pareto_stationarity(groups, out / f"{prefix}pareto_stationarity.png", title=title),
+        plot_lambda(groups, out / f"{prefix}lambda.png", title=title),
+        plot_wall_time(groups, out / f"{prefix}wall_time.png", title=title),
+    ]
+
+
+# ---- run and sweep directories ----------------------------------------------------------------
+def load_curves(run_dir: str | os.PathLike[str]) -> tuple[Any, RunCurves]:
+    """``(spec, curves)`` of a run directory written by :func:`netmorl.experiments.run.run`."""
+    from netmorl.experiments.run import load_run
+
+    result = load_run(Path(run_dir))
+    return result.spec, curves_from_rows(result.rows, result.objectives, result.summary)
+
+
+def env_label(env_id: str, env_kwargs: Mapping[str, Any]) -> str:
+    """``"robot-paths-v0 network=3-3-2"``: the environment part of a title."""
+    args = " ".join(f"{k}={v}" for k, v in sorted(env_kwargs.items()))
+    return f"{env_id} {args}".strip()
+
+
+def plot_run(run_dir: str | os.PathLike[str]) -> list[Path]:
+    """Objectives, Pareto-stationarity and λ of one run, into ``run_dir/plots/``."""
+    run_dir = Path(run_dir)
+    spec, curves = load_curves(run_dir)
+    label = method_label(spec.algo, spec.preset, spec.overrides)
+    groups = {f"{label}, seed {spec.seed}": [curves]}
+    title = env_label(spec.env_id, spec.env_kwargs)
+    out = run_dir / "plots"
+    return [
+        plot_objectives(groups, out / "objectives.png", title=title),
+        plot_pareto_stationarity(groups, out / "pareto_stationarity.png", title=title),
+        plot_lambda(groups, out / "lambda.png", title=title),
+    ]
+
+
+def group_runs(run_dirs: Sequence[Path]) -> dict[str, dict[str, list[RunCurves]]]:
+    """Group runs by environment, then by method (the spec without its seed).
+
+    Returns ``{env label: {method label: [curves, one per seed]}}``, in first-seen order."""
+    grouped: dict[str, dict[str, list[RunCurves]]] = {}
+    for run_dir in run_dirs:
+        spec, curves = load_curves(run_dir)
+        env = env_label(spec.env_id, spec.env_kwargs)
+        label = method_label(spec.algo, spec.preset, spec.overrides)
+        grouped.setdefault(env, {}).setdefault(label, []).append(curves)
+    return grouped
+
+
+def finished_run_dirs(sweep_dir: str | os.PathLike[str]) -> list[Path]:
+    """The run directories of a sweep whose row in ``results.csv`` has status ``ok``."""
+    import csv
+
+    sweep_dir = Path(sweep_dir)
+    results = sweep_dir / "results.csv"
+    if not results.is_file():
+        raise ValueError(f"{str(sweep_dir)!r} is not a sweep directory: it has no results.csv")
+    with results.open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    return [sweep_dir / "runs" / r["run_name"] for r in rows if r.get("status") == "ok"]
+
+
+def plot_sweep(sweep_dir: str | os.PathLike[str]) -> list[Path]:
+    """The four method figures per environment of a sweep, into ``sweep_dir/plots/``.
+
+    Runs that differ only in their seed form one method (one curve with a band); a sweep over
+    several environments gets one set of figures per environment, prefixed by the
+    environment's id and arguments (``robot-paths-v0_network=3-3-2_objectives.png``)."""
+    sweep_dir = Path(sweep_dir)
+    run_dirs = finished_run_dirs(sweep_dir)
+    if not run_dirs:
+        raise ValueError(f"sweep {str(sweep_dir)!r} has no finished run to plot")
+    grouped = group_runs(run_dirs)
+    paths: list[Path] = []
+    for env, groups in grouped.items():
+        prefix = "" if len(grouped) == 1 else re.sub(r"[^A-Za-z0-9.=,-]+", "_", env) + "_"
+        paths += method_figures(groups, sweep_dir / "plots", prefix=prefix, title=env)
+    return paths

@@ -1,0 +1,508 @@
+"""The paper's study, reproduced, and its extension to wide networks (issue 5, items 4–5).
+
+:func:`reproduce_paper` — robot paths ``3-3-2`` (6 robots): GT-MOAC with κ = 1 in the
+``paper`` preset (no baseline, as the study) and the ``default`` preset (state baseline)
+against exact central MGDA; ``5-5-5-3`` (10 robots): the same plus MOAC. Every run starts from
+θ = 0; 10 seeds (3 with ``quick``). Exact central MGDA is deterministic (exact gradients, no
+sampling), so it runs once per network.
+
+:func:`reproduce_scale` — GT-MOAC (``default``) against MOAC on ``L-L-L-L/2`` networks with
+two robots per start node, n = 2L ∈ {20, 40, 100, 400}; exact (factorised) evaluation
+throughout; 5 seeds (2 with ``quick``).
+
+Both go through :func:`netmorl.experiments.sweep.sweep` into ``out_dir`` (``runs/``,
+``results.csv``; a re-run skips finished runs and resumes unfinished ones), then write
+``out_dir/report.md`` (one table per network: exact final objectives and exact
+Pareto-stationarity, mean ± std over seeds, the final λ, wall time and agent-steps per run)
+and the plots under ``out_dir/plots/``.
+
+JAX compiles every run's update anew (a run builds its own environment and closure). The
+study turns on JAX's persistent compilation cache (``$JAX_COMPILATION_CACHE_DIR``, else
+``out_dir/.jax_cache``) so that the seeds of one method share one XLA compilation, in this
+process and in the workers of the ``process`` backend.
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+import os
+import platform
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from netmorl.experiments import plots, store
+from netmorl.experiments.spec import RunSpec
+
+__all__ = [
+    "PAPER_NETWORKS",
+    "SCALE_ROBOTS",
+    "Budget",
+    "Method",
+    "paper_budget",
+    "paper_specs",
+    "reproduce_paper",
+    "reproduce_scale",
+    "scale_budget",
+    "scale_network",
+    "scale_specs",
+    "summary_table",
+]
+
+ENV_ID = "robot-paths-v0"
+#: The study's networks; MOAC joins the comparison on those of ``MOAC_NETWORKS``.
+PAPER_NETWORKS: tuple[str, ...] = ("3-3-2", "5-5-5-3")
+MOAC_NETWORKS: tuple[str, ...] = ("5-5-5-3",)
+#: Robots n of the scale study (n = 2L on ``L-L-L-L/2``).
+SCALE_ROBOTS: tuple[int, ...] = (20, 40, 100, 400)
+REPORT_FILE = "report.md"
+PLOTS_DIR = "plots"
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How long a study runs: the knobs ``quick`` turns, and tests shrink further.
+
+    Attributes:
+        iterations: updates of θ per run.
+        seeds: seeds per stochastic method (seeds 0 … seeds−1).
+        eval_every: exact J and PS every this many iterations (and at θ₀ and the end).
+        robots: the n of the scale study (ignored by the paper study).
+    """
+
+    iterations: int
+    seeds: int
+    eval_every: int
+    robots: tuple[int, ...] = SCALE_ROBOTS
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "seeds"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"budget {name} must be a positive integer, got {value!r}")
+        if isinstance(self.eval_every, bool) or not isinstance(self.eval_every, int) or (
+            self.eval_every < 0
+        ):
+            raise ValueError(f"budget eval_every must be an integer >= 0, got {self.eval_every!r}")
+        if not self.robots or any(
+            not isinstance(n, int) or n < 2 or n % 2 for n in self.robots
+        ):
+            raise ValueError(f"budget robots must be even integers >= 2, got {self.robots!r}")
+
+
+def paper_budget(quick: bool) -> Budget:
+    """Full: 10 seeds × 1000 iterations. Quick: 3 seeds × 300 iterations (minutes on 2 cores)."""
+    if quick:
+        return Budget(iterations=300, seeds=3, eval_every=10)
+    return Budget(iterations=1000, seeds=10, eval_every=10)
+
+
+def scale_budget(quick: bool) -> Budget:
+    """Full: 5 seeds × 500 iterations. Quick: 2 seeds × 100 iterations."""
+    if quick:
+        return Budget(iterations=100, seeds=2, eval_every=10)
+    return Budget(iterations=500, seeds=5, eval_every=25)
+
+
+@dataclass(frozen=True)
+class Method:
+    """One compared method: a label and what it runs.
+
+    Attributes:
+        label: the name in tables and legends.
+        algo: ``gtmoac``, ``moac`` or ``central``.
+        preset: the algorithm's preset.
+        overrides: config fields set on top of the preset.
+        deterministic: True when seeds cannot change the run (exact central MGDA): it then
+            runs with seed 0 only.
+    """
+
+    label: str
+    algo: str
+    preset: str = "default"
+    overrides: Mapping[str, Any] | None = None
+    deterministic: bool = False
+
+
+GTMOAC_PAPER = Method("GT-MOAC κ=1 (paper: no baseline)", "gtmoac", "paper", {"kappa": 1})
+GTMOAC_DEFAULT = Method("GT-MOAC κ=1 (default: baseline)", "gtmoac", "default", {"kappa": 1})
+CENTRAL = Method("exact central MGDA", "central", deterministic=True)
+MOAC = Method("MOAC (centralized critic)", "moac")
+
+
+def paper_methods(network: str) -> tuple[Method, ...]:
+    """The methods compared on a network of the paper's study."""
+    methods = (GTMOAC_PAPER, GTMOAC_DEFAULT, CENTRAL)
+    return (*methods, MOAC) if network in MOAC_NETWORKS else methods
+
+
+def scale_network(robots: int) -> str:
+    """``L-L-L-L/2`` with L = robots / 2 (two robots per start node): 20 → ``10-10-10-5``."""
+    if robots < 2 or robots % 2:
+        raise ValueError(f"the scale study needs an even number of robots >= 2, got {robots}")
+    width = robots // 2
+    return f"{width}-{width}-{width}-{max(1, width // 2)}"
+
+
+def _specs(
+    network: str, methods: Sequence[Method], budget: Budget
+) -> list[tuple[Method, RunSpec]]:
+    out = []
+    for method in methods:
+        seeds = [0] if method.deterministic else range(budget.seeds)
+        for seed in seeds:
+            spec = RunSpec(
+                env_id=ENV_ID,
+                env_kwargs={"network": network, "robots_per_start": 2},
+                algo=method.algo,
+                preset=method.preset,
+                overrides=dict(method.overrides or {}),
+                iterations=budget.iterations,
+                seed=seed,
+                eval_every=budget.eval_every,
+            )
+            out.append((method, spec))
+    return out
+
+
+def paper_specs(budget: Budget) -> dict[str, list[tuple[Method, RunSpec]]]:
+    """``{network: [(method, spec), …]}`` of the paper's study."""
+    return {net: _specs(net, paper_methods(net), budget) for net in PAPER_NETWORKS}
+
+
+def scale_specs(budget: Budget) -> dict[str, list[tuple[Method, RunSpec]]]:
+    """``{network: [(method, spec), …]}`` of the scale study (GT-MOAC default vs MOAC)."""
+    methods = (Method("GT-MOAC κ=1 (default)", "gtmoac", "default", {"kappa": 1}), MOAC)
+    return {scale_network(n): _specs(scale_network(n), methods, budget) for n in budget.robots}
+
+
+# ---- running -------------------------------------------------------------------------------
+def enable_compilation_cache(out_dir: Path) -> str:
+    """Turn on JAX's persistent compilation cache (here and in spawned workers).
+
+    Uses ``$JAX_COMPILATION_CACHE_DIR`` when set, else ``out_dir/.jax_cache``. Returns the
+    directory."""
+    import jax
+
+    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(out_dir / ".jax_cache")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = cache  # inherited by process-backend workers
+    jax.config.update("jax_compilation_cache_dir", cache)
+    return cache
+
+
+def _run_all(
+    groups: Mapping[str, Sequence[tuple[Method, RunSpec]]],
+    out_dir: Path,
+    backend: str,
+    workers: int | None,
+    progress: bool,
+) -> dict[str, dict[str, list[Any]]]:
+    """Run every spec in one sweep; ``{network: {method label: [RunResult, …]}}``."""
+    from netmorl.experiments.run import load_run
+    from netmorl.experiments.sweep import RUNS_DIR, sweep
+
+    specs = [spec for pairs in groups.values() for _, spec in pairs]
+    rows = sweep(specs, out_dir, backend=backend, workers=workers, progress=progress)
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        first = failed[0]
+        raise RuntimeError(
+            f"{len(failed)} of {len(rows)} runs failed (first: {first['run_name']}: "
+            f"{first['error']}); see {out_dir / 'results.csv'}"
+        )
+    results: dict[str, dict[str, list[Any]]] = {}
+    for network, pairs in groups.items():
+        by_method: dict[str, list[Any]] = {}
+        for method, spec in pairs:
+            result = load_run(out_dir / RUNS_DIR / spec.run_name())
+            by_method.setdefault(method.label, []).append(result)
+        results[network] = by_method
+    return results
+
+
+# ---- the report ----------------------------------------------------------------------------
+def _mean_std(values: Sequence[float | None] | np.ndarray, fmt: str) -> str:
+    arr = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    if arr.size == 0:
+        return "—"
+    if arr.size == 1:
+        return format(float(arr[0]), fmt)
+    return f"{format(float(arr.mean()), fmt)} ± {format(float(arr.std()), fmt)}"
+
+
+def summary_table(
+    by_method: Mapping[str, Sequence[Any]], objectives: Sequence[str]
+) -> str:
+    """The Markdown table of one network: one row per method, plus θ₀.
+
+    Columns: runs; exact final ``J[m]`` (mean ± std over seeds); exact final PS (mean ± std)
+    and its fall from θ₀ (geometric mean of PS(θ₀)/PS over seeds); the final λ (mean); wall
+    time per run in seconds (mean ± std), whole and without iteration 0 (which pays for
+    tracing and JIT compilation); agent-steps per run.
+
+    Args:
+        by_method: method label → the :class:`~netmorl.experiments.run.RunResult` of its runs.
+        objectives: the objective names.
+    """
+    header = (
+        ["method", "runs"]
+        + [f"J[{name}]" for name in objectives]
+        + [
+            "PS (exact)",
+            "PS fall ×",
+            "final λ",
+            "wall time / run (s)",
+            "after 1st iteration (s)",
+            "agent-steps / run",
+        ]
+    )
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    first = next(iter(by_method.values()))[0].summary
+    start = first.get("J_initial") or [math.nan] * len(objectives)
+    start_ps = first.get("pareto_stationarity_initial")
+    start_cells = (
+        ["θ = 0 (uniform start)", "—"]
+        + [f"{v:.3f}" for v in start]
+        + [f"{start_ps:.2e}" if start_ps is not None else "—", "1", "—", "—", "—", "—"]
+    )
+    lines.append("| " + " | ".join(start_cells) + " |")
+    for label, runs in by_method.items():
+        summaries = [r.summary for r in runs]
+        J = np.asarray([s["J"] for s in summaries], dtype=np.float64)
+        ps = [s["pareto_stationarity"] for s in summaries]
+        falls = [
+            s["pareto_stationarity_initial"] / s["pareto_stationarity"]
+            for s in summaries
+            if s.get("pareto_stationarity_initial") and s.get("pareto_stationarity")
+        ]
+        fall = f"{math.exp(float(np.mean(np.log(falls)))):.3g}" if falls else "—"
+        lam = np.asarray([s["lambda"] for s in summaries], dtype=np.float64).mean(axis=0)
+        exact = all(s.get("J_exact") for s in summaries)
+        cells = (
+            [label + ("" if exact else " (sampled J)"), str(len(runs))]
+            + [_mean_std(J[:, m], ".3f") for m in range(len(objectives))]
+            + [
+                _mean_std(ps, ".2e"),
+                fall,
+                "(" + ", ".join(f"{v:.2f}" for v in lam) + ")",
+                _mean_std([s["wall_time_s"] for s in summaries], ".3g"),
+                _mean_std([_after_first(r) for r in runs], ".3g"),
+                f"{int(np.mean([s['agent_steps'] for s in summaries])):,}",
+            ]
+        )
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _after_first(result: Any) -> float | None:
+    """Wall time of a run's iterations after the first (which pays for tracing and JIT
+    compilation), or None without metrics rows."""
+    rows = getattr(result, "rows", None)
+    if not rows:
+        return None
+    return float(sum(r.get("wall_time_s") or 0.0 for r in rows if r["iteration"] >= 1))
+
+
+def _curves(by_method: Mapping[str, Sequence[Any]]) -> dict[str, list[plots.RunCurves]]:
+    return {
+        label: [plots.curves_from_rows(r.rows, r.objectives, r.summary) for r in runs]
+        for label, runs in by_method.items()
+    }
+
+
+def _machine() -> str:
+    import jax
+
+    cpu = platform.processor() or platform.machine()
+    return (
+        f"{platform.system()} {platform.machine()} ({cpu}), {os.cpu_count()} CPU cores, "
+        f"Python {platform.python_version()}, JAX {jax.__version__} on "
+        f"{jax.default_backend()}"
+    )
+
+
+def _network_section(
+    network: str,
+    by_method: Mapping[str, Sequence[Any]],
+    out_dir: Path,
+    *,
+    heading: str,
+) -> tuple[str, str]:
+    """``(markdown section, table)`` of one network, writing its four plots."""
+    some = next(iter(by_method.values()))[0]
+    objectives = some.objectives
+    n = some.summary.get("n_agents")
+    table = summary_table(by_method, objectives)
+    prefix = network.replace("-", "_") + "_"
+    title = f"{network} ({n} robots)"
+    figures = plots.method_figures(
+        _curves(by_method), out_dir / PLOTS_DIR, prefix=prefix, title=title
+    )
+    images = "\n\n".join(
+        f"![{p.stem.replace('_', ' ')}]({PLOTS_DIR}/{p.name})" for p in figures
+    )
+    section = f"## {heading}\n\n{table}\n\n{images}\n"
+    return section, f"{heading}\n\n{table}\n"
+
+
+def _header(title: str, command: str, budget: Budget, mode: str) -> str:
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    from netmorl import __version__
+
+    return (
+        f"# {title}\n\n"
+        f"Generated by `{command}` ({mode} mode) on {now}, netmorl {__version__}.\n"
+        f"Machine: {_machine()}.\n\n"
+        f"Budget: {budget.iterations} iterations per run, {budget.seeds} seeds per stochastic "
+        f"method (exact central MGDA is deterministic: one run), exact evaluation every "
+        f"{budget.eval_every} iterations. Every run starts from θ = 0 (the uniform policy).\n\n"
+    )
+
+
+_COLUMNS_NOTE = (
+    "**Columns.** `J[m]`: exact objective at the final θ (higher is better; all rewards are "
+    "costs, so values are negative), mean ± std over seeds. `PS (exact)`: exact "
+    "Pareto-stationarity min_λ ‖Σ_m λ_m ∇J^m‖² at the final θ; `PS fall ×`: PS(θ₀)/PS, "
+    "geometric mean over seeds. `final λ`: the Pareto weights of the last iteration (mean "
+    "over seeds). `wall time / run`: seconds of the whole run, including JIT compilation and "
+    "the exact evaluations (a persistent compilation cache shares compilations between the "
+    "seeds of a method, so the first seed of each method pays most of it); `after 1st "
+    "iteration`: the same without iteration 0, which pays for tracing and compiling. "
+    "`agent-steps`: "
+    "B·H·n per iteration, summed (0 for exact central MGDA, which samples nothing).\n"
+)
+
+
+def _write_report(out_dir: Path, text: str) -> Path:
+    return store.atomic_write_text(out_dir / REPORT_FILE, text)
+
+
+def _check_backend(backend: str) -> None:
+    from netmorl.experiments.sweep import BACKENDS
+
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {list(BACKENDS)}")
+
+
+def reproduce_paper(
+    out_dir: str | os.PathLike[str],
+    *,
+    quick: bool = False,
+    backend: str = "serial",
+    workers: int | None = None,
+    progress: bool = True,
+    budget: Budget | None = None,
+    echo: bool = True,
+) -> Path:
+    """Reproduce the paper's study into ``out_dir`` (module docstring); return report.md.
+
+    Args:
+        out_dir: the study directory (runs, results.csv, plots/, report.md).
+        quick: 3 seeds and 300 iterations instead of 10 seeds and 1000.
+        backend: sweep backend (``serial``, ``process``, ``ray``).
+        workers: parallel runs for ``process`` / ``ray``.
+        progress: show the sweep's progress bar.
+        budget: override the iterations, seeds and evaluation cadence (for tests and smoke
+            runs); ``quick`` is then ignored.
+        echo: print the tables to stdout when done.
+
+    Returns:
+        The path of ``report.md``.
+    """
+    _check_backend(backend)
+    custom = budget is not None
+    budget = budget or paper_budget(quick)
+    root = Path(out_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    enable_compilation_cache(root)
+    results = _run_all(paper_specs(budget), root, backend, workers, progress)
+    mode = "custom-budget" if custom else ("quick" if quick else "full")
+    command = f"netmorl reproduce paper{' --quick' if quick else ''} --out {root}"
+    sections, tables = [], []
+    for network, by_method in results.items():
+        n = next(iter(by_method.values()))[0].summary.get("n_agents")
+        section, table = _network_section(
+            network, by_method, root, heading=f"robot-paths-v0 `{network}` ({n} robots)"
+        )
+        sections.append(section)
+        tables.append(table)
+    text = (
+        _header("GT-MOAC on robot paths: the paper's study", command, budget, mode)
+        + "GT-MOAC with κ = 1, in the `paper` preset (no baseline, as the study) and the "
+        "`default` preset (state baseline, DESIGN 2.4), against exact central MGDA (the central "
+        "optimum) and, on 5-5-5-3, MOAC (one centralized learner).\n\n"
+        + _COLUMNS_NOTE
+        + "\n"
+        + "\n".join(sections)
+    )
+    report = _write_report(root, text)
+    if echo:
+        print("\n".join(tables))
+    return report
+
+
+def reproduce_scale(
+    out_dir: str | os.PathLike[str],
+    *,
+    quick: bool = False,
+    backend: str = "serial",
+    workers: int | None = None,
+    progress: bool = True,
+    budget: Budget | None = None,
+    echo: bool = True,
+) -> Path:
+    """GT-MOAC (``default``) against MOAC on ``L-L-L-L/2`` networks of n = 20 … 400 robots.
+
+    The same tables and plots as :func:`reproduce_paper` per network, plus the final exact
+    objectives and the wall time per run against n (``plots/scale_*.png``).
+
+    Args:
+        out_dir: the study directory.
+        quick: 2 seeds and 100 iterations instead of 5 seeds and 500.
+        backend, workers, progress, echo: as :func:`reproduce_paper`.
+        budget: override iterations, seeds, cadence and the robot counts (tests).
+
+    Returns:
+        The path of ``report.md``.
+    """
+    _check_backend(backend)
+    custom = budget is not None
+    budget = budget or scale_budget(quick)
+    root = Path(out_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    enable_compilation_cache(root)
+    results = _run_all(scale_specs(budget), root, backend, workers, progress)
+    mode = "custom-budget" if custom else ("quick" if quick else "full")
+    command = f"netmorl reproduce scale{' --quick' if quick else ''} --out {root}"
+    sections, tables = [], []
+    by_n: dict[str, dict[int, list[plots.RunCurves]]] = {}
+    for network, by_method in results.items():
+        n = int(next(iter(by_method.values()))[0].summary["n_agents"])
+        section, table = _network_section(
+            network, by_method, root, heading=f"n = {n} robots, `{network}`"
+        )
+        sections.append(section)
+        tables.append(table)
+        for label, curves in _curves(by_method).items():
+            by_n.setdefault(label, {})[n] = curves
+    scale_figures = plots.plot_scale(by_n, root / PLOTS_DIR, title="robot-paths-v0 L-L-L-L/2")
+    images = "\n\n".join(f"![{p.stem.replace('_', ' ')}]({PLOTS_DIR}/{p.name})"
+                         for p in scale_figures)
+    text = (
+        _header("GT-MOAC against MOAC on wide networks", command, budget, mode)
+        + "Networks `L-L-L-L/2` with two robots per start node (n = 2L), GT-MOAC (`default`, "
+        "κ = 1: each robot's critic sees its start-neighbours' states) against MOAC (one "
+        "critic on the global state, additive over robots). Exact (factorised) evaluation "
+        "throughout.\n\n"
+        + _COLUMNS_NOTE
+        + f"\n## Against n\n\n{images}\n\n"
+        + "\n".join(sections)
+    )
+    report = _write_report(root, text)
+    if echo:
+        print("\n".join(tables))
+    return report

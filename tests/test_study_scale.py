@@ -1,0 +1,34 @@
+"""The scale study end to end on a tiny budget (its own file: the paper study's runs and
+these compile different programs, and each file stays well under a minute)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("matplotlib")
+
+from netmorl.experiments import study  # noqa: E402
+
+TINY = study.Budget(iterations=2, seeds=1, eval_every=1, robots=(2, 4))
+
+
+def _table_rows(report: str, heading: str) -> dict[str, list[str]]:
+    section = report.split(heading, 1)[1].split("\n## ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        if line.startswith("| ") and not line.startswith("| method"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            rows[cells[0]] = cells
+    return rows
+
+
+def test_reproduce_scale_tiny(tmp_path: Path) -> None:
+    report = study.reproduce_scale(tmp_path, budget=TINY, progress=False, echo=False).read_text()
+    assert "## n = 2 robots, `1-1-1-1`" in report and "## n = 4 robots, `2-2-2-1`" in report
+    for name in ("scale_objectives.png", "scale_wall_time.png"):
+        assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
+        assert f"(plots/{name})" in report
+    rows = _table_rows(report, "`2-2-2-1`")
+    assert set(rows) == {"θ = 0 (uniform start)", "GT-MOAC κ=1 (default)", study.MOAC.label}
