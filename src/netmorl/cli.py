@@ -695,7 +695,8 @@ def front(
     points = len(result.nondominated)
     _OUT.print(
         f"{points} non-dominated points; hypervolume {result.hypervolume:.6g} against the "
-        f"reference point {list(result.reference_point)}"
+        f"reference point ({', '.join(f'{v:.4g}' for v in result.reference_point)})",
+        markup=False,
     )
     typer.echo(f"wrote {out}")
 

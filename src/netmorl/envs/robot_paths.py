@@ -41,6 +41,7 @@ objective, default 0.9).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -54,6 +55,10 @@ from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv, broadcast_gamma
 __all__ = ["OBJECTIVES", "RoadNetwork", "RobotPaths", "parse_layers"]
 
 OBJECTIVES: tuple[str, ...] = ("time", "congestion", "energy")
+
+#: Largest robot-index window for which congestion is counted by shifted comparisons; wider
+#: windows (narrow, converging networks) use one scatter-add over the nodes instead.
+_MAX_SHIFT_WINDOW = 16
 
 
 def parse_layers(network: str) -> tuple[int, ...]:
@@ -185,7 +190,9 @@ class RobotPaths(NetworkedEnv):
     ) -> None:
         layers = parse_layers(network)
         if not isinstance(robots_per_start, (int, np.integer)) or robots_per_start < 1:
-            raise ValueError(f"robots_per_start must be a positive integer, got {robots_per_start!r}")
+            raise ValueError(
+                f"robots_per_start must be a positive integer, got {robots_per_start!r}"
+            )
         objectives = tuple(OBJECTIVES if objectives is None else objectives)
         unknown = [o for o in objectives if o not in OBJECTIVES]
         if unknown or not objectives:
@@ -293,8 +300,8 @@ class RobotPaths(NetworkedEnv):
 
     def next_states(self, states: jax.Array, actions: jax.Array) -> jax.Array:
         """Deterministic move: ``[..., n]`` states and actions → ``[..., n]`` next states."""
-        t = self._jnp
-        return t["next_local"][t["start_of"], states, actions]
+        flat = self._flat
+        return flat["next_local"][self._sa_index(states, actions)]
 
     def transition_probs(self, states: jax.Array, actions: jax.Array) -> jax.Array:
         return jax.nn.one_hot(self.next_states(states, actions), self.spec.num_states)
@@ -312,29 +319,94 @@ class RobotPaths(NetworkedEnv):
         return self.road.num_nodes
 
     def reward(self, states: jax.Array, actions: jax.Array, next_states: jax.Array) -> jax.Array:
-        t = self._jnp
-        active = ~t["done_local"][t["start_of"], states]
-        node = t["node_of"][t["start_of"], next_states]
-        flat = node.reshape(-1, node.shape[-1])
-        counts = jax.vmap(lambda v: jnp.zeros(self.road.num_nodes, jnp.int32).at[v].add(1))(flat)
-        at_node = jnp.take_along_axis(counts, flat, axis=1).reshape(node.shape)
-        congestion = (at_node - 1) * t["counted"][node]
-        energy = t["move_cost"][t["start_of"], states, actions]
-        columns = {
-            "time": jnp.ones(node.shape, jnp.float32),
-            "congestion": congestion.astype(jnp.float32),
-            "energy": energy,
-        }
-        r = jnp.stack([columns[o] for o in self.spec.objectives], axis=-1)
-        return -r * active[..., None]
+        flat = self._flat
+        base = flat["group_base"]
+        node = flat["node_of"][base + next_states]
+        return self._rewards(states, self._sa_index(states, actions), node)
 
     def step(
         self, key: jax.Array, state: EnvState, actions: jax.Array
     ) -> tuple[EnvState, jax.Array, jax.Array]:
         del key  # deterministic moves
-        nxt = self.next_states(state.states, actions)
-        rewards = self.reward(state.states, actions, nxt)
-        return EnvState(nxt, state.t + 1), rewards, self.terminal(nxt)
+        flat = self._flat
+        sa = self._sa_index(state.states, actions)
+        nxt = flat["next_local"][sa]
+        at_next = flat["group_base"] + nxt
+        rewards = self._rewards(state.states, sa, flat["node_of"][at_next])
+        return EnvState(nxt, state.t + 1), rewards, flat["done_local"][at_next]
+
+    # ---- the fast step ---------------------------------------------------------------------
+    # Profiled at 10^4 robots, B = 8, in a scan over H (2-core CPU, CPU time): the first form
+    # (3-index gathers, a vmapped scatter-add of the robots into [B, num_nodes] counts,
+    # rewards stacked from computed columns) cost ~39 ns per agent-step, most of it in
+    # gathers whose three index arrays were first interleaved into [B, n, 3], in the batched
+    # scatter, and in one output fusion that recomputed every reward column per element.
+    # Flat 1-D tables with one shared index, a windowed count of the robots at a node and
+    # slot-wise writes of the columns: ~21 ns. See benchmarks/README.md.
+    @functools.cached_property
+    def _flat(self) -> dict[str, Any]:
+        """The per-group tables flattened for 1-D gathers with one shared index.
+
+        ``next_local``, ``move_cost``: ``[G·S·A]`` at ``(g·S + s)·A + a``; ``node_of``,
+        ``done_local``: ``[G·S]`` at ``g·S + s``; ``group_base``: ``[n]`` ``g_i·S``;
+        ``counted``: ``[num_nodes]``; ``window``: the static count window (or None).
+        """
+        groups, num_states, num_actions = self.next_local.shape
+        if groups * num_states * num_actions >= 2**31:
+            raise ValueError(
+                f"network {self.kwargs['network']!r} needs {groups * num_states * num_actions} "
+                "table entries, more than int32 indices address"
+            )
+        # First use may happen while tracing (inside jit/scan): without compile-time eval the
+        # cached tables would be that trace's tracers and leak into every later call.
+        with jax.ensure_compile_time_eval():
+            return self._flat_tables(num_states)
+
+    def _flat_tables(self, num_states: int) -> dict[str, Any]:
+        return {
+            "group_base": jnp.asarray(self.start_of * num_states, jnp.int32),
+            "next_local": jnp.asarray(self.next_local.reshape(-1), jnp.int32),
+            "move_cost": jnp.asarray(self.move_cost.reshape(-1), jnp.float32),
+            "node_of": jnp.asarray(self.node_of.reshape(-1), jnp.int32),
+            "done_local": jnp.asarray(self.done_local.reshape(-1)),
+            "counted": jnp.asarray(~self.road.last_layer),
+            "window": _congestion_window(self),
+        }
+
+    def _sa_index(self, states: jax.Array, actions: jax.Array) -> jax.Array:
+        """``[..., n]`` flat table index ``(g_i·S + s_i)·A + a_i`` of each robot."""
+        return (self._flat["group_base"] + states) * self.spec.num_actions + actions
+
+    def _rewards(self, states: jax.Array, sa: jax.Array, node: jax.Array) -> jax.Array:
+        """Reward vectors (module docstring) from the flat index and the end nodes.
+
+        Args:
+            states: ``[..., n]`` local states before the step.
+            sa: ``[..., n]`` flat index of :meth:`_sa_index`.
+            node: ``[..., n]`` node id where each robot ends the step.
+
+        Returns:
+            ``[..., n, M]`` float32 rewards.
+        """
+        flat = self._flat
+        active = ~flat["done_local"][flat["group_base"] + states]
+        costs = []  # the cost of each objective, >= 0; the reward is its negative
+        for name in self.spec.objectives:
+            if name == "time":
+                cost = jnp.ones(node.shape, jnp.float32)
+            elif name == "congestion":
+                others = _others_at_node(node, flat["window"], self.road.num_nodes)
+                cost = jnp.where(flat["counted"][node], others, 0).astype(jnp.float32)
+            else:
+                cost = flat["move_cost"][sa]
+            costs.append(cost)
+        # Each column is written into its slot of the last axis rather than stacked: a stack
+        # of computed columns compiles (XLA, CPU) to one loop that evaluates every column's
+        # gathers and compares for every output element, 1.9x slower for the whole step.
+        total = jnp.zeros(node.shape + (len(costs),), jnp.float32)
+        for m, cost in enumerate(costs):
+            total = total.at[..., m].set(cost)
+        return jnp.where(active[..., None], -total, 0.0)  # all zero once a robot is done
 
     # ---- rendering -----------------------------------------------------------------------
     def render_rgb(self, states: np.ndarray | None = None) -> np.ndarray:
@@ -352,6 +424,60 @@ class RobotPaths(NetworkedEnv):
             "local_states": self.spec.num_states,
             "actions": self.spec.num_actions,
         }
+
+
+def _congestion_window(env: RobotPaths) -> int | None:
+    """Largest index distance ``|i − j|`` of two robots that can end a step at the same
+    counted (not last-layer) node, or None when it exceeds ``_MAX_SHIFT_WINDOW``.
+
+    Robots are numbered by start node and a node is reached only from an interval of start
+    nodes, so robots that can meet lie within this window of each other: counting matches
+    among the ``2·window`` nearest robot indices is exact.
+    """
+    groups, num_states = env.node_of.shape
+    counts = env.state_counts[:: env.robots_per_start]  # [groups] reachable nodes per group
+    valid = np.arange(num_states)[None, :] < counts[:, None]
+    nodes = env.node_of[valid]
+    group = np.repeat(np.arange(groups), counts)
+    keep = ~env.road.last_layer[nodes]
+    nodes, group = nodes[keep], group[keep]
+    if nodes.size == 0:
+        return 0
+    lowest = np.full(env.road.num_nodes, groups)
+    highest = np.full(env.road.num_nodes, -1)
+    np.minimum.at(lowest, nodes, group)
+    np.maximum.at(highest, nodes, group)
+    reached = highest >= 0
+    spread = (highest - lowest)[reached].max() * env.robots_per_start + env.robots_per_start - 1
+    window = min(int(spread), env.spec.n - 1)
+    return window if window <= _MAX_SHIFT_WINDOW else None
+
+
+def _others_at_node(node: jax.Array, window: int | None, num_nodes: int) -> jax.Array:
+    """``[..., n]`` int32: number of *other* robots ending at the same node as each robot.
+
+    With a window (:func:`_congestion_window`) it compares each robot with the robots within
+    ``window`` indices of it, ``2·window`` fused vector compares; otherwise one scatter-add of
+    every robot into flat ``[rows · num_nodes]`` counts and a gather back.
+
+    Args:
+        node: ``[..., n]`` node ids.
+        window: static comparison window, or None for the scatter-add.
+        num_nodes: number of nodes of the road network.
+    """
+    n = node.shape[-1]
+    if window is not None:
+        edge = [(0, 0)] * (node.ndim - 1) + [(window, window)]
+        padded = jnp.pad(node, edge, constant_values=-1)  # -1 matches no node
+        count = jnp.zeros(node.shape, jnp.int32)
+        for offset in range(-window, window + 1):
+            if offset != 0:
+                count = count + (padded[..., window + offset : window + offset + n] == node)
+        return count
+    rows = node.reshape(-1, n)
+    keys = (rows + num_nodes * jnp.arange(rows.shape[0], dtype=jnp.int32)[:, None]).reshape(-1)
+    counts = jnp.zeros(rows.shape[0] * num_nodes, jnp.int32).at[keys].add(1)
+    return (counts[keys] - 1).reshape(node.shape)
 
 
 def _start_adjacent_pairs(start_of: np.ndarray) -> np.ndarray:

@@ -1,0 +1,98 @@
+"""GT-MOAC presets on robot paths, measured with the exact evaluator (issue 3).
+
+For each network and preset: train from θ = 0, then report the exact Pareto-stationarity at
+θ = 0 and at the end (and their ratio, the "fall"), the exact objectives at both ends, the λ
+the run settled on (mean over agents, last iteration), the iterations and the wall time.
+
+    python benchmarks/presets_study.py                       # default and paper, 3-3-2 and 5-5-5-3
+    python benchmarks/presets_study.py --networks 3-3-2 --presets default --seeds 0 1 2
+    python benchmarks/presets_study.py --set batch_size=32 --set actor_lr=1.0   # overrides
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import time
+from typing import Any
+
+import jax
+import numpy as np
+
+import netmorl
+from netmorl.algos import gtmoac
+
+
+def run(network: str, preset: str, seed: int, iterations: int, overrides: dict[str, Any],
+        eval_every: int) -> dict[str, Any]:
+    """One training run; the exact numbers at θ = 0 and at the end."""
+    env = netmorl.make("robot-paths-v0", network=network)
+    cfg = gtmoac.preset(preset, **overrides)
+    started = time.perf_counter()
+    _, rows = gtmoac.train(jax.random.key(seed), env, cfg, iterations, eval_every=eval_every)
+    wall = time.perf_counter() - started
+    first, last = rows[0], rows[-1]
+    trace = [(r["iteration"], r["ps_exact"]) for r in rows if "ps_exact" in r]
+    return {
+        "network": network,
+        "preset": preset,
+        "seed": seed,
+        "iterations": iterations,
+        "ps0": first["ps_exact"],
+        "ps": last["ps_exact"],
+        "fall": first["ps_exact"] / max(last["ps_exact"], 1e-300),
+        "J0": np.asarray(first["J_exact"]),
+        "J": np.asarray(last["J_exact"]),
+        "lambda": np.asarray(last["lambda"]),
+        "wall_s": wall,
+        "trace": trace,
+        "objectives": env.spec.objectives,
+    }
+
+
+def fmt(vec: np.ndarray, digits: int = 3) -> str:
+    return "[" + ", ".join(f"{v:.{digits}f}" for v in vec) + "]"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--networks", nargs="+", default=["3-3-2", "5-5-5-3"])
+    parser.add_argument("--presets", nargs="+", default=["default", "paper"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--iterations", type=int, default=1000)
+    parser.add_argument("--eval-every", type=int, default=0,
+                        help="also print the exact PS every this many iterations")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="override a Config field (Python literal), e.g. batch_size=32")
+    args = parser.parse_args()
+    overrides: dict[str, Any] = {}
+    for item in args.set:
+        name, _, value = item.partition("=")
+        try:
+            overrides[name] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            overrides[name] = value
+    results = [
+        run(net, name, seed, args.iterations, overrides, args.eval_every)
+        for net in args.networks
+        for name in args.presets
+        for seed in args.seeds
+    ]
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}; overrides {overrides or 'none'}")
+    header = (f"{'network':8} {'preset':8} {'seed':>4} {'iters':>5} {'PS(θ0)':>9} {'PS(end)':>9} "
+              f"{'fall':>9}  {'J(θ0)':24} {'J(end)':24} {'λ(end)':21} {'wall s':>7}")
+    print(header)
+    print("-" * len(header))
+    for r in results:
+        print(f"{r['network']:8} {r['preset']:8} {r['seed']:>4} {r['iterations']:>5} "
+              f"{r['ps0']:9.2e} {r['ps']:9.2e} {r['fall']:9.1f}  {fmt(r['J0']):24} "
+              f"{fmt(r['J']):24} {fmt(r['lambda'], 2):21} {r['wall_s']:7.1f}")
+    print(f"objectives: {', '.join(results[0]['objectives'])} (maximised; rewards are costs < 0)")
+    if args.eval_every:
+        for r in results:
+            points = " ".join(f"{it + 1}:{ps:.1e}" for it, ps in r["trace"][1:])
+            print(f"{r['network']} {r['preset']} seed {r['seed']} PS: {points}")
+
+
+if __name__ == "__main__":
+    main()

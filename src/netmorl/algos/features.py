@@ -1,0 +1,561 @@
+"""Critic feature maps and linear TD(0): the critic primitives of GT-MOAC (DESIGN section 2.3).
+
+Agent ``i``'s critic is linear in a one-hot feature vector, one weight vector per objective,
+
+    (2.3)  Q̂_i^m(s_{N_i^κ}, a_i, t) = φ_i(s_{N_i^κ}, a_i, t)ᵀ w_i^m,
+
+where ``φ_i`` concatenates one-hot blocks. The one-hot vector is never built: each block has
+exactly one active entry, whose position is an affine function of a few local states, the time
+step and the agent's own action,
+
+    index_{i,f} = offset_{i,f} + Σ_r stride_{i,f,r} · s_{source_{i,f,r}}
+                  + step_stride_f · t + action_stride_f · a_i,
+
+so ``φ_iᵀ w_i`` is a gather of ``F`` weights and a TD step is a scatter-add of ``F`` numbers
+per sample. Weights of all agents live in one table ``weights: [n, D, M]`` (D the padded
+feature dimension, the same layout for every agent).
+
+Feature maps (neighbourhood ``N_i^κ`` in padded slots, slot 0 is ``i`` itself, the others in
+increasing id order; ``S`` and ``A`` are the padded local state and action counts). Blocks are
+laid out in the order listed:
+
+* ``additive``: one block of ``S`` per slot (the state of every member, ``i`` included), then
+  one block of ``A`` for ``a_i`` alone. ``D = K·S + A``, ``F = K + 1``.
+* ``local``: one block of ``S`` per *other* slot (``i``'s own state is already in the next
+  block), then the pair ``(s_i, a_i)`` at ``s_i·A + a_i``. ``D = (K−1)·S + S·A``, ``F = K``.
+* ``pairwise``: one block of ``S·S·A`` per other slot, the triple ``(s_j, s_i, a_i)`` at
+  ``(s_j·S + s_i)·A + a_i``, then the pair ``(s_i, a_i)``. ``D = (K−1)·S²·A + S·A``, ``F = K``.
+* ``joint``: one block, the whole tuple ``(s_{N_i^κ}, a_i)`` at
+  ``(Σ_k s_{slot k} · R_k)·A + a_i`` with mixed radix ``R_k = Π_{k'<k} S_{slot k'}`` over the
+  members' valid state counts (padding slots contribute nothing). Tabular: ``F = 1``.
+* ``step_features=True`` appends a block of ``H``: one-hot of the time step ``t``.
+
+Padding slots (agents with smaller neighbourhoods than ``K``) are masked out: they point at a
+valid index but contribute nothing. ``F_i`` (active features of agent ``i``) is the number of
+unmasked slots.
+
+**TD(0)** (2.3), per agent and objective, SARSA-style along sampled trajectories with
+``φ(H) = 0``: ``δ_i^m(t) = r̄_i^m(t) + γ_m φ_i(t+1)ᵀ w_i^m − φ_i(t)ᵀ w_i^m``. The batch step
+is normalised per weight,
+
+    w_i^m[d] ← w_i^m[d] + α_w / (F_i · max(1, N_i[d])) · Σ_{b,t} δ_i^m(b, t) φ_i(b, t)[d],
+
+where ``N_i[d]`` counts how often feature ``d`` was active in the batch. For a tabular map
+(``F = 1``) this moves each entry a fraction α_w of the way to the batch-average TD target
+(damped value iteration on the batch); in general it is a diagonal preconditioner
+``P = (F · diag N)⁻¹`` on the expected TD update ``b − A w``. ``P · Σφφᵀ`` has rows summing
+to 1 with non-negative entries, so the preconditioned matrix has its spectrum in the disc of
+radius ``1 + γ``: α_w ∈ (0, 1] is stable for every feature map, whatever the scale of the
+rewards (they shrink like 1/n here) and however unevenly features are visited. Because ``P``
+is positive diagonal, the fixed point is unchanged: the least-squares TD fixed point
+``A w = b`` of the batch, with ``A = Σ φ_t (φ_t − γ φ_{t+1})ᵀ`` and ``b = Σ φ_t r̄_t``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from netmorl.envs.base import EnvSpec
+
+__all__ = [
+    "FEATURE_MAPS",
+    "MAX_FEATURES",
+    "FeatureMap",
+    "CHUNK_ELEMENTS",
+    "action_values",
+    "batch_chunk",
+    "feature_indices",
+    "linear_values",
+    "batch_slice",
+    "make_feature_map",
+    "scan_batch",
+    "preconditioner",
+    "td_direction",
+    "td_update",
+    "visit_counts",
+]
+
+FEATURE_MAPS: tuple[str, ...] = ("additive", "local", "pairwise", "joint")
+
+#: Largest padded feature dimension ``D`` per agent (indices are int32; tables stay sane).
+MAX_FEATURES = 2**24
+
+
+@dataclass(frozen=True)
+class FeatureMap:
+    """A one-hot feature map in affine-index form (module docstring).
+
+    Attributes:
+        name: one of :data:`FEATURE_MAPS`.
+        kappa: the critic neighbourhood radius κ.
+        step_features: whether a one-hot block of the time step is appended.
+        num_features: ``D``, padded feature dimension per agent.
+        num_actions: ``A``.
+        offset: ``[n, F]`` int32 start of each active entry's block (plus constant terms).
+        source: ``[n, F, R]`` int32 agents whose local states enter the index.
+        stride: ``[n, F, R]`` int32 multiplier of each source state (0 for unused sources).
+        step_stride: ``[F]`` int32, 1 on the step block.
+        action_stride: ``[F]`` int32, 1 on blocks that include ``a_i``.
+        mask: ``[n, F]`` bool, False on padding slots.
+    """
+
+    name: str
+    kappa: int
+    step_features: bool
+    num_features: int
+    num_actions: int
+    offset: np.ndarray
+    source: np.ndarray
+    stride: np.ndarray
+    step_stride: np.ndarray
+    action_stride: np.ndarray
+    mask: np.ndarray
+
+    @property
+    def num_agents(self) -> int:
+        """``n``."""
+        return int(self.offset.shape[0])
+
+    @property
+    def active(self) -> np.ndarray:
+        """``[n]`` F_i, number of active features of each agent (= ``‖φ_i‖²``)."""
+        return self.mask.sum(axis=1)
+
+
+@dataclass(frozen=True)
+class _Block:
+    """One one-hot block of every agent, before the blocks are laid side by side.
+
+    ``source``/``stride``: ``[n, k, R]``; ``mask``/``within`` (offset inside the block):
+    ``[n, k]``, one column per slot of the block; ``size``: the block's width in ``D``.
+    """
+
+    source: np.ndarray
+    stride: np.ndarray
+    mask: np.ndarray
+    within: np.ndarray
+    size: int
+    action: bool = False
+    step: bool = False
+
+
+def _slot_block(others: np.ndarray, mask: np.ndarray, num_states: int, num_actions: int) -> _Block:
+    """One sub-block per neighbour slot: ``s_j`` (``num_actions = 0``) or the triple
+    ``(s_j, s_i, a_i)`` at ``(s_j·S + s_i)·A + a_i`` (``num_actions = A``)."""
+    n, k = others.shape
+    if num_actions:
+        per_slot = num_states * num_states * num_actions
+        own = np.broadcast_to(np.arange(n)[:, None], (n, k))
+        source = np.stack([others, own], axis=2)
+        stride = np.zeros((n, k, 2), np.int64)
+        stride[:, :, 0], stride[:, :, 1] = num_states * num_actions, num_actions
+    else:
+        per_slot = num_states
+        source, stride = others[:, :, None], np.ones((n, k, 1), np.int64)
+    within = np.broadcast_to(np.arange(k) * per_slot, (n, k))
+    return _Block(source, stride, mask, within, k * per_slot, action=bool(num_actions))
+
+
+def _own_block(n: int, size: int, state_stride: int, *, step: bool = False) -> _Block:
+    """Agent i's own block: ``a_i`` (``state_stride = 0``), ``(s_i, a_i)`` at ``s_i·A + a_i``
+    (``state_stride = A``), or the time step (``step=True``)."""
+    return _Block(
+        source=np.arange(n)[:, None, None],
+        stride=np.full((n, 1, 1), state_stride, np.int64),
+        mask=np.ones((n, 1), bool),
+        within=np.zeros((n, 1), np.int64),
+        size=size,
+        action=not step,
+        step=step,
+    )
+
+
+def _joint_block(
+    index: np.ndarray, mask: np.ndarray, state_counts: np.ndarray, num_actions: int, kappa: int
+) -> _Block:
+    """The whole tuple ``(s_{N_i^κ}, a_i)`` in mixed radix over the members' state counts."""
+    n = index.shape[0]
+    counts = np.where(mask, state_counts[index], 1).astype(np.int64)
+    radix = np.cumprod(np.concatenate([np.ones((n, 1), np.int64), counts[:, :-1]], axis=1), 1)
+    size = int(np.prod(counts, axis=1).max()) * num_actions
+    if size > MAX_FEATURES:
+        raise ValueError(
+            f"joint features for kappa={kappa} need {size} weights per agent and objective "
+            f"(> {MAX_FEATURES}); use a smaller kappa or the 'local' or 'pairwise' map"
+        )
+    stride = np.where(mask, radix * num_actions, 0)[:, None, :]
+    return _Block(index[:, None, :], stride, np.ones((n, 1), bool), np.zeros((n, 1), np.int64),
+                  size, action=True)
+
+
+def make_feature_map(
+    spec: EnvSpec, kappa: int, name: str = "local", step_features: bool = False
+) -> FeatureMap:
+    """The feature map ``name`` of every agent over ``N_i^κ`` (module docstring for layouts).
+
+    Raises:
+        ValueError: unknown ``name``, or a table wider than :data:`MAX_FEATURES`.
+    """
+    if name not in FEATURE_MAPS:
+        raise ValueError(f"unknown feature map {name!r}; choose one of {list(FEATURE_MAPS)}")
+    nbh = spec.graph.neighbourhoods(kappa)
+    index, mask = nbh.index.astype(np.int64), nbh.mask
+    n = index.shape[0]
+    num_states, num_actions = spec.num_states, spec.num_actions
+    pair = num_states * num_actions
+    if name == "additive":
+        blocks = [_slot_block(index, mask, num_states, 0), _own_block(n, num_actions, 0)]
+    elif name == "local":
+        blocks = [_slot_block(index[:, 1:], mask[:, 1:], num_states, 0),
+                  _own_block(n, pair, num_actions)]
+    elif name == "pairwise":
+        blocks = [_slot_block(index[:, 1:], mask[:, 1:], num_states, num_actions),
+                  _own_block(n, pair, num_actions)]
+    else:
+        blocks = [_joint_block(index, mask, spec.state_counts, num_actions, kappa)]
+    if step_features:
+        blocks.append(_own_block(n, spec.horizon, 0, step=True))
+
+    starts = np.cumsum([0] + [b.size for b in blocks])
+    num_features = int(starts[-1])
+    if num_features > MAX_FEATURES:
+        raise ValueError(
+            f"feature map {name!r} for kappa={kappa} has {num_features} features per agent "
+            f"(> {MAX_FEATURES}); use a smaller kappa or a smaller map"
+        )
+    if n * num_features >= 2**31:
+        raise ValueError(
+            f"feature map {name!r} for kappa={kappa} needs n·D = {n}·{num_features} weights per "
+            "objective, beyond int32 indexing; use a smaller kappa or a smaller map"
+        )
+    width = max(b.source.shape[2] for b in blocks)
+
+    def padded(arr: np.ndarray, mode: str) -> np.ndarray:
+        return np.pad(arr, [(0, 0), (0, 0), (0, width - arr.shape[2])], mode=mode)  # type: ignore[call-overload]
+
+    offsets = [start + b.within for start, b in zip(starts[:-1], blocks, strict=True)]
+
+    def per_column(flag: bool, b: _Block) -> np.ndarray:
+        return np.full(b.mask.shape[1], int(flag))
+
+    return FeatureMap(
+        name=name,
+        kappa=int(kappa),
+        step_features=bool(step_features),
+        num_features=num_features,
+        num_actions=int(num_actions),
+        offset=np.concatenate(offsets, axis=1).astype(np.int32),
+        # Padding sources repeat the last real one (edge) with stride 0: valid, and inert.
+        source=np.concatenate([padded(b.source, "edge") for b in blocks], 1).astype(np.int32),
+        stride=np.concatenate([padded(b.stride, "constant") for b in blocks], 1).astype(np.int32),
+        step_stride=np.concatenate([per_column(b.step, b) for b in blocks]).astype(np.int32),
+        action_stride=np.concatenate([per_column(b.action, b) for b in blocks]).astype(np.int32),
+        mask=np.concatenate([b.mask for b in blocks], axis=1),
+    )
+
+
+# ---- evaluation ------------------------------------------------------------------------------
+#: Samples × features that one scan step handles at most (``chunk · n · F``). Large batches of
+#: many agents are processed a few episodes at a time, so that the per-step temporaries
+#: (indices, gathered weights, scatter updates) stay small whatever ``B · n`` is.
+CHUNK_ELEMENTS = 2**20
+
+
+def batch_chunk(batch: int, per_episode: int) -> int:
+    """Episodes per scan step: the largest divisor of ``batch`` with
+    ``chunk · per_episode ≤`` :data:`CHUNK_ELEMENTS` (at least 1)."""
+    fits = [c for c in range(1, batch + 1) if batch % c == 0 and c * per_episode <= CHUNK_ELEMENTS]
+    return max(fits, default=1)
+
+
+def feature_indices(
+    fmap: FeatureMap, states: jax.Array, t: jax.Array | int, actions: jax.Array | None
+) -> jax.Array:
+    """Positions of the active entries of ``φ_i(s_{N_i^κ}, a_i, t)``.
+
+    Args:
+        fmap: the feature map.
+        states: ``[..., n]`` global states at one time step.
+        t: time step, a scalar or broadcastable to ``states.shape[:-1]``.
+        actions: ``[..., n]`` own actions, or None for the index with ``a_i = 0`` (add
+            ``a · action_stride`` to get any other action).
+
+    Returns:
+        ``[..., n, F]`` int32 indices into the feature dimension ``D``.
+    """
+    src_states = jnp.take(states, jnp.asarray(fmap.source), axis=-1)  # [..., n, F, R]
+    idx = jnp.asarray(fmap.offset) + jnp.sum(src_states * jnp.asarray(fmap.stride), axis=-1)
+    t = jnp.asarray(t, jnp.int32)
+    idx = idx + jnp.asarray(fmap.step_stride) * t.reshape(t.shape + (1, 1))
+    if actions is not None:
+        idx = idx + jnp.asarray(fmap.action_stride) * actions[..., None]
+    return idx.astype(jnp.int32)
+
+
+def _flat(fmap: FeatureMap, idx: jax.Array) -> jax.Array:
+    """Row of ``weights.reshape(n·D, M)``: ``i·D + idx[..., i, f]``."""
+    return idx + jnp.arange(fmap.num_agents, dtype=jnp.int32)[:, None] * fmap.num_features
+
+
+# Gathers and scatters go one feature slot at a time with 1-D row indices: on CPU that is
+# several times faster than one [..., n, F]-indexed gather reduced over F, and it keeps the
+# temporaries at [..., n, M]. Few slots are unrolled; many (large κ) run in a fori_loop.
+_UNROLL_SLOTS = 16
+
+
+def _gather_rows(table: jax.Array, rows: jax.Array) -> jax.Array:
+    """``table[rows]`` for ``table: [N, M]`` and any integer ``rows`` → ``[*rows.shape, M]``."""
+    return table[rows.reshape(-1)].reshape(*rows.shape, table.shape[-1])
+
+
+def _scatter_rows(table: jax.Array, rows: jax.Array, values: jax.Array) -> jax.Array:
+    """``table[rows] += values`` (repeated rows accumulate); values ``[*rows.shape, M]``."""
+    return table.at[rows.reshape(-1)].add(values.reshape(rows.size, -1).astype(table.dtype))
+
+
+def _for_columns(columns: np.ndarray, body: Callable[[Any, Any], Any], init: Any) -> Any:
+    """``carry = body(column, carry)`` over the given feature columns."""
+    if len(columns) <= _UNROLL_SLOTS:
+        carry = init
+        for column in columns:
+            carry = body(int(column), carry)
+        return carry
+    cols = jnp.asarray(columns, jnp.int32)
+    return jax.lax.fori_loop(0, len(columns), lambda k, c: body(cols[k], c), init)
+
+
+def _column(x: jax.Array, column: Any) -> jax.Array:
+    """``x[..., column]`` for a static or traced column."""
+    return jax.lax.dynamic_index_in_dim(x, column, axis=-1, keepdims=False)
+
+
+def _values(table: jax.Array, fmap: FeatureMap, flat: jax.Array) -> jax.Array:
+    """``Σ_f mask · table[flat[..., f]]``: ``[..., n, F]`` rows → ``[..., n, M]``."""
+    mask = jnp.asarray(fmap.mask, table.dtype)
+
+    def add_column(f: Any, total: jax.Array) -> jax.Array:
+        return total + _gather_rows(table, _column(flat, f)) * _column(mask, f)[:, None]
+
+    init = jnp.zeros((*flat.shape[:-1], table.shape[-1]), table.dtype)
+    return _for_columns(np.arange(flat.shape[-1]), add_column, init)
+
+
+def linear_values(weights: jax.Array, fmap: FeatureMap, idx: jax.Array) -> jax.Array:
+    """``φ_iᵀ w_i^m`` (2.3): weights ``[n, D, M]``, indices ``[..., n, F]`` → ``[..., n, M]``."""
+    return _values(weights.reshape(-1, weights.shape[-1]), fmap, _flat(fmap, idx))
+
+
+def action_values(
+    weights: jax.Array, fmap: FeatureMap, states: jax.Array, t: jax.Array | int
+) -> jax.Array:
+    """``Q̂_i^m(s_{N_i^κ}, a, t)`` for every own action ``a`` (for the baseline of 2.4).
+
+    Only blocks that include ``a_i`` are read ``A`` times; the others once.
+
+    Args:
+        states: ``[..., n]`` global states at one step; ``t`` its time step.
+
+    Returns:
+        ``[..., n, A, M]``.
+    """
+    flat = _flat(fmap, feature_indices(fmap, states, t, None))  # [..., n, F], a_i = 0
+    table = weights.reshape(-1, weights.shape[-1])
+    mask = jnp.asarray(fmap.mask, weights.dtype)
+    uses_action = fmap.action_stride.astype(bool)
+    acts = jnp.arange(fmap.num_actions, dtype=jnp.int32)
+
+    def add_fixed(f: Any, total: jax.Array) -> jax.Array:
+        return total + _gather_rows(table, _column(flat, f)) * _column(mask, f)[:, None]
+
+    def add_action(f: Any, total: jax.Array) -> jax.Array:
+        rows = _column(flat, f)[..., None] + acts  # [..., n, A]
+        return total + _gather_rows(table, rows) * _column(mask, f)[:, None, None]
+
+    shape = (*flat.shape[:-1], table.shape[-1])
+    fixed = _for_columns(np.flatnonzero(~uses_action), add_fixed, jnp.zeros(shape, table.dtype))
+    init = jnp.broadcast_to(fixed[..., None, :], (*flat.shape[:-1], fmap.num_actions, shape[-1]))
+    return _for_columns(np.flatnonzero(uses_action), add_action, init)
+
+
+# ---- scanning a batch ------------------------------------------------------------------------
+def scan_batch(
+    body: Callable[[Any, jax.Array, jax.Array], tuple[Any, Any]],
+    init: Any,
+    horizon: int,
+    batch: int,
+    chunk: int,
+    reverse: bool = False,
+) -> tuple[Any, Any]:
+    """Scan ``body(carry, t, j) -> (carry, y)`` over every step ``t < H`` and every chunk ``j``
+    of ``chunk`` episodes (``t`` outer, ascending or, with ``reverse``, descending).
+
+    The batch arrays stay where they are: ``body`` reads its slice with :func:`batch_slice`
+    (a dynamic slice of a loop constant), so no reordered copy of a ``[H, B, n, ·]`` array is
+    made. Returns ``(carry, ys)`` with ys stacked as ``[H, B / chunk, ...]``.
+    """
+    num_chunks = batch // chunk
+
+    def step(carry: Any, k: jax.Array) -> tuple[Any, Any]:
+        return body(carry, k // num_chunks, k % num_chunks)
+
+    carry, ys = jax.lax.scan(step, init, jnp.arange(horizon * num_chunks), reverse=reverse)
+    ys = jax.tree_util.tree_map(lambda y: y.reshape(horizon, num_chunks, *y.shape[1:]), ys)
+    return carry, ys
+
+
+def batch_slice(x: jax.Array, t: jax.Array, j: jax.Array, chunk: int) -> jax.Array:
+    """``x[t, j·chunk : (j+1)·chunk]`` of a time-major ``[T, B, ...]`` array."""
+    return jax.lax.dynamic_slice_in_dim(x[t], j * chunk, chunk, axis=0)
+
+
+# ---- linear TD(0) ----------------------------------------------------------------------------
+def _count_dtype(samples: int) -> jnp.dtype:
+    """Narrowest integer that holds a visit count (a feature is active at most once per
+    sample): the counts table is as large as the weights' ``[n, D]``."""
+    for dtype in (jnp.uint8, jnp.int16):
+        if samples <= jnp.iinfo(dtype).max:
+            return jnp.dtype(dtype)
+    return jnp.dtype(jnp.int32)
+
+
+def _chunk(fmap: FeatureMap, batch: int) -> int:
+    return batch_chunk(batch, fmap.num_agents * fmap.offset.shape[1])
+
+
+def visit_counts(fmap: FeatureMap, states: jax.Array, actions: jax.Array) -> jax.Array:
+    """``N_i[d]``: how often feature ``d`` of agent ``i`` is active along a batch.
+
+    Args:
+        states: ``[H (+ 1), B, n]``, only ``s_0 … s_{H−1}`` are read (φ(H) = 0); actions
+            ``[H, B, n]``.
+
+    Returns:
+        ``[n, D]`` integer counts (the narrowest integer type that holds ``B·H``).
+    """
+    horizon, batch, n = actions.shape
+    chunk = _chunk(fmap, batch)
+    dtype = _count_dtype(horizon * batch)
+    mask = jnp.asarray(fmap.mask, dtype)
+
+    def body(counts: jax.Array, t: jax.Array, j: jax.Array) -> tuple[jax.Array, None]:
+        s, a = batch_slice(states, t, j, chunk), batch_slice(actions, t, j, chunk)
+        flat = _flat(fmap, feature_indices(fmap, s, t, a))  # [c, n, F]
+
+        def add_column(f: Any, counts: jax.Array) -> jax.Array:
+            ones = jnp.broadcast_to(_column(mask, f), flat.shape[:-1])[..., None]
+            return _scatter_rows(counts, _column(flat, f), ones)
+
+        return _for_columns(np.arange(flat.shape[-1]), add_column, counts), None
+
+    init = jnp.zeros((n * fmap.num_features, 1), dtype)
+    counts, _ = scan_batch(body, init, horizon, batch, chunk)
+    return counts.reshape(n, fmap.num_features)
+
+
+def preconditioner(fmap: FeatureMap, counts: jax.Array) -> jax.Array:
+    """``P_i[d] = 1 / (F_i · max(1, N_i[d]))``, the per-weight TD step scale (module
+    docstring), for counts ``[..., n, X]``: the table ``[n, D]`` or counts gathered at some of
+    agent i's features."""
+    active = jnp.asarray(np.maximum(fmap.active, 1), jnp.float32)[:, None]
+    return 1.0 / (active * jnp.maximum(counts, 1).astype(jnp.float32))
+
+
+def td_direction(
+    weights: jax.Array,
+    fmap: FeatureMap,
+    states: jax.Array,
+    actions: jax.Array,
+    rewards: jax.Array,
+    gamma: jax.Array,
+    counts: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """The preconditioned batch TD(0) direction ``P ⊙ Σ_{b,t} δ φ`` at fixed weights (2.3).
+
+    ``δ_i^m(t) = r̄_i^m(t) + γ_m Q̂_i^m(t+1) − Q̂_i^m(t)`` with ``Q̂(H) = 0`` and the next action
+    the agent's own next action (SARSA); ``P`` is :func:`preconditioner`. One backward scan
+    over t (and over chunks of episodes, :func:`batch_chunk`) computes each δ and
+    scatter-adds ``P[d] · δ`` at its active features at once, so the temporaries stay at one
+    step of a few episodes and no ``[n, D]`` table of step sizes is formed. Terms are summed
+    into a zeroed accumulator, not into the weights, which keeps float32 rounding at the
+    scale of the step rather than of the weights.
+
+    Args:
+        weights: ``[n, D, M]``.
+        states: ``[H (+ 1), B, n]`` (``s_H`` is never read); actions ``[H, B, n]``.
+        rewards: ``[H, B, n, M]`` the critic's rewards (the truncated r̄ of 2.1 in GT-MOAC).
+        gamma: ``[M]`` discounts.
+        counts: ``[n, D]`` from :func:`visit_counts` on the same batch.
+
+    Returns:
+        ``(direction: [n, D, M], Σ δ²: [M])``.
+    """
+    horizon, batch, n = actions.shape
+    num_obj = rewards.shape[-1]
+    chunk = _chunk(fmap, batch)
+    table = weights.reshape(-1, num_obj)
+    flat_counts = counts.reshape(-1)
+    mask = jnp.asarray(fmap.mask, weights.dtype)
+
+    def body(carry: tuple[jax.Array, ...], t: jax.Array, j: jax.Array):
+        q_next, acc, sq = carry  # q_next: [B / c, c, n, M], Q̂ at t + 1 (0 at t = H − 1)
+        s, a = batch_slice(states, t, j, chunk), batch_slice(actions, t, j, chunk)
+        flat = _flat(fmap, feature_indices(fmap, s, t, a))  # [c, n, F]
+        q = _values(table, fmap, flat)  # [c, n, M]
+        delta = batch_slice(rewards, t, j, chunk) + gamma * q_next[j] - q
+
+        def add_column(f: Any, acc: jax.Array) -> jax.Array:
+            rows = _column(flat, f)  # [c, n]
+            scale = preconditioner(fmap, flat_counts[rows][..., None]) * _column(mask, f)[:, None]
+            return _scatter_rows(acc, rows, scale * delta)
+
+        acc = _for_columns(np.arange(flat.shape[-1]), add_column, acc)
+        return (q_next.at[j].set(q), acc, sq + jnp.sum(delta**2, axis=(0, 1))), None
+
+    init = (
+        jnp.zeros((batch // chunk, chunk, n, num_obj), weights.dtype),
+        jnp.zeros_like(table),
+        jnp.zeros(num_obj, weights.dtype),
+    )
+    (_, acc, sq), _ = scan_batch(body, init, horizon, batch, chunk, reverse=True)
+    return acc.reshape(weights.shape), sq
+
+
+def td_update(
+    weights: jax.Array,
+    fmap: FeatureMap,
+    states: jax.Array,
+    actions: jax.Array,
+    rewards: jax.Array,
+    gamma: jax.Array,
+    lr: float | jax.Array,
+    passes: int = 1,
+) -> tuple[jax.Array, jax.Array]:
+    """``passes`` normalised TD(0) steps on one batch (module docstring, DESIGN 2.3).
+
+    Each pass takes one batch step ``w += α_w · P ⊙ Σ_{b,t} δ φ`` at the pass's weights
+    (:func:`td_direction`), not a sweep of per-sample steps.
+
+    Args:
+        weights: ``[n, D, M]`` critic weights.
+        states: ``[H (+ 1), B, n]``; actions ``[H, B, n]``; rewards ``[H, B, n, M]``.
+        gamma: ``[M]`` discounts; lr: α_w ∈ (0, 1]; passes: steps on this batch.
+
+    Returns:
+        ``(weights, td_rms: [M])`` with the RMS TD error of the last pass, measured before
+        its step.
+    """
+    counts = visit_counts(fmap, states, actions)
+    size = float(np.prod(actions.shape))
+
+    def one_pass(w: jax.Array, _: None) -> tuple[jax.Array, jax.Array]:
+        direction, sq = td_direction(w, fmap, states, actions, rewards, gamma, counts)
+        return w + lr * direction, jnp.sqrt(sq / size)
+
+    weights, rms = jax.lax.scan(one_pass, weights, None, length=passes)
+    return weights, rms[-1]

@@ -1,0 +1,660 @@
+"""GT-MOAC: the graph-truncated multi-objective actor-critic (DESIGN section 2).
+
+Every agent ``i`` learns from its κ-hop neighbourhood only. One iteration:
+
+1. **Sample** ``B`` episodes of ``H`` steps under the product policy π_θ (the key drives the
+   rollout and nothing else).
+2. **Truncated reward** (2.1): ``r̄_i^m(t) = (1/n) Σ_{j ∈ N_i^{κ_r}} r_j^m(t)``.
+3. **Critic** (2.2, 2.3): a linear, action-averaged critic per agent and objective,
+   ``Q̂_i^m(s_{N_i^κ}, a_i[, t]) = φ_iᵀ w_i^m``, fitted by ``critic_passes`` normalised batch
+   TD(0) steps on the episodes (:mod:`netmorl.algos.features`). Action averaging is what lets
+   the critic ignore the neighbours' actions: it needs their *states* only.
+4. **Actor gradient** (2.4): ``g_i^m = (1/B) Σ_b Σ_t γ_m^t (Q̂_i^m − b_i^m) ∇_{θ_i} log π_i``
+   with the optional state baseline ``b_i^m = Σ_a π_i(a|s_i) Q̂_i^m(s_{N_i^κ}, a)``.
+5. **Pareto weights** (2.5): min-norm weights of the Gram matrix, with momentum
+   ``λ ← (1 − η_λ) λ + η_λ λ̂``; ``central`` (one exact ``G = Σ_i ⟨g_i^m, g_i^{m'}⟩``),
+   ``consensus`` (K rounds of Metropolis averaging of ``n ⟨g_i^m, g_i^{m'}⟩`` over the
+   interaction graph, then each agent solves its own M×M problem) or ``fixed`` (λ = a
+   preference: linear scalarization).
+6. **Actor update** (2.6): ``θ_i ← θ_i + η_θ Σ_m λ_{i,m} g_i^m`` with ``η_θ = actor_lr · n``.
+
+The module reads in that order: config → state → critic maths → actor maths → Pareto
+weights → communication → update → train. Per iteration the cost is linear in n (every array
+is ``[B, n, ·]`` per step, scans over t keep one step in memory, gradients are scatter-adds)
+and nothing leaves the device inside ``update``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import weakref
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from netmorl.algos import features
+from netmorl.algos.policy import action_probs, discounted_returns, rollout
+from netmorl.algos.runner import train_loop
+from netmorl.envs.base import NetworkedEnv
+from netmorl.mo import min_norm_weights, pareto_stationarity
+
+__all__ = [
+    "LAMBDA_MODES",
+    "PRESETS",
+    "Config",
+    "State",
+    "actor_coefficients",
+    "actor_gradients",
+    "communication",
+    "consensus_average",
+    "fit_critic",
+    "init",
+    "make_train",
+    "make_update",
+    "metropolis_weights",
+    "pareto_weights",
+    "preset",
+    "train",
+    "truncated_rewards",
+]
+
+LAMBDA_MODES: tuple[str, ...] = ("central", "consensus", "fixed")
+
+Metrics = dict[str, Any]
+Update = Callable[["State", jax.Array], tuple["State", Metrics]]
+
+
+# ---- config ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Config:
+    """GT-MOAC hyper-parameters (DESIGN section 2; the module docstring has the steps).
+
+    The defaults are the ``default`` preset. They were tuned on ``robot-paths-v0`` ``3-3-2``
+    and ``5-5-5-3`` against the exact evaluator (``benchmarks/presets_study.py`` prints the
+    study): ``actor_lr`` and ``batch_size`` set the noise level of the actor, ``critic_lr = 1``
+    with a few passes fits each batch's critic almost to its TD fixed point, and η_λ = 0.1
+    smooths the min-norm weights over about ten iterations.
+    """
+
+    #: κ, critic neighbourhood radius: agent i's critic sees ``s_{N_i^κ}`` (2.1).
+    kappa: int = 1
+    #: κ_r, reward neighbourhood radius of ``r̄_i`` (2.1); None means κ_r = κ.
+    reward_hop: int | None = None
+    #: B, episodes sampled per iteration.
+    batch_size: int = 16
+    #: α_w ∈ (0, 1], critic step, normalised per weight by visits and active features (2.3).
+    critic_lr: float = 1.0
+    #: Actor step; the applied step is η_θ = actor_lr · n, because ∇_{θ_i} J^m shrinks like
+    #: 1/n (J averages over agents) and the same actor_lr then moves logits alike at any n.
+    actor_lr: float = 2.0
+    #: η_λ ∈ (0, 1], momentum of the min-norm weights (1 is plain MGDA).
+    lambda_momentum: float = 0.1
+    #: TD(0) passes over each iteration's batch (≥ 1).
+    critic_passes: int = 4
+    #: Critic feature map: ``additive``, ``local``, ``pairwise`` or ``joint`` (2.3).
+    features: str = "local"
+    #: Append a one-hot of the step t to the features (finite horizon: Q depends on t).
+    step_features: bool = True
+    #: Subtract the state baseline ``Σ_a π_i(a|s_i) Q̂_i(s_N, a)`` in the actor (2.4).
+    baseline: bool = True
+    #: How λ is found: ``central``, ``consensus`` or ``fixed`` (2.5).
+    lambda_mode: str = "central"
+    #: K, rounds of Metropolis average consensus per iteration (``consensus`` mode).
+    consensus_rounds: int = 10
+    #: Preference for ``fixed`` mode, one non-negative weight per objective (normalised to
+    #: the simplex); None is uniform. Its length is checked against the env at init.
+    preference: tuple[float, ...] | None = None
+    #: Standard deviation of the initial critic weights (0: start from zero).
+    critic_init_scale: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("kappa", "consensus_rounds"):
+            _check_int(name, getattr(self, name), minimum=0)
+        if self.reward_hop is not None:
+            _check_int("reward_hop", self.reward_hop, minimum=0)
+        for name in ("batch_size", "critic_passes"):
+            _check_int(name, getattr(self, name), minimum=1)
+        for name in ("critic_lr", "lambda_momentum"):
+            value = getattr(self, name)
+            if not _is_real(value) or not 0.0 < value <= 1.0:
+                raise ValueError(f"{name} must lie in (0, 1], got {value!r}")
+        if not _is_real(self.actor_lr) or not (np.isfinite(self.actor_lr) and self.actor_lr > 0):
+            raise ValueError(f"actor_lr must be a finite number > 0, got {self.actor_lr!r}")
+        if not _is_real(self.critic_init_scale) or not (
+            np.isfinite(self.critic_init_scale) and self.critic_init_scale >= 0
+        ):
+            raise ValueError(
+                f"critic_init_scale must be a finite number >= 0, got {self.critic_init_scale!r}"
+            )
+        if self.features not in features.FEATURE_MAPS:
+            raise ValueError(
+                f"unknown features {self.features!r}; choose one of {list(features.FEATURE_MAPS)}"
+            )
+        if self.lambda_mode not in LAMBDA_MODES:
+            raise ValueError(
+                f"unknown lambda_mode {self.lambda_mode!r}; choose one of {list(LAMBDA_MODES)}"
+            )
+        for name in ("step_features", "baseline"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        if self.preference is not None:
+            pref = self.preference
+            if not isinstance(pref, tuple) or not pref or not all(_is_real(p) for p in pref):
+                raise ValueError(f"preference must be a non-empty tuple of numbers, got {pref!r}")
+            arr = np.asarray(pref, dtype=np.float64)
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0) or arr.sum() <= 0:
+                raise ValueError(
+                    f"preference must be finite, non-negative and not all zero, got {list(pref)}"
+                )
+
+    @property
+    def reward_radius(self) -> int:
+        """κ_r, with None resolved to κ."""
+        return self.kappa if self.reward_hop is None else self.reward_hop
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def _check_int(name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+#: Named configurations. ``default``: κ = 1, ``local`` features, state baseline, central λ with
+#: momentum. ``paper``: the study's setting, the same without the baseline. ``independent``:
+#: κ = κ_r = 0, independent learners. ``scalarized``: λ fixed to a preference (uniform unless
+#: given), the usual linear scalarization.
+PRESETS: dict[str, Config] = {
+    "default": Config(),
+    "paper": Config(baseline=False),
+    "independent": Config(kappa=0, reward_hop=0),
+    "scalarized": Config(lambda_mode="fixed"),
+}
+
+
+def preset(name: str, **overrides: Any) -> Config:
+    """A preset with some fields replaced, e.g. ``preset("scalarized", preference=(1, 0, 0))``.
+
+    Raises:
+        ValueError: unknown preset or field name, or an invalid value.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown GT-MOAC preset {name!r}; choose one of {sorted(PRESETS)}")
+    fields = {f.name for f in dataclasses.fields(Config)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown GT-MOAC config field(s) {unknown}; fields are {sorted(fields)}")
+    if isinstance(overrides.get("preference"), list):
+        overrides["preference"] = tuple(overrides["preference"])
+    return dataclasses.replace(PRESETS[name], **overrides)
+
+
+# ---- state -----------------------------------------------------------------------------------
+class State(NamedTuple):
+    """GT-MOAC learner state.
+
+    Attributes:
+        theta: ``[n, S, A]`` policy logits.
+        critic: ``[n, D, M]`` critic weights ``w_i^m`` of every agent over its ``D`` features
+            (layout in :mod:`netmorl.algos.features`).
+        lam: ``[n, M]`` each agent's Pareto weights λ_i. All rows are equal in ``central`` and
+            ``fixed`` modes; they differ in ``consensus`` mode. Starts uniform.
+        step: int32 iterations done.
+    """
+
+    theta: jax.Array
+    critic: jax.Array
+    lam: jax.Array
+    step: jax.Array
+
+
+def _feature_map(env: NetworkedEnv, cfg: Config) -> features.FeatureMap:
+    return features.make_feature_map(env.spec, cfg.kappa, cfg.features, cfg.step_features)
+
+
+def _preference(env: NetworkedEnv, cfg: Config) -> np.ndarray:
+    """The fixed-mode λ on the simplex, ``[M]``; checks the preference's length."""
+    m = env.spec.num_objectives
+    if cfg.preference is None:
+        return np.full(m, 1.0 / m)
+    if len(cfg.preference) != m:
+        raise ValueError(
+            f"preference {list(cfg.preference)} has {len(cfg.preference)} entries but "
+            f"{env.env_id or type(env).__name__} has M={m} objectives {list(env.spec.objectives)}"
+        )
+    pref = np.asarray(cfg.preference, dtype=np.float64)
+    return pref / pref.sum()
+
+
+def _check(env: NetworkedEnv, cfg: Config) -> None:
+    if not isinstance(cfg, Config):
+        raise ValueError(f"cfg must be a gtmoac.Config, got {type(cfg).__name__}")
+    if not isinstance(env, NetworkedEnv):
+        raise ValueError(f"env must be a NetworkedEnv, got {type(env).__name__}")
+    _preference(env, cfg)
+
+
+def init(key: jax.Array, env: NetworkedEnv, cfg: Config) -> State:
+    """θ = 0 (uniform policy), the critic at ``critic_init_scale · N(0, 1)`` (zero by
+    default), λ uniform (or the preference in ``fixed`` mode). Traceable in ``key``."""
+    _check(env, cfg)
+    spec = env.spec
+    fmap = _feature_map(env, cfg)
+    shape = (spec.n, fmap.num_features, spec.num_objectives)
+    if cfg.critic_init_scale > 0:
+        critic = cfg.critic_init_scale * jax.random.normal(key, shape, jnp.float32)
+    else:  # no random draw: at large n it would cost several tables' worth of memory
+        critic = jnp.zeros(shape, jnp.float32)
+    if cfg.lambda_mode == "fixed":
+        lam0 = _preference(env, cfg)
+    else:
+        lam0 = np.full(spec.num_objectives, 1.0 / spec.num_objectives)
+    return State(
+        theta=jnp.zeros((spec.n, spec.num_states, spec.num_actions), jnp.float32),
+        critic=critic,
+        lam=jnp.broadcast_to(jnp.asarray(lam0, jnp.float32), (spec.n, spec.num_objectives)),
+        step=jnp.zeros((), jnp.int32),
+    )
+
+
+# ---- critic maths (2.1 – 2.3) ----------------------------------------------------------------
+def truncated_rewards(rewards: jax.Array, index: np.ndarray, mask: np.ndarray) -> jax.Array:
+    """``r̄_i^m(t) = (1/n) Σ_{j ∈ N_i^{κ_r}} r_j^m(t)`` (2.1).
+
+    Args:
+        rewards: ``[..., n, M]`` local reward vectors.
+        index: ``[n, K]`` padded neighbourhoods ``N_i^{κ_r}``; mask: ``[n, K]`` real members.
+
+    Returns:
+        ``[..., n, M]``. A scan over the K slots keeps memory at one ``[..., n, M]`` array.
+    """
+    n = rewards.shape[-2]
+    weight = jnp.asarray(mask, rewards.dtype).T / n  # [K, n]
+
+    def add_slot(total: jax.Array, slot: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, None]:
+        members, w = slot
+        return total + jnp.take(rewards, members, axis=-2) * w[:, None], None
+
+    total, _ = jax.lax.scan(add_slot, jnp.zeros_like(rewards), (jnp.asarray(index.T), weight))
+    return total
+
+
+def fit_critic(
+    critic: jax.Array,
+    fmap: features.FeatureMap,
+    states: jax.Array,
+    actions: jax.Array,
+    rewards_bar: jax.Array,
+    gamma: jax.Array,
+    cfg: Config,
+) -> tuple[jax.Array, jax.Array]:
+    """``cfg.critic_passes`` normalised TD(0) steps on one batch (2.3).
+
+    Args:
+        critic: ``[n, D, M]``; states ``[H (+ 1), B, n]``; actions ``[H, B, n]``;
+            rewards_bar: ``[H, B, n, M]`` truncated rewards; gamma: ``[M]``.
+
+    Returns:
+        ``(critic, td_rms [M])``, the RMS TD error of the last pass before its step.
+    """
+    return features.td_update(
+        critic, fmap, states, actions, rewards_bar, gamma, cfg.critic_lr, cfg.critic_passes
+    )
+
+
+# ---- actor maths (2.4) -----------------------------------------------------------------------
+def actor_coefficients(
+    q_taken: jax.Array, q_mean: jax.Array | None, discount: jax.Array
+) -> jax.Array:
+    """``γ_m^t (Q̂_i^m − b_i^m)``, the weight of each score ``∇ log π_i`` in (2.4).
+
+    Args:
+        q_taken: ``[..., n, M]`` critic value of the action taken, ``Q̂_i(s_N, a_i)``.
+        q_mean: ``[..., n, M]`` state baseline ``Σ_a π_i(a|s_i) Q̂_i(s_N, a)``, or None.
+        discount: ``γ_m^t`` broadcastable to ``q_taken`` (``[M]`` at one step).
+    """
+    advantage = q_taken if q_mean is None else q_taken - q_mean
+    return discount * advantage
+
+
+def actor_gradients(
+    theta: jax.Array,
+    critic: jax.Array,
+    fmap: features.FeatureMap,
+    states: jax.Array,
+    actions: jax.Array,
+    gamma: jax.Array,
+    baseline: bool,
+) -> jax.Array:
+    """``g_i^m = (1/B) Σ_b Σ_t γ_m^t (Q̂_i^m − b_i^m) ∇_{θ_i} log π_i(a_i | s_i)`` (2.4).
+
+    The score-function sum uses the identity of :func:`netmorl.algos.policy.policy_gradient`:
+    with ``∇_{θ_i[s,·]} log π_i(a|s) = e_a − π_i(·|s)``,
+    ``g_i[s, a] = N_i[s, a] − π_i(a|s) Σ_{a'} N_i[s, a']`` where
+    ``N_i[s, a] = (1/B) Σ_{b,t: s_i=s, a_i=a} γ^t (Q̂ − b)``. Here ``N`` is accumulated by
+    scatter-adds one step and a few episodes at a time (the coefficients never form an
+    ``[H, B, n, M]`` array, the critic is read for every own action only per chunk, and
+    there is no ``[H, B, n, A, M]`` array), which keeps the actor's memory at the size of θ
+    times M at any n.
+
+    Args:
+        theta: ``[n, S, A]``; critic: ``[n, D, M]``.
+        states: ``[H (+ 1), B, n]`` (``s_H`` unused); actions: ``[H, B, n]``; gamma: ``[M]``.
+        baseline: subtract the state baseline.
+
+    Returns:
+        ``[M, n, S, A]`` gradient estimates.
+    """
+    horizon, batch, n = actions.shape
+    _, num_states, num_actions = theta.shape
+    chunk = features.batch_chunk(batch, n * num_actions * fmap.offset.shape[1])
+    agent_row = jnp.arange(n, dtype=jnp.int32) * num_states
+
+    def body(counts: jax.Array, t: jax.Array, j: jax.Array) -> tuple[jax.Array, None]:
+        s = features.batch_slice(states, t, j, chunk)
+        a = features.batch_slice(actions, t, j, chunk)
+        q_all = features.action_values(critic, fmap, s, t)  # [c, n, A, M]
+        q_taken = jnp.take_along_axis(q_all, a[..., None, None], axis=-2)[..., 0, :]
+        q_mean = None
+        if baseline:
+            q_mean = jnp.einsum("cna,cnam->cnm", action_probs(theta, s), q_all)
+        coef = actor_coefficients(q_taken, q_mean, gamma ** t.astype(gamma.dtype))
+        rows = ((agent_row + s) * num_actions + a).reshape(-1)  # 1-D: the fast scatter form
+        return counts.at[rows].add(coef.reshape(rows.shape[0], -1)), None
+
+    init = jnp.zeros((n * num_states * num_actions, gamma.shape[0]), jnp.float32)
+    counts, _ = features.scan_batch(body, init, horizon, batch, chunk)
+    counts = counts.reshape(n, num_states, num_actions, -1) / batch  # N_i[s, a, m]
+    probs = jax.nn.softmax(theta, axis=-1)[..., None]
+    grad = counts - probs * counts.sum(axis=2, keepdims=True)
+    return jnp.moveaxis(grad, -1, 0)
+
+
+# ---- Pareto weights (2.5) --------------------------------------------------------------------
+def local_grams(grads: jax.Array) -> jax.Array:
+    """Each agent's block of the Gram matrix, ``⟨g_i^m, g_i^{m'}⟩``: ``[M, n, S, A]`` →
+    ``[n, M, M]``; ``G = Σ_i`` of it."""
+    return jnp.einsum("mnsa,knsa->nmk", grads, grads)
+
+
+def metropolis_weights(graph: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Metropolis consensus weights on the interaction graph, as padded neighbour arrays.
+
+    ``W_ij = 1 / (1 + max(d_i, d_j))`` on each edge, ``W_ii = 1 − Σ_j W_ij``: symmetric and
+    doubly stochastic, so repeated averaging keeps the mean and, on a connected graph,
+    converges to it.
+
+    Returns:
+        ``(neighbours [n, K], weights [n, K])``: 1-hop neighbours (padded with the agent
+        itself) and ``W_ij`` (0 on padding). The self weight is implicit.
+    """
+    nbh = graph.neighbourhoods(1)
+    index, mask = nbh.index[:, 1:], nbh.mask[:, 1:]
+    if index.shape[1] == 0:  # no edges at all
+        index, mask = nbh.index[:, :1], np.zeros_like(nbh.mask[:, :1])
+    degree = graph.degrees()
+    weights = np.where(mask, 1.0 / (1.0 + np.maximum(degree[:, None], degree[index])), 0.0)
+    return index.astype(np.int32), weights
+
+
+def consensus_average(
+    values: jax.Array, neighbours: np.ndarray, weights: np.ndarray, rounds: int
+) -> jax.Array:
+    """``rounds`` rounds of ``x_i ← x_i + Σ_j W_ij (x_j − x_i)`` (Metropolis averaging).
+
+    Args:
+        values: ``[n, ...]`` each agent's value.
+        neighbours, weights: ``[n, K]`` from :func:`metropolis_weights`.
+        rounds: K ≥ 0.
+
+    Returns:
+        ``[n, ...]``: every round preserves the mean over agents.
+    """
+    nbrs = jnp.asarray(neighbours)
+    w = jnp.asarray(weights, values.dtype).reshape(weights.shape + (1,) * (values.ndim - 1))
+
+    def one_round(_: int, x: jax.Array) -> jax.Array:
+        return x + jnp.sum(w * (x[nbrs] - x[:, None]), axis=1)
+
+    return jax.lax.fori_loop(0, rounds, one_round, values)
+
+
+def pareto_weights(
+    grads: jax.Array,
+    lam: jax.Array,
+    cfg: Config,
+    consensus: tuple[np.ndarray, np.ndarray] | None = None,
+    preference: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Every agent's Pareto weights (2.5), with momentum ``λ ← (1 − η_λ) λ + η_λ λ̂``.
+
+    Args:
+        grads: ``[M, n, S, A]`` sampled gradients.
+        lam: ``[n, M]`` previous weights.
+        cfg: uses ``lambda_mode``, ``lambda_momentum``, ``consensus_rounds``.
+        consensus: :func:`metropolis_weights` of the graph (``consensus`` mode).
+        preference: ``[M]`` fixed λ (``fixed`` mode).
+
+    Returns:
+        ``(lam [n, M], ps_sample, lam_central [M])``: the new weights; the Pareto-stationarity
+        of the sampled gradients ``min_λ ‖Σ_m λ_m g^m‖²`` (an *estimate*: the noise in the
+        gradients biases it upwards); and the central min-norm weights behind it.
+    """
+    ps, lam_central = pareto_stationarity(grads)
+    n = lam.shape[0]
+    if cfg.lambda_mode == "fixed":
+        assert preference is not None
+        return jnp.broadcast_to(preference, lam.shape), ps, lam_central
+    if cfg.lambda_mode == "central":
+        lam_hat = jnp.broadcast_to(lam_central, lam.shape)
+    else:
+        assert consensus is not None
+        # Each agent holds n·G_i so that the consensus average is G itself.
+        held = consensus_average(n * local_grams(grads), *consensus, cfg.consensus_rounds)
+        lam_hat = jax.vmap(min_norm_weights)(held)
+    eta = cfg.lambda_momentum
+    return (1.0 - eta) * lam + eta * lam_hat, ps, lam_central
+
+
+# ---- communication ---------------------------------------------------------------------------
+def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
+    """Numbers each agent sends and receives per iteration (DESIGN 2, issue 3 item 3).
+
+    Counted end to end (a number relayed over several hops counts once):
+
+    * critic states: agent i needs ``s_j(t)`` of every ``j ∈ N_i^κ \\ {i}`` at each of the
+      ``B·H`` steps. No neighbour *actions* are needed: the critic is action-averaged (2.2).
+    * rewards: ``r_j^m(t)`` of every ``j ∈ N_i^{κ_r} \\ {i}``, ``B·H·M`` per neighbour.
+    * λ: ``consensus`` sends ``K·deg_i·M²`` (one M×M matrix per neighbour per round);
+      ``central`` sends ``M²`` up to a coordinator and receives ``M`` back; ``fixed`` nothing.
+
+    Neighbourhoods are symmetric, so what an agent sends equals what it receives, except in
+    central mode. Returns ``comm_{sent,received}_{mean,max}``, ``comm_total`` (every number
+    on every link, the coordinator's included) and the per-agent means ``comm_states``,
+    ``comm_rewards``, ``comm_lambda`` (received).
+    """
+    spec = env.spec
+    m, steps = spec.num_objectives, cfg.batch_size * spec.horizon
+    graph = spec.graph
+    others_k = graph.neighbourhoods(cfg.kappa).sizes - 1
+    others_r = graph.neighbourhoods(cfg.reward_radius).sizes - 1
+    states = steps * others_k
+    rewards = steps * m * others_r
+    if cfg.lambda_mode == "consensus":
+        lam_sent = lam_recv = cfg.consensus_rounds * graph.degrees() * m * m
+        coordinator = 0
+    elif cfg.lambda_mode == "central":
+        lam_sent, lam_recv = np.full(spec.n, m * m), np.full(spec.n, m)
+        coordinator = spec.n * m * m  # what the coordinator receives
+    else:
+        lam_sent = lam_recv = np.zeros(spec.n, np.int64)
+        coordinator = 0
+    sent = states + rewards + lam_sent
+    received = states + rewards + lam_recv
+    return {
+        "comm_sent_mean": float(sent.mean()),
+        "comm_sent_max": float(sent.max()),
+        "comm_received_mean": float(received.mean()),
+        "comm_received_max": float(received.max()),
+        "comm_total": float(received.sum() + coordinator),
+        "comm_states": float(states.mean()),
+        "comm_rewards": float(rewards.mean()),
+        "comm_lambda": float(lam_recv.mean()),
+    }
+
+
+# ---- update ----------------------------------------------------------------------------------
+def _update_fn(env: NetworkedEnv, cfg: Config) -> Update:
+    """The pure (un-jitted) GT-MOAC iteration; see :func:`make_update`.
+
+    It refers to ``env`` weakly (the environment is needed while tracing only), so that the
+    compiled updates cached per environment do not keep it alive.
+    """
+    _check(env, cfg)
+    env_ref = weakref.ref(env)
+    spec = env.spec
+    fmap = _feature_map(env, cfg)
+    reward_nbh = spec.graph.neighbourhoods(cfg.reward_radius)
+    gamma = jnp.asarray(spec.gamma, jnp.float32)
+    actor_step = cfg.actor_lr * spec.n
+    consensus = metropolis_weights(spec.graph) if cfg.lambda_mode == "consensus" else None
+    preference = jnp.asarray(_preference(env, cfg), jnp.float32)
+    agent_steps = cfg.batch_size * spec.horizon * spec.n
+
+    def update(state: State, key: jax.Array) -> tuple[State, Metrics]:
+        live_env = env_ref()
+        assert live_env is not None, "the environment of this update was garbage-collected"
+        traj = rollout(live_env, state.theta, key, cfg.batch_size)
+        # s_H is never needed (φ(H) = 0); slicing it off lets XLA drop rollout's concatenation.
+        states, actions = traj.states[:-1], traj.actions
+        rewards_bar = truncated_rewards(traj.rewards, reward_nbh.index, reward_nbh.mask)
+        critic, td_rms = fit_critic(state.critic, fmap, states, actions, rewards_bar, gamma, cfg)
+        grads = actor_gradients(state.theta, critic, fmap, states, actions, gamma, cfg.baseline)
+        lam, ps, _ = pareto_weights(grads, state.lam, cfg, consensus, preference)
+        theta = state.theta + actor_step * jnp.einsum("nm,mnsa->nsa", lam, grads)
+        lam_mean = lam.mean(axis=0)
+        metrics = {
+            "J_sample": discounted_returns(traj.rewards.mean(axis=2), gamma).mean(axis=0),
+            "ps_sample": ps,
+            "lambda": lam_mean,
+            "lambda_disagreement": jnp.max(jnp.abs(lam - lam_mean)),
+            "td_error": td_rms,
+            "agent_steps": jnp.asarray(agent_steps, jnp.int32),
+        }
+        return State(theta, critic, lam, state.step + 1), metrics
+
+    return update
+
+
+def make_update(env: NetworkedEnv, cfg: Config, *, donate: bool = False) -> Update:
+    """The GT-MOAC iteration ``update(state, key) -> (state, metrics)``, jitted and pure.
+
+    ``key`` drives the rollout. Metrics: ``J_sample [M]`` (batch mean of
+    ``Σ_t γ_m^t (1/n) Σ_i r_i^m``), ``ps_sample`` (Pareto-stationarity of the *sampled*
+    gradients, an estimate biased upwards by their noise), ``lambda [M]`` (mean over agents),
+    ``lambda_disagreement`` (``max_i ‖λ_i − mean λ‖_∞``, 0 unless consensus), ``td_error [M]``
+    (RMS TD error of the last critic pass; r̄ carries the 1/n of 2.1), ``agent_steps``
+    (B·H·n), and the ``comm_*`` counts of :func:`communication` (constants, added outside
+    the compiled function so that they are exact integers at any n).
+
+    With ``donate=True`` the input state's buffers are reused for the output (XLA buffer
+    donation): the state passed in must not be used again, and at large n the iteration
+    needs one critic table less. :func:`train` donates the states it owns.
+
+    The compiled update is cached per environment instance and config (compiling takes
+    seconds; a sweep or a resumed run in the same process reuses it).
+    """
+    _check(env, cfg)
+    cache = _COMPILED.setdefault(env, {})
+    if (cfg, donate) not in cache:
+        core = jax.jit(_update_fn(env, cfg), donate_argnums=(0,) if donate else ())
+        comm = {name: np.float64(value) for name, value in communication(env, cfg).items()}
+
+        def update(state: State, key: jax.Array) -> tuple[State, Metrics]:
+            new_state, metrics = core(state, key)
+            return new_state, {**metrics, **comm}
+
+        cache[cfg, donate] = update
+    return cache[cfg, donate]
+
+
+# env -> {config: compiled update}. Weak keys, and the updates hold the env weakly, so an
+# environment that goes away takes its compiled code with it.
+_COMPILED: weakref.WeakKeyDictionary[NetworkedEnv, dict[tuple[Config, bool], Update]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+# ---- train -----------------------------------------------------------------------------------
+def train(
+    key: jax.Array,
+    env: NetworkedEnv,
+    cfg: Config,
+    iterations: int,
+    *,
+    eval_every: int = 0,
+    callback: Callable[[int, dict[str, Any], Any], None] | None = None,
+    state: State | None = None,
+    start_iteration: int = 0,
+) -> tuple[State, list[dict[str, Any]]]:
+    """Run GT-MOAC for ``iterations`` iterations (:func:`netmorl.algos.runner.train_loop`).
+
+    Args:
+        key: the run's key; ``split(key)`` gives the init key and the loop key, and
+            iteration t uses ``fold_in(loop_key, t)`` (same key, same numbers).
+        env, cfg: environment and hyper-parameters.
+        iterations: total iterations.
+        eval_every: exact J and PS every this many iterations (0: only at the end).
+        callback: ``callback(iteration, row, state)`` after each iteration. The next
+            iteration reuses ``state``'s buffers (donation): copy what must outlive the call.
+        state, start_iteration: resume from a saved state after ``start_iteration`` (the
+            state is copied, not consumed).
+
+    Returns:
+        ``(final_state, rows)``, one metrics row per iteration (plus the θ_0 row).
+    """
+    init_key, run_key = jax.random.split(key)
+    if state is None:
+        state = init(init_key, env, cfg)
+    else:  # the loop donates its state to each update: keep the caller's arrays intact
+        state = jax.tree_util.tree_map(jnp.array, state)
+    return train_loop(
+        make_update(env, cfg, donate=True),
+        state,
+        run_key,
+        iterations,
+        env,
+        start_iteration=start_iteration,
+        eval_every=eval_every,
+        callback=callback,
+    )
+
+
+def make_train(
+    env: NetworkedEnv, cfg: Config, iterations: int
+) -> Callable[[jax.Array], tuple[State, Metrics]]:
+    """A pure ``train(key) -> (state, metrics)`` of ``iterations`` iterations by ``lax.scan``.
+
+    Uses the same keys as :func:`train`, so both give the same parameters; metrics are
+    stacked over iterations (``[iterations, ...]``; the ``comm_*`` constants are not
+    included, see :func:`communication`). Seeds vmap: ``jax.vmap(make_train(...))(keys)``.
+    """
+    _check_int("iterations", iterations, minimum=0)
+    update = _update_fn(env, cfg)
+
+    def run(key: jax.Array) -> tuple[State, Metrics]:
+        init_key, run_key = jax.random.split(key)
+        state = init(init_key, env, cfg)
+
+        def body(carry: State, it: jax.Array) -> tuple[State, Metrics]:
+            return update(carry, jax.random.fold_in(run_key, it))
+
+        return jax.lax.scan(body, state, jnp.arange(iterations))
+
+    return run

@@ -1,0 +1,170 @@
+"""The benchmark (issue 6): a quick smoke run writes valid JSON with the required keys (no
+assertion on any timing), the scaling fit recovers known exponents, and the per-robot Python
+loop it compares against agrees with the JAX step, by hand and along random episodes."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import netmorl  # noqa: E402
+from benchmarks import reference_loop, throughput  # noqa: E402
+
+PER_N_KEYS = (
+    "n",
+    "env_agent_steps_per_s",
+    "train_agent_steps_per_s",
+    "loop_agent_steps_per_s",
+    "moac_iteration_s",
+    "peak_rss_mb",
+    "compile_s",
+)
+
+
+def _positive(value: object) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+
+
+@pytest.mark.slow  # it compiles GT-MOAC, MOAC, vmap(train) and the ring: ~1 min on 2 cores
+def test_quick_run_writes_json_with_required_keys(tmp_path: Path) -> None:
+    out = tmp_path / "bench" / "quick.json"
+    assert throughput.main(["--agents", "100", "--quick", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert {"scaling_exponent", "machine", "results", "targets"} <= set(report)
+    assert {"cpu", "cores", "backend", "jax_version"} <= set(report["machine"])
+    assert report["scaling_exponent"] is None  # one size, outside the fitted range
+    (row,) = report["results"]
+    assert set(PER_N_KEYS) <= set(row)
+    assert row["n"] == 100 and row["errors"] == {}
+    for key in PER_N_KEYS[1:]:
+        if key != "moac_iteration_s" or row[key] is not None:
+            assert _positive(row[key]), (key, row[key])
+    assert 0 < row["pareto"]["pareto_central_share"] < 1
+    assert _positive(row["ring"]["env_agent_steps_per_s"])
+    assert row["vmap"]["seeds"] == 2 and _positive(row["vmap"]["agent_steps_per_s"])
+    assert set(report["targets"]) == set(throughput.TARGETS)
+    assert all(t["met"] is None for t in report["targets"].values())  # nothing at 10^4, 10^5
+
+
+def test_env_throughput_on_a_small_network() -> None:
+    env = netmorl.make("robot-paths-v0", network="3-3-2")
+    settings = throughput.Settings(repeats=2, min_time_s=0.0)
+    numbers = throughput.env_throughput(env, settings)
+    assert len(numbers["episode_runs"]) == 2 and numbers["compile_s"] > 0
+    work = env.spec.horizon * throughput.BATCH_SIZE * env.spec.n
+    assert numbers["agent_steps_per_s"] == pytest.approx(work / numbers["episode_s"])
+
+
+def test_time_calls_takes_one_sample_per_repeat() -> None:
+    calls = []
+    samples = throughput.time_calls(lambda: calls.append(1), throughput.Settings(repeats=4))
+    assert len(samples) == 4 and all(s >= 0 for s in samples)
+    assert len(calls) > 4  # one untimed call, then enough calls to fill min_time_s per repeat
+
+
+def test_targets_are_judged_on_the_right_sizes() -> None:
+    rows = [
+        {"n": 1_000, "train_agent_steps_per_s": 1.0, "pareto": {"pareto_consensus_share": 0.02}},
+        {"n": 10_000, "train_agent_steps_per_s": 2e7, "env_agent_steps_per_s": 1e7,
+         "pareto": {"pareto_consensus_share": 0.001}},
+        {"n": 100_000, "peak_rss_mb": 900.0},
+    ]
+    targets = throughput.evaluate_targets(rows, exponent=1.05)
+    assert targets["train_agent_steps_per_s_at_1e4"] == {
+        "value": 2e7, "target": ">= 1e+07", "met": True}
+    assert targets["env_agent_steps_per_s_at_1e4"]["met"] is False
+    assert targets["scaling_exponent"]["met"] is True
+    assert targets["peak_rss_mb_at_1e5"]["met"] is True
+    assert targets["pareto_share_of_iteration"] == {"value": 0.02, "target": "< 0.01",
+                                                   "met": False}
+
+
+def test_bad_agent_counts_are_rejected() -> None:
+    for bad in ("7", "2", "ten", ""):
+        with pytest.raises(SystemExit) as info:
+            throughput.main(["--agents", bad])
+        assert info.value.code == 2
+
+
+@pytest.mark.parametrize("slope", [0.5, 1.0, 2.0])
+def test_fit_exponent_recovers_a_power_law(slope: float) -> None:
+    ns = [100, 1_000, 3_000, 10_000, 100_000, 1_000_000]
+    seconds = [3e-4 * n**slope for n in ns]
+    seconds[0] = 1e9  # outside the fitted range 10^3..10^5: ignored
+    seconds[-1] = 1e-9
+    assert throughput.fit_exponent(ns, seconds) == pytest.approx(slope, rel=1e-9)
+
+
+def test_fit_exponent_needs_two_points() -> None:
+    assert throughput.fit_exponent([100, 1_000], [1.0, 2.0]) is None
+    assert throughput.fit_exponent([1_000, 10_000], [1.0, None]) is None
+
+
+def test_network_of_n_robots() -> None:
+    env = netmorl.make("robot-paths-v0", network=throughput.robot_network(40))
+    assert env.spec.n == 40 and env.road.layers == (20, 20, 20, 10)
+
+
+def test_loop_by_hand_on_3_3_2() -> None:
+    env = netmorl.make("robot-paths-v0", network="3-3-2")
+    loop = reference_loop.LoopRobotPaths(env)
+    # Layer 0: nodes 0, 1, 2 at y = -1, 0, 1; layer 1: nodes 3, 4, 5 at the same y; goals 6, 7.
+    # Out-edges: 0 -> (3, 4), 1 -> (3, 4, 5), 2 -> (4, 5); action 3 stays.
+    nxt, rewards = loop.step_one([0, 0, 1, 1, 2, 2], [0, 1, 1, 3, 0, 0])
+    assert nxt == [3, 4, 4, 1, 4, 4]
+    diag = math.sqrt(2.0)
+    assert rewards == [
+        [-1.0, 0.0, -1.0],
+        [-1.0, -3.0, -diag],  # four robots end at node 4
+        [-1.0, -3.0, -1.0],
+        [-1.0, 0.0, -0.5],  # stays alone at node 1: hover cost
+        [-1.0, -3.0, -diag],
+        [-1.0, -3.0, -diag],
+    ]
+    # A robot at a goal is done: it stays and gets zeros; arriving robots crowd nobody.
+    nxt, rewards = loop.step_one([6, 3, 4, 4, 5, 5], [0, 0, 1, 1, 3, 3])
+    assert nxt == [6, 6, 7, 7, 5, 5]
+    assert rewards[0] == [0.0, 0.0, 0.0]
+    assert rewards[1] == [-1.0, 0.0, -math.sqrt(1.25)]  # 3 (y = -1) -> 6 (y = -0.5)
+    assert rewards[2] == rewards[3] == [-1.0, 0.0, -math.sqrt(1.25)]
+    assert rewards[4] == rewards[5] == [-1.0, -1.0, -0.5]
+
+
+@pytest.mark.parametrize(
+    ("network", "robots_per_start", "objectives"),
+    [("3-3-2", 2, None), ("20-20-20-10", 2, None), ("12-3-12-2", 3, None),
+     ("5-5-5-3", 1, ("energy", "congestion"))],
+)
+def test_loop_matches_jax_step(network: str, robots_per_start: int, objectives) -> None:
+    env = netmorl.make("robot-paths-v0", network=network, robots_per_start=robots_per_start,
+                       objectives=objectives)
+    compared = reference_loop.check_against_jax(env, batch_size=4, seed=3)
+    assert compared == 4 * env.spec.n * env.spec.horizon
+
+
+def test_loop_check_detects_a_wrong_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = netmorl.make("robot-paths-v0", network="5-5-5-3")
+    original = reference_loop.LoopRobotPaths.step_one
+
+    def off_by_hover(self, nodes, actions):  # type: ignore[no-untyped-def]
+        nxt, rewards = original(self, nodes, actions)
+        return nxt, [[r[0], r[1], r[2] - 0.25] for r in rewards]
+
+    monkeypatch.setattr(reference_loop.LoopRobotPaths, "step_one", off_by_hover)
+    with pytest.raises(AssertionError, match="rewards differ at step 0"):
+        reference_loop.check_against_jax(env)
+
+
+def test_time_loop_counts_whole_row_steps() -> None:
+    env = netmorl.make("robot-paths-v0", network="10-10-10-5")
+    timing = reference_loop.time_loop(env, batch_size=3, budget_s=0.01)
+    assert timing.agent_steps % env.spec.n == 0 and timing.agent_steps >= env.spec.n
+    assert timing.agent_steps_per_s == pytest.approx(timing.agent_steps / timing.seconds)
