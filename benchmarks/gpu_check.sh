@@ -7,7 +7,7 @@
 #
 # It checks that JAX sees a GPU, runs `benchmarks/throughput.py --quick` (same code as on
 # the CPU) under a 290 s limit so that the whole check stays under 5 minutes, and writes
-# benchmarks/results/gpu_quick.json and benchmarks/results/gpu_scaling.png. Exit status: 0 on
+# benchmarks/results/gpu_quick.json and its plot gpu_quick.png (OUT sets both). Exit status: 0 on
 # success, 2 when there is no GPU, 124 when the time limit was hit, else the benchmark's.
 set -euo pipefail
 
@@ -39,5 +39,5 @@ if [[ $status -ne 0 ]]; then
   echo "gpu_check: benchmark exited with status $status" >&2
   exit "$status"
 fi
-"$PYTHON" benchmarks/plot_scaling.py "$OUT" --out benchmarks/results/gpu_scaling.png
+"$PYTHON" benchmarks/plot_scaling.py "$OUT" --out "${OUT%.json}.png"
 echo "gpu_check: wrote $OUT" >&2

@@ -36,7 +36,9 @@ GT-MOAC is B·H·n agent-steps.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import inspect
 import json
 import math
 import os
@@ -46,7 +48,7 @@ import statistics
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +131,48 @@ def time_calls(fn: Callable[[], Any], settings: Settings) -> list[float]:
     return samples
 
 
+#: The JAX monitoring events whose durations add up to a compilation (trace, lowering,
+#: XLA compile).
+COMPILE_EVENTS = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+)
+_compile_seconds: list[float] = []
+_listening = False
+
+
+@contextlib.contextmanager
+def compile_clock() -> Iterator[list[float]]:
+    """Collect the durations of every compilation inside the block (from JAX's monitoring
+    events, so compile time is measured exactly, apart from run time); ``sum()`` the list
+    afterwards."""
+    global _listening
+    import jax
+
+    if not _listening:
+        def listen(event: str, duration_secs: float, **_: str | int) -> None:
+            if event in COMPILE_EVENTS:
+                _compile_seconds.append(duration_secs)
+
+        jax.monitoring.register_event_duration_secs_listener(listen)
+        _listening = True
+    start = len(_compile_seconds)
+    collected: list[float] = []
+    try:
+        yield collected
+    finally:
+        collected.extend(_compile_seconds[start:])
+
+
+def _make_update(module: Any, env: Any, cfg: Any) -> Any:
+    """``module.make_update`` with buffer donation where it offers it (as its ``train``
+    does: the benchmark never reuses a state it has passed on)."""
+    if "donate" in inspect.signature(module.make_update).parameters:
+        return module.make_update(env, cfg, donate=True)
+    return module.make_update(env, cfg)
+
+
 def _summary(samples: list[float], work: float) -> dict[str, Any]:
     """Median seconds per call, the samples, and ``work`` per median second."""
     median = statistics.median(samples)
@@ -193,9 +237,10 @@ def gtmoac_config() -> Any:
 
 
 def train_throughput(env: Any, settings: Settings, seed: int = 0) -> tuple[dict[str, Any], Any]:
-    """Whole GT-MOAC iterations through ``gtmoac.make_update``.
+    """Whole GT-MOAC iterations through ``gtmoac.make_update`` (with buffer donation, as
+    ``gtmoac.train`` runs them).
 
-    ``compile_s`` is the first call less a steady-state iteration (tracing + compiling).
+    ``compile_s`` is the tracing, lowering and XLA compilation of the first call.
 
     Returns:
         ``(numbers, state)``, the state after the timed iterations (for the stage timings).
@@ -207,7 +252,7 @@ def train_throughput(env: Any, settings: Settings, seed: int = 0) -> tuple[dict[
     cfg = gtmoac_config()
     key = jax.random.key(seed)
     state = gtmoac.init(key, env, cfg)
-    update = gtmoac.make_update(env, cfg)
+    update = _make_update(gtmoac, env, cfg)
     iteration = 0
 
     def one_iteration() -> None:
@@ -217,7 +262,8 @@ def train_throughput(env: Any, settings: Settings, seed: int = 0) -> tuple[dict[
         iteration += 1
 
     started = time.perf_counter()
-    one_iteration()
+    with compile_clock() as compiles:
+        one_iteration()
     first_s = time.perf_counter() - started
     samples = time_calls(one_iteration, settings)
     out = _summary(samples, BATCH_SIZE * env.spec.horizon * env.spec.n)
@@ -225,7 +271,8 @@ def train_throughput(env: Any, settings: Settings, seed: int = 0) -> tuple[dict[
         "agent_steps_per_s": out["per_s"],
         "iteration_s": out["seconds"],
         "iteration_runs": out["runs"],
-        "compile_s": max(first_s - out["seconds"], 0.0),
+        "compile_s": sum(compiles),
+        "first_call_s": first_s,
         "config": dataclasses.asdict(cfg),
     }
     return numbers, state
@@ -323,7 +370,7 @@ def moac_iteration(env: Any, settings: Settings, seed: int = 0) -> dict[str, Any
     cfg = dataclasses.replace(moac.PRESETS["default"], batch_size=BATCH_SIZE)
     key = jax.random.key(seed)
     state = moac.init(key, env, cfg)
-    update = moac.make_update(env, cfg)
+    update = _make_update(moac, env, cfg)
     iteration = 0
 
     def one_iteration() -> None:
@@ -332,12 +379,11 @@ def moac_iteration(env: Any, settings: Settings, seed: int = 0) -> dict[str, Any
         jax.block_until_ready(state)
         iteration += 1
 
-    started = time.perf_counter()
-    one_iteration()
-    first_s = time.perf_counter() - started
+    with compile_clock() as compiles:
+        one_iteration()
     out = _summary(time_calls(one_iteration, settings), BATCH_SIZE * env.spec.horizon * env.spec.n)
     return {"iteration_s": out["seconds"], "agent_steps_per_s": out["per_s"],
-            "compile_s": max(first_s - out["seconds"], 0.0)}
+            "compile_s": sum(compiles)}
 
 
 def vmap_seeds(
@@ -387,6 +433,7 @@ def run_size(n: int, settings: Settings) -> dict[str, Any]:
     process's peak). A measurement that fails leaves None and its error in ``errors``."""
     import netmorl
     from benchmarks.reference_loop import time_loop
+    from netmorl.envs import RobotPaths
 
     errors: dict[str, str] = {}
 
@@ -400,7 +447,7 @@ def run_size(n: int, settings: Settings) -> dict[str, Any]:
 
     network = robot_network(n)
     started = time.perf_counter()
-    env = netmorl.make("robot-paths-v0", network=network)
+    env = RobotPaths(network=network)
     build_s = time.perf_counter() - started
     out: dict[str, Any] = {"n": n, "network": network, "horizon": env.spec.horizon,
                            "batch_size": BATCH_SIZE, "env_build_s": build_s,
@@ -637,11 +684,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     settings = _settings(args)
     if args.no_ring:
         settings = dataclasses.replace(settings, ring=False)
-    import netmorl
     from benchmarks.reference_loop import check_against_jax
+    from netmorl.envs import RobotPaths
 
-    checked = sum(check_against_jax(netmorl.make("robot-paths-v0", network=net))
-                  for net in ("5-5-5-3", "20-20-20-10"))
+    checked = sum(check_against_jax(RobotPaths(network=net)) for net in ("5-5-5-3", "20-20-20-10"))
     _log(f"reference loop = JAX step on {checked} agent-steps (5-5-5-3, 20-20-20-10)")
     started = time.perf_counter()
     results = []
@@ -650,7 +696,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         results.append(_run_worker(n, settings))
     ns = [row["n"] for row in results]
     exponent = fit_exponent(ns, [row.get("iteration_s") for row in results])
-    report = {
+    report: dict[str, Any] = {
         "command": "netmorl bench " + " ".join(argv if argv is not None else sys.argv[1:]),
         "machine": machine_info(),
         "settings": dataclasses.asdict(settings),
