@@ -7,12 +7,19 @@ the run settled on (mean over agents, last iteration), the iterations and the wa
     python benchmarks/presets_study.py                       # default and paper, 3-3-2 and 5-5-5-3
     python benchmarks/presets_study.py --networks 3-3-2 --presets default --seeds 0 1 2
     python benchmarks/presets_study.py --set batch_size=32 --set actor_lr=1.0   # overrides
+
+``--scale NETWORK`` instead times GT-MOAC iterations on a large network (no exact evaluation:
+it is O(n²) there) and reports the peak resident memory of the process, e.g. 100 000 robots:
+
+    python benchmarks/presets_study.py --scale 50000-50000-50000-25000 --iterations 3 \
+        --set batch_size=8
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import resource
 import time
 from typing import Any
 
@@ -50,6 +57,40 @@ def run(network: str, preset: str, seed: int, iterations: int, overrides: dict[s
     }
 
 
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def scale(network: str, preset: str, iterations: int, overrides: dict[str, Any]) -> None:
+    """Time ``iterations`` updates (after a first, compiling one) and report peak RSS."""
+    started = time.perf_counter()
+    env = netmorl.make("robot-paths-v0", network=network)
+    cfg = gtmoac.preset(preset, **overrides)
+    print(f"robot-paths-v0 {network}: n={env.spec.n} robots, S={env.spec.num_states}, "
+          f"H={env.spec.horizon}, M={env.spec.num_objectives}; built in "
+          f"{time.perf_counter() - started:.1f}s; peak RSS {peak_rss_mb():.0f} MB")
+    print(f"config: {cfg}")
+    state = gtmoac.init(jax.random.key(0), env, cfg)
+    print(f"critic weights {tuple(state.critic.shape)}: {state.critic.nbytes / 1e6:.0f} MB; "
+          f"peak RSS {peak_rss_mb():.0f} MB")
+    update = gtmoac.make_update(env, cfg, donate=True)
+    started = time.perf_counter()
+    state, metrics = update(state, jax.random.key(1))
+    jax.block_until_ready(state)
+    print(f"first iteration (compiles): {time.perf_counter() - started:.1f}s; "
+          f"peak RSS {peak_rss_mb():.0f} MB")
+    times = []
+    for it in range(iterations):
+        started = time.perf_counter()
+        state, metrics = update(state, jax.random.key(2 + it))
+        jax.block_until_ready(state)
+        times.append(time.perf_counter() - started)
+    print(f"iterations: {', '.join(f'{t:.2f}s' for t in times)}; median {np.median(times):.2f}s; "
+          f"{metrics['agent_steps'] / np.median(times):.3g} agent-steps/s")
+    print(f"peak RSS {peak_rss_mb():.0f} MB; J_sample {fmt(np.asarray(metrics['J_sample']))}")
+
+
 def fmt(vec: np.ndarray, digits: int = 3) -> str:
     return "[" + ", ".join(f"{v:.{digits}f}" for v in vec) + "]"
 
@@ -64,6 +105,8 @@ def main() -> None:
                         help="also print the exact PS every this many iterations")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="override a Config field (Python literal), e.g. batch_size=32")
+    parser.add_argument("--scale", metavar="NETWORK",
+                        help="time iterations and peak memory on this (large) network instead")
     args = parser.parse_args()
     overrides: dict[str, Any] = {}
     for item in args.set:
@@ -72,6 +115,9 @@ def main() -> None:
             overrides[name] = ast.literal_eval(value)
         except (ValueError, SyntaxError):
             overrides[name] = value
+    if args.scale:
+        scale(args.scale, args.presets[0], args.iterations, overrides)
+        return
     results = [
         run(net, name, seed, args.iterations, overrides, args.eval_every)
         for net in args.networks

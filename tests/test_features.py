@@ -22,6 +22,12 @@ def epidemic():
     return netmorl.make("epidemic-v0", n=4, topology="line", horizon=6)
 
 
+@pytest.fixture(scope="module")
+def big_ring():
+    """40 agents on a ring: κ = 10 gives 21 slots, past the unrolled-loop limit."""
+    return netmorl.make("epidemic-v0", n=40, topology="ring", horizon=3)
+
+
 def one_hot(position: int, size: int) -> np.ndarray:
     out = np.zeros(size)
     out[position] = 1.0
@@ -77,6 +83,8 @@ CASES = [
     ("robots", "pairwise", 1, True),
     ("epidemic", "joint", 1, False),
     ("epidemic", "joint", 3, True),
+    ("big_ring", "local", 10, True),
+    ("big_ring", "additive", 10, False),
 ]
 
 
@@ -171,7 +179,8 @@ def slow_td_update(spec, kappa, name, step, weights, states, actions, rewards, g
 @pytest.mark.parametrize(
     ("env_name", "name", "kappa", "step"),
     [("robots", "local", 1, True), ("robots", "additive", 1, False),
-     ("epidemic", "pairwise", 1, False), ("epidemic", "joint", 2, True)],
+     ("epidemic", "pairwise", 1, False), ("epidemic", "joint", 2, True),
+     ("big_ring", "local", 10, False)],
 )
 def test_td_update_matches_slow_one_hot_reference(request, env_name, name, kappa, step):
     env = request.getfixturevalue(env_name)
@@ -233,3 +242,38 @@ def test_td_converges_to_the_least_squares_fixed_point(small_sample, name, kappa
             np.testing.assert_allclose(a_mat @ w_star, b_vec, atol=1e-6)  # a true solution
             lstd_values = (x @ w_star).reshape(H, B)
             np.testing.assert_allclose(td_values[:, :, i, m], lstd_values, atol=2e-5)
+
+
+def test_batch_chunks_do_not_change_the_numbers(robots, monkeypatch):
+    """Large B·n is processed a few episodes per scan step (batch_chunk): one episode per
+    step gives the same counts and weights as the whole batch at once."""
+    spec = robots.spec
+    fmap = features.make_feature_map(spec, 1, "local", True)
+    rng = np.random.default_rng(2)
+    H, B = spec.horizon, 6
+    states = jnp.asarray(random_states(rng, spec, (H, B)))
+    actions = jnp.asarray(rng.integers(0, spec.num_actions, size=(H, B, spec.n)))
+    rewards = jnp.asarray(rng.normal(size=(H, B, spec.n, 3)), jnp.float32)
+    gamma = jnp.asarray([0.9, 0.8, 0.7], jnp.float32)
+    weights = jnp.zeros((spec.n, fmap.num_features, 3))
+
+    def run():
+        counts = features.visit_counts(fmap, states, actions)
+        return counts, features.td_update(weights, fmap, states, actions, rewards, gamma, 1.0, 3)
+
+    assert features.batch_chunk(B, spec.n * fmap.num_slots) == B
+    whole = run()
+    monkeypatch.setattr(features, "CHUNK_ELEMENTS", spec.n * fmap.num_slots)
+    assert features.batch_chunk(B, spec.n * fmap.num_slots) == 1
+    chunked = run()
+    np.testing.assert_array_equal(whole[0], chunked[0])
+    np.testing.assert_allclose(whole[1][0], chunked[1][0], atol=1e-6)
+    np.testing.assert_allclose(whole[1][1], chunked[1][1], rtol=1e-5)
+
+
+def test_batch_chunk_is_the_largest_fitting_divisor(monkeypatch):
+    monkeypatch.setattr(features, "CHUNK_ELEMENTS", 100)
+    assert features.batch_chunk(12, 10) == 6  # 12 has divisors 1, 2, 3, 4, 6, 12; 6·10 ≤ 100
+    assert features.batch_chunk(12, 30) == 3
+    assert features.batch_chunk(7, 30) == 1
+    assert features.batch_chunk(8, 1000) == 1  # never below one episode

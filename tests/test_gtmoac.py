@@ -324,6 +324,41 @@ def test_sampled_actor_gradient_with_perfect_critic_matches_exact_gradient(
             assert np.linalg.norm(mean - true) < 0.05 * np.linalg.norm(true)
 
 
+def test_actor_gradient_is_the_policy_gradient_of_the_critic_coefficients(line4, monkeypatch):
+    """actor_gradients (chunked scatter-adds) = policy_gradient of γ^t (Q̂ − b) computed
+    densely, with the critic read for every action; and chunking does not change it."""
+    spec = line4.spec
+    fmap = features.make_feature_map(spec, 1, "pairwise", True)
+    rng = np.random.default_rng(3)
+    theta = jnp.asarray(random_theta(line4, 2))
+    critic = jnp.asarray(rng.normal(size=(spec.n, fmap.num_features, 2)), jnp.float32)
+    shape = (spec.horizon, 6, spec.n)
+    states = jnp.asarray(rng.integers(0, spec.num_states, size=shape), jnp.int32)
+    actions = jnp.asarray(rng.integers(0, spec.num_actions, size=shape), jnp.int32)
+    gamma = jnp.asarray(spec.gamma, jnp.float32)
+
+    @jax.jit
+    def dense(theta, critic):
+        q_all = jax.vmap(lambda s, t: features.action_values(critic, fmap, s, t))(
+            states, jnp.arange(spec.horizon))  # [H, B, n, A, M]
+        q_taken = jnp.take_along_axis(q_all, actions[..., None, None], axis=-2)[..., 0, :]
+        probs = jax.nn.softmax(theta, axis=-1)[jnp.arange(spec.n), states]  # [H, B, n, A]
+        q_mean = jnp.einsum("hbna,hbnam->hbnm", probs, q_all)
+        discount = (gamma[None, :] ** jnp.arange(spec.horizon)[:, None])[:, None, None, :]
+        return [policy_gradient(theta, states, actions,
+                                gtmoac.actor_coefficients(q_taken, mean, discount))
+                for mean in (q_mean, None)]
+
+    def ours(baseline):
+        return gtmoac.actor_gradients(theta, critic, fmap, states, actions, gamma, baseline)
+
+    with_baseline, without = dense(theta, critic)
+    np.testing.assert_allclose(ours(True), with_baseline, atol=1e-5)
+    np.testing.assert_allclose(ours(False), without, atol=1e-5)
+    monkeypatch.setattr(features, "CHUNK_ELEMENTS", 1)  # one episode per scan step
+    np.testing.assert_allclose(ours(True), with_baseline, atol=1e-5)
+
+
 # ---- Pareto weights ------------------------------------------------------------------------
 def test_metropolis_weights_are_symmetric_and_doubly_stochastic():
     graph = netmorl.make("robot-paths-v0", network="5-5-5-3").spec.graph

@@ -40,15 +40,22 @@ is normalised per weight,
 
     w_i^m[d] ← w_i^m[d] + α_w / (F_i · max(1, N_i[d])) · Σ_{b,t} δ_i^m(b, t) φ_i(b, t)[d],
 
-where ``N_i[d]`` counts how often feature ``d`` was active in the batch. For a tabular map
-(``F = 1``) this moves each entry a fraction α_w of the way to the batch-average TD target
-(damped value iteration on the batch); in general it is a diagonal preconditioner
-``P = (F · diag N)⁻¹`` on the expected TD update ``b − A w``. ``P · Σφφᵀ`` has rows summing
-to 1 with non-negative entries, so the preconditioned matrix has its spectrum in the disc of
-radius ``1 + γ``: α_w ∈ (0, 1] is stable for every feature map, whatever the scale of the
-rewards (they shrink like 1/n here) and however unevenly features are visited. Because ``P``
-is positive diagonal, the fixed point is unchanged: the least-squares TD fixed point
-``A w = b`` of the batch, with ``A = Σ φ_t (φ_t − γ φ_{t+1})ᵀ`` and ``b = Σ φ_t r̄_t``.
+where ``N_i[d]`` counts how often feature ``d`` was active in the batch. This is a diagonal
+preconditioner ``P = (F · diag N)⁻¹`` on the batch TD direction ``b − A w``. Why this form:
+
+* it is scale-free: ``P · Σ φφᵀ`` has non-negative entries and rows summing to 1, so one step
+  changes each sample's prediction by α_w times an average of the batch's TD errors (at most
+  ``α_w max |δ|``), whatever the scale of the rewards (r̄ shrinks like 1/n) and however
+  unevenly features are visited. A plain
+  ``mean_{b,t}`` step would move a feature seen once per episode ``H·A`` times slower than
+  one seen at every step;
+* for a tabular map (``F = 1``) it moves each entry a fraction α_w of the way to its
+  batch-average TD target: damped value iteration on the batch, a contraction with factor
+  ``1 − α_w (1 − γ)`` in the max-norm for every α_w ∈ (0, 1]. For the other maps we know of
+  no such bound; α_w = 1 has been stable in every test and study we ran;
+* ``P`` is positive diagonal, so the fixed point is unchanged: the least-squares TD fixed
+  point ``A w = b`` of the batch, ``A = Σ φ_t (φ_t − γ φ_{t+1})ᵀ``, ``b = Σ φ_t r̄_t``
+  (``tests/test_features.py`` checks convergence to it).
 """
 
 from __future__ import annotations
@@ -64,18 +71,18 @@ import numpy as np
 from netmorl.envs.base import EnvSpec
 
 __all__ = [
+    "CHUNK_ELEMENTS",
     "FEATURE_MAPS",
     "MAX_FEATURES",
     "FeatureMap",
-    "CHUNK_ELEMENTS",
     "action_values",
     "batch_chunk",
+    "batch_slice",
     "feature_indices",
     "linear_values",
-    "batch_slice",
     "make_feature_map",
-    "scan_batch",
     "preconditioner",
+    "scan_batch",
     "td_direction",
     "td_update",
     "visit_counts",
@@ -91,6 +98,11 @@ MAX_FEATURES = 2**24
 class FeatureMap:
     """A one-hot feature map in affine-index form (module docstring).
 
+    A pytree: the per-agent arrays are its leaves (NumPy as built, device arrays after
+    :meth:`on_device`), so a compiled function can take it as an argument instead of
+    embedding ``[n, F]`` tables as constants (which, at large n, costs compile memory several
+    times their size). The rest is static.
+
     Attributes:
         name: one of :data:`FEATURE_MAPS`.
         kappa: the critic neighbourhood radius κ.
@@ -100,8 +112,8 @@ class FeatureMap:
         offset: ``[n, F]`` int32 start of each active entry's block (plus constant terms).
         source: ``[n, F, R]`` int32 agents whose local states enter the index.
         stride: ``[n, F, R]`` int32 multiplier of each source state (0 for unused sources).
-        step_stride: ``[F]`` int32, 1 on the step block.
-        action_stride: ``[F]`` int32, 1 on blocks that include ``a_i``.
+        step_stride: ``F`` ints, 1 on the step block (static).
+        action_stride: ``F`` ints, 1 on blocks that include ``a_i`` (static).
         mask: ``[n, F]`` bool, False on padding slots.
     """
 
@@ -110,12 +122,12 @@ class FeatureMap:
     step_features: bool
     num_features: int
     num_actions: int
-    offset: np.ndarray
-    source: np.ndarray
-    stride: np.ndarray
-    step_stride: np.ndarray
-    action_stride: np.ndarray
-    mask: np.ndarray
+    step_stride: tuple[int, ...]
+    action_stride: tuple[int, ...]
+    offset: Any
+    source: Any
+    stride: Any
+    mask: Any
 
     @property
     def num_agents(self) -> int:
@@ -123,9 +135,26 @@ class FeatureMap:
         return int(self.offset.shape[0])
 
     @property
-    def active(self) -> np.ndarray:
+    def num_slots(self) -> int:
+        """``F``, active features per agent (padding slots included)."""
+        return int(self.offset.shape[1])
+
+    @property
+    def active(self) -> Any:
         """``[n]`` F_i, number of active features of each agent (= ``‖φ_i‖²``)."""
         return self.mask.sum(axis=1)
+
+    def on_device(self) -> FeatureMap:
+        """The same map with its arrays as device arrays (to pass into compiled code)."""
+        return jax.tree_util.tree_map(jnp.asarray, self)  # type: ignore[no-any-return]
+
+
+jax.tree_util.register_dataclass(
+    FeatureMap,
+    data_fields=["offset", "source", "stride", "mask"],
+    meta_fields=["name", "kappa", "step_features", "num_features", "num_actions", "step_stride",
+                 "action_stride"],
+)
 
 
 @dataclass(frozen=True)
@@ -254,8 +283,10 @@ def make_feature_map(
         # Padding sources repeat the last real one (edge) with stride 0: valid, and inert.
         source=np.concatenate([padded(b.source, "edge") for b in blocks], 1).astype(np.int32),
         stride=np.concatenate([padded(b.stride, "constant") for b in blocks], 1).astype(np.int32),
-        step_stride=np.concatenate([per_column(b.step, b) for b in blocks]).astype(np.int32),
-        action_stride=np.concatenate([per_column(b.action, b) for b in blocks]).astype(np.int32),
+        step_stride=tuple(int(v) for v in np.concatenate([per_column(b.step, b) for b in blocks])),
+        action_stride=tuple(
+            int(v) for v in np.concatenate([per_column(b.action, b) for b in blocks])
+        ),
         mask=np.concatenate([b.mask for b in blocks], axis=1),
     )
 
@@ -367,7 +398,7 @@ def action_values(
     flat = _flat(fmap, feature_indices(fmap, states, t, None))  # [..., n, F], a_i = 0
     table = weights.reshape(-1, weights.shape[-1])
     mask = jnp.asarray(fmap.mask, weights.dtype)
-    uses_action = fmap.action_stride.astype(bool)
+    uses_action = np.asarray(fmap.action_stride, bool)
     acts = jnp.arange(fmap.num_actions, dtype=jnp.int32)
 
     def add_fixed(f: Any, total: jax.Array) -> jax.Array:
@@ -415,17 +446,8 @@ def batch_slice(x: jax.Array, t: jax.Array, j: jax.Array, chunk: int) -> jax.Arr
 
 
 # ---- linear TD(0) ----------------------------------------------------------------------------
-def _count_dtype(samples: int) -> jnp.dtype:
-    """Narrowest integer that holds a visit count (a feature is active at most once per
-    sample): the counts table is as large as the weights' ``[n, D]``."""
-    for dtype in (jnp.uint8, jnp.int16):
-        if samples <= jnp.iinfo(dtype).max:
-            return jnp.dtype(dtype)
-    return jnp.dtype(jnp.int32)
-
-
 def _chunk(fmap: FeatureMap, batch: int) -> int:
-    return batch_chunk(batch, fmap.num_agents * fmap.offset.shape[1])
+    return batch_chunk(batch, fmap.num_agents * fmap.num_slots)
 
 
 def visit_counts(fmap: FeatureMap, states: jax.Array, actions: jax.Array) -> jax.Array:
@@ -436,12 +458,11 @@ def visit_counts(fmap: FeatureMap, states: jax.Array, actions: jax.Array) -> jax
             ``[H, B, n]``.
 
     Returns:
-        ``[n, D]`` integer counts (the narrowest integer type that holds ``B·H``).
+        ``[n, D]`` float32 counts (exact integers: at most ``B·H`` each).
     """
     horizon, batch, n = actions.shape
     chunk = _chunk(fmap, batch)
-    dtype = _count_dtype(horizon * batch)
-    mask = jnp.asarray(fmap.mask, dtype)
+    mask = jnp.asarray(fmap.mask, jnp.float32)
 
     def body(counts: jax.Array, t: jax.Array, j: jax.Array) -> tuple[jax.Array, None]:
         s, a = batch_slice(states, t, j, chunk), batch_slice(actions, t, j, chunk)
@@ -453,17 +474,16 @@ def visit_counts(fmap: FeatureMap, states: jax.Array, actions: jax.Array) -> jax
 
         return _for_columns(np.arange(flat.shape[-1]), add_column, counts), None
 
-    init = jnp.zeros((n * fmap.num_features, 1), dtype)
+    init = jnp.zeros((n * fmap.num_features, 1), jnp.float32)
     counts, _ = scan_batch(body, init, horizon, batch, chunk)
     return counts.reshape(n, fmap.num_features)
 
 
 def preconditioner(fmap: FeatureMap, counts: jax.Array) -> jax.Array:
     """``P_i[d] = 1 / (F_i · max(1, N_i[d]))``, the per-weight TD step scale (module
-    docstring), for counts ``[..., n, X]``: the table ``[n, D]`` or counts gathered at some of
-    agent i's features."""
-    active = jnp.asarray(np.maximum(fmap.active, 1), jnp.float32)[:, None]
-    return 1.0 / (active * jnp.maximum(counts, 1).astype(jnp.float32))
+    docstring): counts ``[n, D]`` → ``[n, D]`` float32."""
+    active = jnp.maximum(jnp.sum(jnp.asarray(fmap.mask, jnp.float32), axis=1), 1.0)[:, None]
+    return 1.0 / (active * jnp.maximum(counts, 1.0))
 
 
 def td_direction(
@@ -473,7 +493,7 @@ def td_direction(
     actions: jax.Array,
     rewards: jax.Array,
     gamma: jax.Array,
-    counts: jax.Array,
+    scale: jax.Array,
 ) -> tuple[jax.Array, jax.Array]:
     """The preconditioned batch TD(0) direction ``P ⊙ Σ_{b,t} δ φ`` at fixed weights (2.3).
 
@@ -481,16 +501,15 @@ def td_direction(
     the agent's own next action (SARSA); ``P`` is :func:`preconditioner`. One backward scan
     over t (and over chunks of episodes, :func:`batch_chunk`) computes each δ and
     scatter-adds ``P[d] · δ`` at its active features at once, so the temporaries stay at one
-    step of a few episodes and no ``[n, D]`` table of step sizes is formed. Terms are summed
-    into a zeroed accumulator, not into the weights, which keeps float32 rounding at the
-    scale of the step rather than of the weights.
+    step of a few episodes. Terms are summed into a zeroed accumulator, not into the
+    weights, which keeps float32 rounding at the scale of the step, not of the weights.
 
     Args:
         weights: ``[n, D, M]``.
         states: ``[H (+ 1), B, n]`` (``s_H`` is never read); actions ``[H, B, n]``.
         rewards: ``[H, B, n, M]`` the critic's rewards (the truncated r̄ of 2.1 in GT-MOAC).
         gamma: ``[M]`` discounts.
-        counts: ``[n, D]`` from :func:`visit_counts` on the same batch.
+        scale: ``[n, D]`` the :func:`preconditioner` of this batch's :func:`visit_counts`.
 
     Returns:
         ``(direction: [n, D, M], Σ δ²: [M])``.
@@ -499,7 +518,7 @@ def td_direction(
     num_obj = rewards.shape[-1]
     chunk = _chunk(fmap, batch)
     table = weights.reshape(-1, num_obj)
-    flat_counts = counts.reshape(-1)
+    flat_scale = scale.reshape(-1)
     mask = jnp.asarray(fmap.mask, weights.dtype)
 
     def body(carry: tuple[jax.Array, ...], t: jax.Array, j: jax.Array):
@@ -511,8 +530,8 @@ def td_direction(
 
         def add_column(f: Any, acc: jax.Array) -> jax.Array:
             rows = _column(flat, f)  # [c, n]
-            scale = preconditioner(fmap, flat_counts[rows][..., None]) * _column(mask, f)[:, None]
-            return _scatter_rows(acc, rows, scale * delta)
+            step = (flat_scale[rows] * _column(mask, f))[..., None]  # masked slots add 0
+            return _scatter_rows(acc, rows, step * delta)
 
         acc = _for_columns(np.arange(flat.shape[-1]), add_column, acc)
         return (q_next.at[j].set(q), acc, sq + jnp.sum(delta**2, axis=(0, 1))), None
@@ -550,11 +569,11 @@ def td_update(
         ``(weights, td_rms: [M])`` with the RMS TD error of the last pass, measured before
         its step.
     """
-    counts = visit_counts(fmap, states, actions)
+    scale = preconditioner(fmap, visit_counts(fmap, states, actions))
     size = float(np.prod(actions.shape))
 
     def one_pass(w: jax.Array, _: None) -> tuple[jax.Array, jax.Array]:
-        direction, sq = td_direction(w, fmap, states, actions, rewards, gamma, counts)
+        direction, sq = td_direction(w, fmap, states, actions, rewards, gamma, scale)
         return w + lr * direction, jnp.sqrt(sq / size)
 
     weights, rms = jax.lax.scan(one_pass, weights, None, length=passes)

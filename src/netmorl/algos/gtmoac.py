@@ -47,12 +47,15 @@ __all__ = [
     "PRESETS",
     "Config",
     "State",
+    "Tables",
     "actor_coefficients",
     "actor_gradients",
     "communication",
     "consensus_average",
     "fit_critic",
     "init",
+    "local_grams",
+    "make_tables",
     "make_train",
     "make_update",
     "metropolis_weights",
@@ -73,11 +76,27 @@ Update = Callable[["State", jax.Array], tuple["State", Metrics]]
 class Config:
     """GT-MOAC hyper-parameters (DESIGN section 2; the module docstring has the steps).
 
-    The defaults are the ``default`` preset. They were tuned on ``robot-paths-v0`` ``3-3-2``
-    and ``5-5-5-3`` against the exact evaluator (``benchmarks/presets_study.py`` prints the
-    study): ``actor_lr`` and ``batch_size`` set the noise level of the actor, ``critic_lr = 1``
-    with a few passes fits each batch's critic almost to its TD fixed point, and η_λ = 0.1
-    smooths the min-norm weights over about ten iterations.
+    The defaults are the ``default`` preset. They were chosen on ``robot-paths-v0`` ``3-3-2``
+    and ``5-5-5-3`` against the exact Pareto-stationarity and objectives, from a 300-iteration
+    sweep over 3 seeds per setting (PS fall from θ = 0 in brackets, 3-3-2 then 5-5-5-3;
+    ``benchmarks/presets_study.py --set FIELD=VALUE`` reruns any of them):
+
+    * ``actor_lr = 2`` (η_θ = 2n): 1 falls 3–4× less far (≈5·10³, ≈1.7·10³); 4 falls
+      further (≈5·10⁴, ≈10⁴) but improves the worst objective of 3-3-2 ~10 % less.
+    * ``batch_size = 16``: 8 is too noisy (one seed in three fell only 357× on 3-3-2 and
+      270× on 5-5-5-3, with the least improved objectives); 32 doubles the samples for no
+      larger fall.
+    * ``critic_lr = 1``, ``critic_passes = 4``: each batch's critic is fitted close to its TD
+      fixed point; one pass falls about half as far (≈10⁴, ≈1.3·10³). TD dominates the cost
+      of an iteration, linearly in the passes.
+    * ``step_features = True``: under a finite horizon Q depends on t; without the step block
+      one 5-5-5-3 seed fell only 113× (3-3-2, with H = 10 and 2 steps to go, does not care).
+    * ``lambda_momentum = 0.1``: plain MGDA (1) works too, a little less well (≈1.5·10⁴ on
+      3-3-2).
+
+    Over 1000 iterations the ``default`` preset lowers the exact PS about 2·10⁵× on 3-3-2 and
+    6·10⁴× on 5-5-5-3 with every objective better than at θ = 0 (seeds 0–2;
+    ``python benchmarks/presets_study.py --seeds 0 1 2`` prints the table).
     """
 
     #: κ, critic neighbourhood radius: agent i's critic sees ``s_{N_i^κ}`` (2.1).
@@ -167,9 +186,10 @@ def _check_int(name: str, value: Any, minimum: int) -> None:
 
 
 #: Named configurations. ``default``: κ = 1, ``local`` features, state baseline, central λ with
-#: momentum. ``paper``: the study's setting, the same without the baseline. ``independent``:
-#: κ = κ_r = 0, independent learners. ``scalarized``: λ fixed to a preference (uniform unless
-#: given), the usual linear scalarization.
+#: momentum. ``paper``: the study's setting, the same without the baseline; on robot paths its
+#: noisier gradient estimates drive λ to congestion alone (DESIGN 2.4), so PS falls but time
+#: and energy end worse than at θ = 0. ``independent``: κ = κ_r = 0, independent learners.
+#: ``scalarized``: λ fixed to a preference (uniform unless given), linear scalarization.
 PRESETS: dict[str, Config] = {
     "default": Config(),
     "paper": Config(baseline=False),
@@ -264,7 +284,7 @@ def init(key: jax.Array, env: NetworkedEnv, cfg: Config) -> State:
 
 
 # ---- critic maths (2.1 – 2.3) ----------------------------------------------------------------
-def truncated_rewards(rewards: jax.Array, index: np.ndarray, mask: np.ndarray) -> jax.Array:
+def truncated_rewards(rewards: jax.Array, index: Any, mask: Any) -> jax.Array:
     """``r̄_i^m(t) = (1/n) Σ_{j ∈ N_i^{κ_r}} r_j^m(t)`` (2.1).
 
     Args:
@@ -281,7 +301,7 @@ def truncated_rewards(rewards: jax.Array, index: np.ndarray, mask: np.ndarray) -
         members, w = slot
         return total + jnp.take(rewards, members, axis=-2) * w[:, None], None
 
-    total, _ = jax.lax.scan(add_slot, jnp.zeros_like(rewards), (jnp.asarray(index.T), weight))
+    total, _ = jax.lax.scan(add_slot, jnp.zeros_like(rewards), (jnp.asarray(index).T, weight))
     return total
 
 
@@ -353,7 +373,7 @@ def actor_gradients(
     """
     horizon, batch, n = actions.shape
     _, num_states, num_actions = theta.shape
-    chunk = features.batch_chunk(batch, n * num_actions * fmap.offset.shape[1])
+    chunk = features.batch_chunk(batch, n * num_actions * fmap.num_slots)
     agent_row = jnp.arange(n, dtype=jnp.int32) * num_states
 
     def body(counts: jax.Array, t: jax.Array, j: jax.Array) -> tuple[jax.Array, None]:
@@ -403,15 +423,13 @@ def metropolis_weights(graph: Any) -> tuple[np.ndarray, np.ndarray]:
     return index.astype(np.int32), weights
 
 
-def consensus_average(
-    values: jax.Array, neighbours: np.ndarray, weights: np.ndarray, rounds: int
-) -> jax.Array:
+def consensus_average(values: jax.Array, neighbours: Any, weights: Any, rounds: Any) -> jax.Array:
     """``rounds`` rounds of ``x_i ← x_i + Σ_j W_ij (x_j − x_i)`` (Metropolis averaging).
 
     Args:
         values: ``[n, ...]`` each agent's value.
         neighbours, weights: ``[n, K]`` from :func:`metropolis_weights`.
-        rounds: K ≥ 0.
+        rounds: K ≥ 0 (a Python int, or traced).
 
     Returns:
         ``[n, ...]``: every round preserves the mean over agents.
@@ -429,7 +447,7 @@ def pareto_weights(
     grads: jax.Array,
     lam: jax.Array,
     cfg: Config,
-    consensus: tuple[np.ndarray, np.ndarray] | None = None,
+    consensus: tuple[Any, Any] | None = None,
     preference: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Every agent's Pareto weights (2.5), with momentum ``λ ← (1 − η_λ) λ + η_λ λ̂``.
@@ -449,12 +467,14 @@ def pareto_weights(
     ps, lam_central = pareto_stationarity(grads)
     n = lam.shape[0]
     if cfg.lambda_mode == "fixed":
-        assert preference is not None
+        if preference is None:
+            raise ValueError("lambda_mode 'fixed' needs the preference weights")
         return jnp.broadcast_to(preference, lam.shape), ps, lam_central
     if cfg.lambda_mode == "central":
         lam_hat = jnp.broadcast_to(lam_central, lam.shape)
     else:
-        assert consensus is not None
+        if consensus is None:
+            raise ValueError("lambda_mode 'consensus' needs the graph's metropolis_weights")
         # Each agent holds n·G_i so that the consensus average is G itself.
         held = consensus_average(n * local_grams(grads), *consensus, cfg.consensus_rounds)
         lam_hat = jax.vmap(min_norm_weights)(held)
@@ -510,8 +530,47 @@ def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
 
 
 # ---- update ----------------------------------------------------------------------------------
-def _update_fn(env: NetworkedEnv, cfg: Config) -> Update:
-    """The pure (un-jitted) GT-MOAC iteration; see :func:`make_update`.
+class Tables(NamedTuple):
+    """The static arrays an update reads, on the device.
+
+    They are passed to the compiled update as an argument, not embedded in it: at large n an
+    embedded ``[n, ·]`` constant costs compile memory several times its size.
+
+    Attributes:
+        fmap: the critic's :class:`~netmorl.algos.features.FeatureMap` (device arrays).
+        reward_index, reward_mask: ``[n, K_r]`` padded ``N_i^{κ_r}`` (2.1).
+        neighbours, weights: ``[n, K_1]`` Metropolis consensus weights (2.5).
+        preference: ``[M]`` the fixed-mode λ.
+    """
+
+    fmap: features.FeatureMap
+    reward_index: jax.Array
+    reward_mask: jax.Array
+    neighbours: jax.Array
+    weights: jax.Array
+    preference: jax.Array
+
+
+def make_tables(env: NetworkedEnv, cfg: Config) -> Tables:
+    """The :class:`Tables` of ``env`` under ``cfg``."""
+    spec = env.spec
+    reward_nbh = spec.graph.neighbourhoods(cfg.reward_radius)
+    neighbours, weights = metropolis_weights(spec.graph)
+    return Tables(
+        fmap=_feature_map(env, cfg).on_device(),
+        reward_index=jnp.asarray(reward_nbh.index),
+        reward_mask=jnp.asarray(reward_nbh.mask),
+        neighbours=jnp.asarray(neighbours),
+        weights=jnp.asarray(weights, jnp.float32),
+        preference=jnp.asarray(_preference(env, cfg), jnp.float32),
+    )
+
+
+def _update_fn(
+    env: NetworkedEnv, cfg: Config
+) -> Callable[[Tables, State, jax.Array], tuple[State, Metrics]]:
+    """The pure (un-jitted) GT-MOAC iteration ``(tables, state, key) -> (state, metrics)``;
+    see :func:`make_update`.
 
     It refers to ``env`` weakly (the environment is needed while tracing only), so that the
     compiled updates cached per environment do not keep it alive.
@@ -519,24 +578,22 @@ def _update_fn(env: NetworkedEnv, cfg: Config) -> Update:
     _check(env, cfg)
     env_ref = weakref.ref(env)
     spec = env.spec
-    fmap = _feature_map(env, cfg)
-    reward_nbh = spec.graph.neighbourhoods(cfg.reward_radius)
     gamma = jnp.asarray(spec.gamma, jnp.float32)
     actor_step = cfg.actor_lr * spec.n
-    consensus = metropolis_weights(spec.graph) if cfg.lambda_mode == "consensus" else None
-    preference = jnp.asarray(_preference(env, cfg), jnp.float32)
     agent_steps = cfg.batch_size * spec.horizon * spec.n
 
-    def update(state: State, key: jax.Array) -> tuple[State, Metrics]:
+    def update(tables: Tables, state: State, key: jax.Array) -> tuple[State, Metrics]:
         live_env = env_ref()
         assert live_env is not None, "the environment of this update was garbage-collected"
+        fmap = tables.fmap
         traj = rollout(live_env, state.theta, key, cfg.batch_size)
         # s_H is never needed (φ(H) = 0); slicing it off lets XLA drop rollout's concatenation.
         states, actions = traj.states[:-1], traj.actions
-        rewards_bar = truncated_rewards(traj.rewards, reward_nbh.index, reward_nbh.mask)
+        rewards_bar = truncated_rewards(traj.rewards, tables.reward_index, tables.reward_mask)
         critic, td_rms = fit_critic(state.critic, fmap, states, actions, rewards_bar, gamma, cfg)
         grads = actor_gradients(state.theta, critic, fmap, states, actions, gamma, cfg.baseline)
-        lam, ps, _ = pareto_weights(grads, state.lam, cfg, consensus, preference)
+        consensus = (tables.neighbours, tables.weights)
+        lam, ps, _ = pareto_weights(grads, state.lam, cfg, consensus, tables.preference)
         theta = state.theta + actor_step * jnp.einsum("nm,mnsa->nsa", lam, grads)
         lam_mean = lam.mean(axis=0)
         metrics = {
@@ -573,11 +630,12 @@ def make_update(env: NetworkedEnv, cfg: Config, *, donate: bool = False) -> Upda
     _check(env, cfg)
     cache = _COMPILED.setdefault(env, {})
     if (cfg, donate) not in cache:
-        core = jax.jit(_update_fn(env, cfg), donate_argnums=(0,) if donate else ())
+        core = jax.jit(_update_fn(env, cfg), donate_argnums=(1,) if donate else ())
+        tables = make_tables(env, cfg)
         comm = {name: np.float64(value) for name, value in communication(env, cfg).items()}
 
         def update(state: State, key: jax.Array) -> tuple[State, Metrics]:
-            new_state, metrics = core(state, key)
+            new_state, metrics = core(tables, state, key)
             return new_state, {**metrics, **comm}
 
         cache[cfg, donate] = update
@@ -647,13 +705,14 @@ def make_train(
     """
     _check_int("iterations", iterations, minimum=0)
     update = _update_fn(env, cfg)
+    tables = make_tables(env, cfg)
 
     def run(key: jax.Array) -> tuple[State, Metrics]:
         init_key, run_key = jax.random.split(key)
         state = init(init_key, env, cfg)
 
         def body(carry: State, it: jax.Array) -> tuple[State, Metrics]:
-            return update(carry, jax.random.fold_in(run_key, it))
+            return update(tables, carry, jax.random.fold_in(run_key, it))
 
         return jax.lax.scan(body, state, jnp.arange(iterations))
 
