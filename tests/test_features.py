@@ -105,7 +105,9 @@ def test_feature_indices_match_dense_one_hots(request, env_name, name, kappa, st
         values = features.linear_values(weights, fmap, idx)
         return idx, values, features.action_values(weights, fmap, states, times)
 
-    idx, values, q_all = map(np.asarray, evaluate(states, times, actions, weights))
+    # The library's table is feature-major, [D, n, M]; the dense reference uses [n, D, M].
+    idx, values, q_all = map(np.asarray, evaluate(states, times, actions,
+                                                  weights.transpose(1, 0, 2)))
     for b in range(5):
         phi = dense_phi(spec, kappa, name, step, states[b], actions[b], times[b],
                         fmap.num_features)
@@ -123,6 +125,10 @@ def test_feature_indices_match_dense_one_hots(request, env_name, name, kappa, st
             np.testing.assert_allclose(
                 q_all[b, :, a], np.einsum("nd,ndm->nm", phi_a, weights), atol=1e-5
             )
+    # One scalar time step (as inside the scans over t): the step block is read as a slab.
+    q_scalar = jax.jit(features.action_values, static_argnums=3)(
+        weights.transpose(1, 0, 2), fmap, states[0], int(times[0]))
+    np.testing.assert_allclose(np.asarray(q_scalar), q_all[0], atol=1e-5)
 
 
 def test_feature_dimensions_follow_the_design(robots):
@@ -194,11 +200,12 @@ def test_td_update_matches_slow_one_hot_reference(request, env_name, name, kappa
     rewards = rng.normal(size=(H, B, spec.n, 2)).astype(np.float32)
     weights = (0.1 * rng.normal(size=(spec.n, fmap.num_features, 2))).astype(np.float32)
     gamma = jnp.asarray([0.9, 0.6], jnp.float32)  # per-objective discounts
-    ours, rms = features.td_update(jnp.asarray(weights), fmap, jnp.asarray(states),
-                                   jnp.asarray(actions), jnp.asarray(rewards), gamma, 0.7, 2)
+    ours, rms = features.td_update(jnp.asarray(weights.transpose(1, 0, 2)), fmap,
+                                   jnp.asarray(states), jnp.asarray(actions),
+                                   jnp.asarray(rewards), gamma, 0.7, 2)
     ref, ref_rms = slow_td_update(spec, kappa, name, step, weights, states, actions, rewards,
                                   np.asarray(gamma, np.float64), 0.7, 2)
-    np.testing.assert_allclose(np.asarray(ours), ref, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(ours).transpose(1, 0, 2), ref, atol=2e-5)
     np.testing.assert_allclose(np.asarray(rms), ref_rms, rtol=1e-4)
 
 
@@ -222,7 +229,7 @@ def test_td_converges_to_the_least_squares_fixed_point(small_sample, name, kappa
     rewards = np.asarray(traj.rewards) / 3.0  # any per-agent reward; here r_i / n
     gamma = spec.gamma
     weights, _ = features.td_update(
-        jnp.zeros((3, fmap.num_features, 2)), fmap, traj.states, traj.actions,
+        jnp.zeros((fmap.num_features, 3, 2)), fmap, traj.states, traj.actions,
         jnp.asarray(rewards), jnp.asarray(gamma, jnp.float32), 1.0, passes=400,
     )
     H, B, n = traj.actions.shape
@@ -232,7 +239,7 @@ def test_td_converges_to_the_least_squares_fixed_point(small_sample, name, kappa
         for b in range(B):
             phis[t, b] = dense_phi(spec, kappa, name, step, states[t, b], actions[t, b], t,
                                    fmap.num_features)
-    td_values = np.einsum("tbnd,ndm->tbnm", phis[:H], np.asarray(weights, np.float64))
+    td_values = np.einsum("tbnd,dnm->tbnm", phis[:H], np.asarray(weights, np.float64))
     for i in range(n):
         x, x_next = phis[:H, :, i].reshape(H * B, -1), phis[1:, :, i].reshape(H * B, -1)
         for m in range(2):
@@ -255,7 +262,7 @@ def test_batch_chunks_do_not_change_the_numbers(robots, monkeypatch):
     actions = jnp.asarray(rng.integers(0, spec.num_actions, size=(H, B, spec.n)))
     rewards = jnp.asarray(rng.normal(size=(H, B, spec.n, 3)), jnp.float32)
     gamma = jnp.asarray([0.9, 0.8, 0.7], jnp.float32)
-    weights = jnp.zeros((spec.n, fmap.num_features, 3))
+    weights = jnp.zeros((fmap.num_features, spec.n, 3))
 
     def run():
         counts = features.visit_counts(fmap, states, actions)

@@ -173,7 +173,7 @@ def test_full_neighbourhood_joint_critic_is_the_centralized_actor_critic(line4):
             visited = np.array([s for s, _ in table]), np.array([a for _, a in table])
             acts = np.broadcast_to(visited[1][:, None], visited[0].shape)
             idx = features.feature_indices(fmap, jnp.asarray(visited[0]), 0, jnp.asarray(acts))
-            ours = np.asarray(state.critic[i, idx[:, i, 0]])
+            ours = np.asarray(state.critic[idx[:, i, 0], i])
             np.testing.assert_allclose(ours, np.stack(list(table.values())), atol=1e-6)
 
 

@@ -12,8 +12,13 @@ step and the agent's own action,
                   + step_stride_f · t + action_stride_f · a_i,
 
 so ``φ_iᵀ w_i`` is a gather of ``F`` weights and a TD step is a scatter-add of ``F`` numbers
-per sample. Weights of all agents live in one table ``weights: [n, D, M]`` (D the padded
-feature dimension, the same layout for every agent).
+per sample. Weights of all agents live in one feature-major table ``weights: [D, n, M]``
+(D the padded feature dimension, the same layout for every agent): ``weights[d, i, m]`` is
+``w_i^m[d]``. Feature-major, the rows that one step of a batch touches for one slot lie in
+``S`` bands of ``n`` consecutive rows instead of one row per agent ``D·M`` floats apart, which
+makes the gathers and scatters several times more cache-friendly at large n; and the step
+block (``step_features``) is one contiguous ``[n, M]`` slab per time step, read and written
+densely instead of gathered.
 
 Feature maps (neighbourhood ``N_i^κ`` in padded slots, slot 0 is ``i`` itself, the others in
 increasing id order; ``S`` and ``A`` are the padded local state and action counts). Blocks are
@@ -77,12 +82,15 @@ __all__ = [
     "FeatureMap",
     "action_values",
     "batch_chunk",
+    "batch_indices",
     "batch_slice",
     "feature_indices",
     "linear_values",
     "make_feature_map",
     "preconditioner",
     "scan_batch",
+    "sparse_columns",
+    "step_action_values",
     "td_direction",
     "td_update",
     "visit_counts",
@@ -273,7 +281,7 @@ def make_feature_map(
     def per_column(flag: bool, b: _Block) -> np.ndarray:
         return np.full(b.mask.shape[1], int(flag))
 
-    return FeatureMap(
+    fmap = FeatureMap(
         name=name,
         kappa=int(kappa),
         step_features=bool(step_features),
@@ -289,6 +297,12 @@ def make_feature_map(
         ),
         mask=np.concatenate([b.mask for b in blocks], axis=1),
     )
+    # Step columns are read and written as dense slabs (_step_slab): the same offset for
+    # every agent, no state or action terms.
+    for f in np.flatnonzero(fmap.step_stride):
+        assert np.all(fmap.offset[:, f] == fmap.offset[0, f]) and not fmap.stride[:, f].any()
+        assert fmap.action_stride[f] == 0 and fmap.mask[:, f].all()
+    return fmap
 
 
 # ---- evaluation ------------------------------------------------------------------------------
@@ -330,13 +344,13 @@ def feature_indices(
 
 
 def _flat(fmap: FeatureMap, idx: jax.Array) -> jax.Array:
-    """Row of ``weights.reshape(n·D, M)``: ``i·D + idx[..., i, f]``."""
-    return idx + jnp.arange(fmap.num_agents, dtype=jnp.int32)[:, None] * fmap.num_features
+    """Row of the feature-major ``weights.reshape(D·n, M)``: ``idx[..., i, f] · n + i``."""
+    return idx * fmap.num_agents + jnp.arange(fmap.num_agents, dtype=jnp.int32)[:, None]
 
 
-# Gathers and scatters go one feature slot at a time with 1-D row indices: on CPU that is
-# several times faster than one [..., n, F]-indexed gather reduced over F, and it keeps the
-# temporaries at [..., n, M]. Few slots are unrolled; many (large κ) run in a fori_loop.
+# Scatters go one feature slot at a time with 1-D row indices (one concatenated scatter is no
+# faster on CPU, and this keeps the temporaries at [..., n, M]); few slots are unrolled, many
+# (large κ) run in a fori_loop. Gathers read all slots at once (benchmarks/README.md).
 _UNROLL_SLOTS = 16
 
 
@@ -361,24 +375,49 @@ def _for_columns(columns: np.ndarray, body: Callable[[Any, Any], Any], init: Any
     return jax.lax.fori_loop(0, len(columns), lambda k, c: body(cols[k], c), init)
 
 
-def _column(x: jax.Array, column: Any) -> jax.Array:
-    """``x[..., column]`` for a static or traced column."""
-    return jax.lax.dynamic_index_in_dim(x, column, axis=-1, keepdims=False)
+def _step_slab(table: jax.Array, fmap: FeatureMap, column: int, t: Any) -> jax.Array:
+    """Rows ``(offset_f + t)·n … + n`` of the table: the step block's ``[n, M]`` slab at step t
+    (column ``f`` is a step column: its offset is the same for every agent, its strides 0)."""
+    n = fmap.num_agents
+    start = (jnp.asarray(fmap.offset)[0, column] + t) * n
+    return jax.lax.dynamic_slice_in_dim(table, start, n, axis=0)
+
+
+def _step_columns(fmap: FeatureMap) -> np.ndarray:
+    """Static indices of the step columns (read and written as dense slabs at a scalar t)."""
+    return np.flatnonzero(np.asarray(fmap.step_stride, bool))
+
+
+def sparse_columns(fmap: FeatureMap) -> np.ndarray:
+    """Static indices of the columns that are gathered and scattered: all but the step block
+    (whose position depends on t alone)."""
+    return np.flatnonzero(~np.asarray(fmap.step_stride, bool))
+
+
+def _gather_columns(table: jax.Array, rows: jax.Array, mask: jax.Array,
+                    positions: np.ndarray) -> jax.Array:
+    """``Σ_k mask[k] · table[rows[..., k, :]]`` over the given column positions: rows
+    ``[..., F', n]`` (column-major: each column's rows are contiguous, which makes the
+    gathers several times faster than from ``[..., n, F']``), mask ``[F', n]`` →
+    ``[..., n, M]``."""
+    def add_column(k: Any, total: jax.Array) -> jax.Array:
+        rows_k = jax.lax.dynamic_index_in_dim(rows, k, axis=-2, keepdims=False)  # [..., n]
+        mask_k = jax.lax.dynamic_index_in_dim(mask, k, axis=0, keepdims=False)
+        return total + _gather_rows(table, rows_k) * mask_k[:, None]
+
+    init = jnp.zeros((*rows.shape[:-2], rows.shape[-1], table.shape[-1]), table.dtype)
+    return _for_columns(positions, add_column, init)
 
 
 def _values(table: jax.Array, fmap: FeatureMap, flat: jax.Array) -> jax.Array:
-    """``Σ_f mask · table[flat[..., f]]``: ``[..., n, F]`` rows → ``[..., n, M]``."""
-    mask = jnp.asarray(fmap.mask, table.dtype)
-
-    def add_column(f: Any, total: jax.Array) -> jax.Array:
-        return total + _gather_rows(table, _column(flat, f)) * _column(mask, f)[:, None]
-
-    init = jnp.zeros((*flat.shape[:-1], table.shape[-1]), table.dtype)
-    return _for_columns(np.arange(flat.shape[-1]), add_column, init)
+    """``Σ_f mask · table[flat[..., f]]`` over every column: ``[..., n, F]`` rows →
+    ``[..., n, M]`` (time steps of any shape: the step block is gathered too)."""
+    mask = jnp.asarray(fmap.mask, table.dtype).T
+    return _gather_columns(table, jnp.swapaxes(flat, -1, -2), mask, np.arange(fmap.num_slots))
 
 
 def linear_values(weights: jax.Array, fmap: FeatureMap, idx: jax.Array) -> jax.Array:
-    """``φ_iᵀ w_i^m`` (2.3): weights ``[n, D, M]``, indices ``[..., n, F]`` → ``[..., n, M]``."""
+    """``φ_iᵀ w_i^m`` (2.3): weights ``[D, n, M]``, indices ``[..., n, F]`` → ``[..., n, M]``."""
     return _values(weights.reshape(-1, weights.shape[-1]), fmap, _flat(fmap, idx))
 
 
@@ -390,6 +429,7 @@ def action_values(
     Only blocks that include ``a_i`` are read ``A`` times; the others once.
 
     Args:
+        weights: ``[D, n, M]``.
         states: ``[..., n]`` global states at one step; ``t`` its time step.
 
     Returns:
@@ -397,22 +437,119 @@ def action_values(
     """
     flat = _flat(fmap, feature_indices(fmap, states, t, None))  # [..., n, F], a_i = 0
     table = weights.reshape(-1, weights.shape[-1])
-    mask = jnp.asarray(fmap.mask, weights.dtype)
-    uses_action = np.asarray(fmap.action_stride, bool)
-    acts = jnp.arange(fmap.num_actions, dtype=jnp.int32)
+    return _action_values_rows(table, fmap, jnp.swapaxes(flat, -1, -2))
 
-    def add_fixed(f: Any, total: jax.Array) -> jax.Array:
-        return total + _gather_rows(table, _column(flat, f)) * _column(mask, f)[:, None]
 
-    def add_action(f: Any, total: jax.Array) -> jax.Array:
-        rows = _column(flat, f)[..., None] + acts  # [..., n, A]
-        return total + _gather_rows(table, rows) * _column(mask, f)[:, None, None]
+def _action_values_rows(table: jax.Array, fmap: FeatureMap, rows: jax.Array,
+                        t: Any = None) -> jax.Array:
+    """:func:`action_values` from the rows of ``a_i = 0`` in column-major ``[..., F', n]``:
+    over all columns, or, with a scalar ``t``, over the :func:`sparse_columns` only (step
+    slabs are read densely)."""
+    cols = np.arange(fmap.num_slots) if t is None else sparse_columns(fmap)
+    mask = jnp.asarray(fmap.mask, table.dtype).T[cols]  # [F', n]
+    uses_action = np.asarray(fmap.action_stride, bool)[cols]
+    fixed = _gather_columns(table, rows, mask, np.flatnonzero(~uses_action))  # [..., n, M]
+    if t is not None:
+        for f in _step_columns(fmap):
+            fixed = fixed + _step_slab(table, fmap, int(f), t)
+    # Action a moves the index by a, the feature-major row by a·n.
+    acts = jnp.arange(fmap.num_actions, dtype=jnp.int32) * fmap.num_agents
 
-    shape = (*flat.shape[:-1], table.shape[-1])
-    fixed = _for_columns(np.flatnonzero(~uses_action), add_fixed, jnp.zeros(shape, table.dtype))
-    init = jnp.broadcast_to(fixed[..., None, :], (*flat.shape[:-1], fmap.num_actions, shape[-1]))
+    def add_action(k: Any, total: jax.Array) -> jax.Array:
+        rows_k = jax.lax.dynamic_index_in_dim(rows, k, axis=-2, keepdims=False)  # [..., n]
+        mask_k = jax.lax.dynamic_index_in_dim(mask, k, axis=0, keepdims=False)
+        return total + _gather_rows(table, rows_k[..., None] + acts) * mask_k[:, None, None]
+
+    init = jnp.broadcast_to(fixed[..., None, :], (*fixed.shape[:-1], fmap.num_actions,
+                                                  table.shape[-1]))
     return _for_columns(np.flatnonzero(uses_action), add_action, init)
 
+
+def batch_indices(fmap: FeatureMap, states: jax.Array, actions: jax.Array) -> jax.Array:
+    """The :func:`sparse_columns` of :func:`feature_indices` at every step of a batch, once.
+
+    TD passes, visit counts and the actor read these instead of recomputing the indices from
+    the states each time. They are stored as the smallest unsigned type that holds ``D``
+    (uint8 for ``D ≤ 256``), a quarter of int32 at large n.
+
+    Args:
+        states: ``[H (+ 1), B, n]`` (``s_H`` unused); actions ``[H, B, n]``.
+
+    Returns:
+        ``[H, B, F', n]`` local feature indices of the ``F'`` sparse columns, column-major
+        (each column's indices contiguous over agents: the fast gather and scatter layout).
+    """
+    horizon = actions.shape[0]
+    cols = jnp.asarray(sparse_columns(fmap))
+    dtype = _index_dtype(fmap)
+
+    def one_step(_: None, t: jax.Array) -> tuple[None, jax.Array]:
+        idx = feature_indices(fmap, states[t], t, actions[t])  # [B, n, F]
+        return None, jnp.swapaxes(jnp.take(idx, cols, axis=-1), -1, -2).astype(dtype)
+
+    return jax.lax.scan(one_step, None, jnp.arange(horizon))[1]
+
+
+def _index_dtype(fmap: FeatureMap) -> Any:
+    for dtype in (jnp.uint8, jnp.uint16):
+        if fmap.num_features <= np.iinfo(dtype).max + 1:
+            return dtype
+    return jnp.int32
+
+
+def _rows(fmap: FeatureMap, idx: jax.Array) -> jax.Array:
+    """Feature-major rows ``d · n + i`` of compact :func:`batch_indices` ``[..., F', n]``
+    (int32, same layout)."""
+    return idx.astype(jnp.int32) * fmap.num_agents + jnp.arange(fmap.num_agents,
+                                                                dtype=jnp.int32)
+
+
+def _scatter_sparse(acc: jax.Array, fmap: FeatureMap, rows: jax.Array,
+                    values: jax.Array) -> jax.Array:
+    """``acc[rows[..., k, :]] += mask · values`` for every sparse column k (``values:
+    [..., n, M']``, rows ``[..., F', n]``). The step block is added apart
+    (:func:`_add_step_slabs`)."""
+    cols = sparse_columns(fmap)
+    mask = jnp.asarray(fmap.mask, acc.dtype).T[cols]  # [F', n]
+
+    def add_column(k: Any, acc: jax.Array) -> jax.Array:
+        rows_k = jax.lax.dynamic_index_in_dim(rows, k, axis=-2, keepdims=False)
+        mask_k = jax.lax.dynamic_index_in_dim(mask, k, axis=0, keepdims=False)
+        return _scatter_rows(acc, rows_k, values * mask_k[:, None])
+
+    return _for_columns(np.arange(len(cols)), add_column, acc)
+
+
+def _add_step_slabs(acc: jax.Array, fmap: FeatureMap, per_step: jax.Array) -> jax.Array:
+    """Add ``per_step: [H, n, M']`` (a batch's values summed over episodes at each t) to the
+    step block's rows ``(offset + t)·n + i``: one contiguous ``H·n`` slab, written once per
+    batch instead of once per scan step."""
+    n = fmap.num_agents
+    flat = per_step.reshape(-1, per_step.shape[-1]).astype(acc.dtype)
+    for f in _step_columns(fmap):
+        start = jnp.asarray(fmap.offset)[0, int(f)] * n
+        slab = jax.lax.dynamic_slice_in_dim(acc, start, flat.shape[0], axis=0)
+        acc = jax.lax.dynamic_update_slice_in_dim(acc, slab + flat, start, axis=0)
+    return acc
+
+
+def _step_values(table: jax.Array, fmap: FeatureMap, rows: jax.Array, t: Any) -> jax.Array:
+    """``φ_iᵀ w_i`` at one scalar step t from rows ``[..., F', n]`` → ``[..., n, M]``."""
+    cols = sparse_columns(fmap)
+    mask = jnp.asarray(fmap.mask, table.dtype).T[cols]
+    q = _gather_columns(table, rows, mask, np.arange(len(cols)))
+    for f in _step_columns(fmap):
+        q = q + _step_slab(table, fmap, int(f), t)
+    return q
+
+
+def step_action_values(weights: jax.Array, fmap: FeatureMap, idx: jax.Array,
+                       actions: jax.Array, t: Any) -> jax.Array:
+    """:func:`action_values` at one scalar step from that step's :func:`batch_indices`
+    ``idx: [..., F', n]`` and the actions taken ``[..., n]`` → ``[..., n, A, M]``."""
+    stride = jnp.asarray(np.asarray(fmap.action_stride)[sparse_columns(fmap)], jnp.int32)
+    rows = _rows(fmap, idx) - (stride[:, None] * actions[..., None, :]) * fmap.num_agents
+    return _action_values_rows(weights.reshape(-1, weights.shape[-1]), fmap, rows, t)
 
 # ---- scanning a batch ------------------------------------------------------------------------
 def scan_batch(
@@ -450,47 +587,44 @@ def _chunk(fmap: FeatureMap, batch: int) -> int:
     return batch_chunk(batch, fmap.num_agents * fmap.num_slots)
 
 
-def visit_counts(fmap: FeatureMap, states: jax.Array, actions: jax.Array) -> jax.Array:
+def visit_counts(fmap: FeatureMap, states: jax.Array, actions: jax.Array,
+                 idx: jax.Array | None = None) -> jax.Array:
     """``N_i[d]``: how often feature ``d`` of agent ``i`` is active along a batch.
 
     Args:
         states: ``[H (+ 1), B, n]``, only ``s_0 … s_{H−1}`` are read (φ(H) = 0); actions
             ``[H, B, n]``.
+        idx: their :func:`batch_indices`, if already computed.
 
     Returns:
-        ``[n, D]`` float32 counts (exact integers: at most ``B·H`` each).
+        ``[D, n]`` float32 counts (feature-major; exact integers: at most ``B·H`` each).
     """
     horizon, batch, n = actions.shape
+    idx = batch_indices(fmap, states, actions) if idx is None else idx
     chunk = _chunk(fmap, batch)
-    mask = jnp.asarray(fmap.mask, jnp.float32)
+    ones = jnp.ones((chunk, n, 1), jnp.float32)
 
     def body(counts: jax.Array, t: jax.Array, j: jax.Array) -> tuple[jax.Array, None]:
-        s, a = batch_slice(states, t, j, chunk), batch_slice(actions, t, j, chunk)
-        flat = _flat(fmap, feature_indices(fmap, s, t, a))  # [c, n, F]
+        rows = _rows(fmap, batch_slice(idx, t, j, chunk))  # [c, F', n]
+        return _scatter_sparse(counts, fmap, rows, ones), None
 
-        def add_column(f: Any, counts: jax.Array) -> jax.Array:
-            ones = jnp.broadcast_to(_column(mask, f), flat.shape[:-1])[..., None]
-            return _scatter_rows(counts, _column(flat, f), ones)
-
-        return _for_columns(np.arange(flat.shape[-1]), add_column, counts), None
-
-    init = jnp.zeros((n * fmap.num_features, 1), jnp.float32)
+    init = jnp.zeros((fmap.num_features * n, 1), jnp.float32)
     counts, _ = scan_batch(body, init, horizon, batch, chunk)
-    return counts.reshape(n, fmap.num_features)
+    counts = _add_step_slabs(counts, fmap, jnp.full((horizon, n, 1), batch, jnp.float32))
+    return counts.reshape(fmap.num_features, n)
 
 
 def preconditioner(fmap: FeatureMap, counts: jax.Array) -> jax.Array:
     """``P_i[d] = 1 / (F_i · max(1, N_i[d]))``, the per-weight TD step scale (module
-    docstring): counts ``[n, D]`` → ``[n, D]`` float32."""
-    active = jnp.maximum(jnp.sum(jnp.asarray(fmap.mask, jnp.float32), axis=1), 1.0)[:, None]
+    docstring): counts ``[D, n]`` → ``[D, n]`` float32."""
+    active = jnp.maximum(jnp.sum(jnp.asarray(fmap.mask, jnp.float32), axis=1), 1.0)
     return 1.0 / (active * jnp.maximum(counts, 1.0))
 
 
 def td_direction(
     weights: jax.Array,
     fmap: FeatureMap,
-    states: jax.Array,
-    actions: jax.Array,
+    idx: jax.Array,
     rewards: jax.Array,
     gamma: jax.Array,
     scale: jax.Array,
@@ -500,49 +634,43 @@ def td_direction(
     ``δ_i^m(t) = r̄_i^m(t) + γ_m Q̂_i^m(t+1) − Q̂_i^m(t)`` with ``Q̂(H) = 0`` and the next action
     the agent's own next action (SARSA); ``P`` is :func:`preconditioner`. One backward scan
     over t (and over chunks of episodes, :func:`batch_chunk`) computes each δ and
-    scatter-adds ``P[d] · δ`` at its active features at once, so the temporaries stay at one
-    step of a few episodes. Terms are summed into a zeroed accumulator, not into the
-    weights, which keeps float32 rounding at the scale of the step, not of the weights.
+    scatter-adds it at its active features; ``P`` is per feature, so it multiplies the sums
+    once at the end. The temporaries stay at one step of a few episodes. Terms are summed
+    into a zeroed accumulator, not into the weights, which keeps float32 rounding at the
+    scale of the step, not of the weights.
 
     Args:
-        weights: ``[n, D, M]``.
-        states: ``[H (+ 1), B, n]`` (``s_H`` is never read); actions ``[H, B, n]``.
+        weights: ``[D, n, M]``.
+        idx: ``[H, B, F', n]`` the batch's :func:`batch_indices`.
         rewards: ``[H, B, n, M]`` the critic's rewards (the truncated r̄ of 2.1 in GT-MOAC).
         gamma: ``[M]`` discounts.
-        scale: ``[n, D]`` the :func:`preconditioner` of this batch's :func:`visit_counts`.
+        scale: ``[D, n]`` the :func:`preconditioner` of this batch's :func:`visit_counts`.
 
     Returns:
-        ``(direction: [n, D, M], Σ δ²: [M])``.
+        ``(direction: [D, n, M], Σ δ²: [M])``.
     """
-    horizon, batch, n = actions.shape
+    horizon, batch, n = idx.shape[0], idx.shape[1], idx.shape[-1]
     num_obj = rewards.shape[-1]
     chunk = _chunk(fmap, batch)
     table = weights.reshape(-1, num_obj)
-    flat_scale = scale.reshape(-1)
-    mask = jnp.asarray(fmap.mask, weights.dtype)
 
     def body(carry: tuple[jax.Array, ...], t: jax.Array, j: jax.Array):
         q_next, acc, sq = carry  # q_next: [B / c, c, n, M], Q̂ at t + 1 (0 at t = H − 1)
-        s, a = batch_slice(states, t, j, chunk), batch_slice(actions, t, j, chunk)
-        flat = _flat(fmap, feature_indices(fmap, s, t, a))  # [c, n, F]
-        q = _values(table, fmap, flat)  # [c, n, M]
+        rows = _rows(fmap, batch_slice(idx, t, j, chunk))  # [c, F', n]
+        q = _step_values(table, fmap, rows, t)  # [c, n, M]
         delta = batch_slice(rewards, t, j, chunk) + gamma * q_next[j] - q
-
-        def add_column(f: Any, acc: jax.Array) -> jax.Array:
-            rows = _column(flat, f)  # [c, n]
-            step = (flat_scale[rows] * _column(mask, f))[..., None]  # masked slots add 0
-            return _scatter_rows(acc, rows, step * delta)
-
-        acc = _for_columns(np.arange(flat.shape[-1]), add_column, acc)
-        return (q_next.at[j].set(q), acc, sq + jnp.sum(delta**2, axis=(0, 1))), None
+        acc = _scatter_sparse(acc, fmap, rows, delta)
+        carry = (q_next.at[j].set(q), acc, sq + jnp.sum(delta**2, axis=(0, 1)))
+        return carry, jnp.sum(delta, axis=0)  # [n, M], for the step block
 
     init = (
         jnp.zeros((batch // chunk, chunk, n, num_obj), weights.dtype),
         jnp.zeros_like(table),
         jnp.zeros(num_obj, weights.dtype),
     )
-    (_, acc, sq), _ = scan_batch(body, init, horizon, batch, chunk, reverse=True)
-    return acc.reshape(weights.shape), sq
+    (_, acc, sq), per_step = scan_batch(body, init, horizon, batch, chunk, reverse=True)
+    acc = _add_step_slabs(acc, fmap, per_step.sum(axis=1))
+    return acc.reshape(weights.shape) * scale[..., None], sq
 
 
 def td_update(
@@ -554,6 +682,7 @@ def td_update(
     gamma: jax.Array,
     lr: float | jax.Array,
     passes: int = 1,
+    idx: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """``passes`` normalised TD(0) steps on one batch (module docstring, DESIGN 2.3).
 
@@ -561,19 +690,21 @@ def td_update(
     (:func:`td_direction`), not a sweep of per-sample steps.
 
     Args:
-        weights: ``[n, D, M]`` critic weights.
+        weights: ``[D, n, M]`` critic weights (feature-major).
         states: ``[H (+ 1), B, n]``; actions ``[H, B, n]``; rewards ``[H, B, n, M]``.
         gamma: ``[M]`` discounts; lr: α_w ∈ (0, 1]; passes: steps on this batch.
+        idx: the batch's :func:`batch_indices`, if already computed.
 
     Returns:
         ``(weights, td_rms: [M])`` with the RMS TD error of the last pass, measured before
         its step.
     """
-    scale = preconditioner(fmap, visit_counts(fmap, states, actions))
+    idx = batch_indices(fmap, states, actions) if idx is None else idx
+    scale = preconditioner(fmap, visit_counts(fmap, states, actions, idx))
     size = float(np.prod(actions.shape))
 
     def one_pass(w: jax.Array, _: None) -> tuple[jax.Array, jax.Array]:
-        direction, sq = td_direction(w, fmap, states, actions, rewards, gamma, scale)
+        direction, sq = td_direction(w, fmap, idx, rewards, gamma, scale)
         return w + lr * direction, jnp.sqrt(sq / size)
 
     weights, rms = jax.lax.scan(one_pass, weights, None, length=passes)

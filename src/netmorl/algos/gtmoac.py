@@ -221,8 +221,8 @@ class State(NamedTuple):
 
     Attributes:
         theta: ``[n, S, A]`` policy logits.
-        critic: ``[n, D, M]`` critic weights ``w_i^m`` of every agent over its ``D`` features
-            (layout in :mod:`netmorl.algos.features`).
+        critic: ``[D, n, M]`` critic weights, ``critic[d, i, m] = w_i^m[d]`` over the ``D``
+            features (feature-major: the layout of :mod:`netmorl.algos.features`).
         lam: ``[n, M]`` each agent's Pareto weights λ_i. All rows are equal in ``central`` and
             ``fixed`` modes; they differ in ``consensus`` mode. Starts uniform.
         step: int32 iterations done.
@@ -266,7 +266,7 @@ def init(key: jax.Array, env: NetworkedEnv, cfg: Config) -> State:
     _check(env, cfg)
     spec = env.spec
     fmap = _feature_map(env, cfg)
-    shape = (spec.n, fmap.num_features, spec.num_objectives)
+    shape = (fmap.num_features, spec.n, spec.num_objectives)
     if cfg.critic_init_scale > 0:
         critic = cfg.critic_init_scale * jax.random.normal(key, shape, jnp.float32)
     else:  # no random draw: at large n it would cost several tables' worth of memory
@@ -313,18 +313,21 @@ def fit_critic(
     rewards_bar: jax.Array,
     gamma: jax.Array,
     cfg: Config,
+    idx: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """``cfg.critic_passes`` normalised TD(0) steps on one batch (2.3).
 
     Args:
-        critic: ``[n, D, M]``; states ``[H (+ 1), B, n]``; actions ``[H, B, n]``;
+        critic: ``[D, n, M]``; states ``[H (+ 1), B, n]``; actions ``[H, B, n]``;
             rewards_bar: ``[H, B, n, M]`` truncated rewards; gamma: ``[M]``.
+        idx: the batch's :func:`~netmorl.algos.features.batch_indices`, if computed.
 
     Returns:
         ``(critic, td_rms [M])``, the RMS TD error of the last pass before its step.
     """
     return features.td_update(
-        critic, fmap, states, actions, rewards_bar, gamma, cfg.critic_lr, cfg.critic_passes
+        critic, fmap, states, actions, rewards_bar, gamma, cfg.critic_lr, cfg.critic_passes,
+        idx=idx,
     )
 
 
@@ -351,6 +354,7 @@ def actor_gradients(
     actions: jax.Array,
     gamma: jax.Array,
     baseline: bool,
+    idx: jax.Array | None = None,
 ) -> jax.Array:
     """``g_i^m = (1/B) Σ_b Σ_t γ_m^t (Q̂_i^m − b_i^m) ∇_{θ_i} log π_i(a_i | s_i)`` (2.4).
 
@@ -364,9 +368,10 @@ def actor_gradients(
     times M at any n.
 
     Args:
-        theta: ``[n, S, A]``; critic: ``[n, D, M]``.
+        theta: ``[n, S, A]``; critic: ``[D, n, M]``.
         states: ``[H (+ 1), B, n]`` (``s_H`` unused); actions: ``[H, B, n]``; gamma: ``[M]``.
         baseline: subtract the state baseline.
+        idx: the batch's :func:`~netmorl.algos.features.batch_indices`, if computed.
 
     Returns:
         ``[M, n, S, A]`` gradient estimates.
@@ -375,11 +380,14 @@ def actor_gradients(
     _, num_states, num_actions = theta.shape
     chunk = features.batch_chunk(batch, n * num_actions * fmap.num_slots)
     agent_row = jnp.arange(n, dtype=jnp.int32) * num_states
+    if idx is None:
+        idx = features.batch_indices(fmap, states, actions)
 
     def body(counts: jax.Array, t: jax.Array, j: jax.Array) -> tuple[jax.Array, None]:
         s = features.batch_slice(states, t, j, chunk)
         a = features.batch_slice(actions, t, j, chunk)
-        q_all = features.action_values(critic, fmap, s, t)  # [c, n, A, M]
+        idx_t = features.batch_slice(idx, t, j, chunk)
+        q_all = features.step_action_values(critic, fmap, idx_t, a, t)  # [c, n, A, M]
         q_taken = jnp.take_along_axis(q_all, a[..., None, None], axis=-2)[..., 0, :]
         q_mean = None
         if baseline:
@@ -590,8 +598,11 @@ def _update_fn(
         # s_H is never needed (φ(H) = 0); slicing it off lets XLA drop rollout's concatenation.
         states, actions = traj.states[:-1], traj.actions
         rewards_bar = truncated_rewards(traj.rewards, tables.reward_index, tables.reward_mask)
-        critic, td_rms = fit_critic(state.critic, fmap, states, actions, rewards_bar, gamma, cfg)
-        grads = actor_gradients(state.theta, critic, fmap, states, actions, gamma, cfg.baseline)
+        idx = features.batch_indices(fmap, states, actions)  # once, for critic and actor
+        critic, td_rms = fit_critic(state.critic, fmap, states, actions, rewards_bar, gamma, cfg,
+                                    idx)
+        grads = actor_gradients(state.theta, critic, fmap, states, actions, gamma, cfg.baseline,
+                                idx)
         consensus = (tables.neighbours, tables.weights)
         lam, ps, _ = pareto_weights(grads, state.lam, cfg, consensus, tables.preference)
         theta = state.theta + actor_step * jnp.einsum("nm,mnsa->nsa", lam, grads)
