@@ -324,14 +324,18 @@ def test_sampled_actor_gradient_with_perfect_critic_matches_exact_gradient(
             assert np.linalg.norm(mean - true) < 0.05 * np.linalg.norm(true)
 
 
-def test_actor_gradient_is_the_policy_gradient_of_the_critic_coefficients(line4, monkeypatch):
-    """actor_gradients (chunked scatter-adds) = policy_gradient of γ^t (Q̂ − b) computed
+@pytest.mark.parametrize("name", ["pairwise", "local", "additive", "joint"])
+def test_actor_gradient_is_the_policy_gradient_of_the_critic_coefficients(
+    line4, monkeypatch, name
+):
+    """actor_gradients (chunked scatter-adds; for ``local`` and ``additive`` with the
+    baseline, the closed form over (i, s_i, a_i)) = policy_gradient of γ^t (Q̂ − b) computed
     densely, with the critic read for every action; and chunking does not change it."""
     spec = line4.spec
-    fmap = features.make_feature_map(spec, 1, "pairwise", True)
+    fmap = features.make_feature_map(spec, 1, name, True)
     rng = np.random.default_rng(3)
     theta = jnp.asarray(random_theta(line4, 2))
-    critic = jnp.asarray(rng.normal(size=(spec.n, fmap.num_features, 2)), jnp.float32)
+    critic = jnp.asarray(rng.normal(size=(fmap.num_features, spec.n, 2)), jnp.float32)
     shape = (spec.horizon, 6, spec.n)
     states = jnp.asarray(rng.integers(0, spec.num_states, size=shape), jnp.int32)
     actions = jnp.asarray(rng.integers(0, spec.num_actions, size=shape), jnp.int32)

@@ -81,3 +81,28 @@ def test_discounted_returns_closed_form():
     out = np.asarray(discounted_returns(rewards, gamma))
     np.testing.assert_allclose(out[..., 0], 1 + 0.5 + 0.25 + 0.125)
     np.testing.assert_allclose(out[..., 1], 4.0)
+
+
+def test_sample_actions_never_draw_a_zero_probability_action():
+    """-inf logits have probability exactly 0: inverse-CDF sampling must never pick them,
+    also at the ends (first and last action)."""
+    theta = jnp.array([[[-jnp.inf, 0.0, -jnp.inf, 0.0, -jnp.inf]]])
+    actions = np.asarray(sample_actions(jax.random.key(4), theta, jnp.zeros((5000, 1), jnp.int32)))
+    assert set(np.unique(actions)) == {1, 3}
+
+
+def test_rollout_draws_actions_from_the_policy():
+    """Per visited state, the rollout's action frequencies match π(·|s) (4 standard errors)."""
+    env = netmorl.make("robot-paths-v0", network="3-3-2")
+    spec = env.spec
+    theta = jax.random.normal(jax.random.key(5), (spec.n, spec.num_states, spec.num_actions))
+    traj = rollout(env, theta, jax.random.key(6), 4000)
+    states, actions = np.asarray(traj.states[0]), np.asarray(traj.actions[0])
+    probs = np.asarray(jax.nn.softmax(theta, axis=-1))
+    for i in range(spec.n):
+        for s in np.unique(states[:, i]):
+            picked = actions[states[:, i] == s, i]
+            freq = np.bincount(picked, minlength=spec.num_actions) / len(picked)
+            expected = probs[i, s]
+            bound = 4 * np.sqrt(expected * (1 - expected) / len(picked)) + 1e-9
+            assert np.all(np.abs(freq - expected) <= bound), (i, s, freq, expected)

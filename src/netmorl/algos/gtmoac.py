@@ -44,6 +44,7 @@ from netmorl.mo import min_norm_weights, pareto_stationarity
 
 __all__ = [
     "LAMBDA_MODES",
+    "OWN_ACTION_MAPS",
     "PRESETS",
     "Config",
     "State",
@@ -378,6 +379,8 @@ def actor_gradients(
     """
     horizon, batch, n = actions.shape
     _, num_states, num_actions = theta.shape
+    if baseline and fmap.name in OWN_ACTION_MAPS:
+        return _own_action_gradients(theta, critic, fmap, states, actions, gamma)
     chunk = features.batch_chunk(batch, n * num_actions * fmap.num_slots)
     agent_row = jnp.arange(n, dtype=jnp.int32) * num_states
     if idx is None:
@@ -401,6 +404,56 @@ def actor_gradients(
     counts = counts.reshape(n, num_states, num_actions, -1) / batch  # N_i[s, a, m]
     probs = jax.nn.softmax(theta, axis=-1)[..., None]
     grad = counts - probs * counts.sum(axis=2, keepdims=True)
+    return jnp.moveaxis(grad, -1, 0)
+
+
+#: Feature maps whose only action-dependent block is agent i's own ``(s_i, a_i)`` (``local``)
+#: or ``a_i`` (``additive``): with the baseline, the advantage is a table over (i, s_i, a_i).
+OWN_ACTION_MAPS: tuple[str, ...] = ("local", "additive")
+
+
+def _own_action_gradients(
+    theta: jax.Array,
+    critic: jax.Array,
+    fmap: features.FeatureMap,
+    states: jax.Array,
+    actions: jax.Array,
+    gamma: jax.Array,
+) -> jax.Array:
+    """(2.4) with the baseline for a map in :data:`OWN_ACTION_MAPS`, in closed form.
+
+    Blocks without ``a_i`` add the same value to ``Q̂_i(s_N, a)`` for every a, so they cancel
+    in ``Q̂ − Σ_a π Q̂``: the advantage is ``Adv_i[s, a] = u_i[s, a] − Σ_{a'} π_i(a'|s)
+    u_i[s, a']`` with ``u_i[s, a]`` the own block's weight, whatever the neighbours' states.
+    Then ``N_i[s, a, m] = Adv_i[s, a, m] · C_i[s, a, m]`` with the discounted visit counts
+    ``C_i[s, a, m] = (1/B) Σ_{b,t: s_i=s, a_i=a} γ_m^t``: one scatter per agent-step and no
+    critic gathers at all. The general path gives the same numbers
+    (``tests/test_gtmoac.py``).
+    """
+    horizon, batch, n = actions.shape
+    _, num_states, num_actions = theta.shape
+    column = int(np.flatnonzero(fmap.action_stride)[0])  # the own block
+    start = jnp.asarray(fmap.offset)[0, column]  # the same for every agent
+    state_stride = jnp.asarray(fmap.stride)[0, column, 0]  # A (local) or 0 (additive)
+    rows = (start + state_stride * jnp.arange(num_states)[:, None]
+            + jnp.arange(num_actions)[None, :])  # [S, A]
+    own = jnp.moveaxis(critic[rows], 2, 0)  # [n, S, A, M]
+    probs = jax.nn.softmax(theta, axis=-1)  # [n, S, A]
+    advantage = own - jnp.sum(probs[..., None] * own, axis=2, keepdims=True)
+
+    agent_row = jnp.arange(n, dtype=jnp.int32) * num_states
+
+    def body(counts: jax.Array, t: jax.Array) -> tuple[jax.Array, None]:
+        flat = ((agent_row + states[t]) * num_actions + actions[t]).reshape(-1)  # [B·n]
+        discount = jnp.broadcast_to(gamma ** t.astype(gamma.dtype), (flat.shape[0],
+                                                                     gamma.shape[0]))
+        return counts.at[flat].add(discount), None
+
+    init = jnp.zeros((n * num_states * num_actions, gamma.shape[0]), jnp.float32)
+    visits, _ = jax.lax.scan(body, init, jnp.arange(horizon))
+    visits = visits.reshape(n, num_states, num_actions, -1) / batch  # C_i[s, a, m]
+    counts = advantage * visits  # N_i[s, a, m]
+    grad = counts - probs[..., None] * counts.sum(axis=2, keepdims=True)
     return jnp.moveaxis(grad, -1, 0)
 
 

@@ -13,7 +13,15 @@ import jax.numpy as jnp
 
 from netmorl.envs.base import NetworkedEnv
 
-__all__ = ["Trajectory", "action_probs", "log_prob_grad", "rollout", "sample_actions"]
+__all__ = [
+    "Trajectory",
+    "action_probs",
+    "log_prob_grad",
+    "policy_cdf",
+    "rollout",
+    "sample_actions",
+    "sample_from_cdf",
+]
 
 
 class Trajectory(NamedTuple):
@@ -39,11 +47,35 @@ def action_probs(theta: jax.Array, states: jax.Array) -> jax.Array:
     return jax.nn.softmax(logits, axis=-1)
 
 
+def policy_cdf(theta: jax.Array) -> jax.Array:
+    """``C_i[s, a] = Σ_{a' ≤ a} π_i(a'|s)`` for ``a < A − 1``: θ ``[n, S, A]`` →
+    ``[n, S, A − 1]`` (the last entry, 1, is implicit)."""
+    return jnp.cumsum(jax.nn.softmax(theta, axis=-1), axis=-1)[..., :-1]
+
+
+def sample_from_cdf(key: jax.Array, cdf: jax.Array, states: jax.Array) -> jax.Array:
+    """Inverse-CDF sampling: ``a_i = #{a < A − 1 : u_i ≥ C_i[s_i, a]}`` with one
+    ``u_i ~ U[0, 1)`` per agent, so ``P(a_i = a) = C_i[s_i, a] − C_i[s_i, a − 1] = π_i(a|s_i)``.
+
+    One uniform per agent-step (``jax.random.categorical`` draws A Gumbel numbers), and an
+    action of probability 0 is never drawn (``u ≥ C[a − 1]`` then implies ``u ≥ C[a]``).
+
+    Args:
+        cdf: ``[n, S, A − 1]`` from :func:`policy_cdf`; states ``[..., n]``.
+
+    Returns:
+        ``[..., n]`` int32 actions.
+    """
+    n = cdf.shape[0]
+    u = jax.random.uniform(key, states.shape, cdf.dtype)
+    rows = cdf[jnp.arange(n), states]  # [..., n, A − 1]
+    return jnp.sum(u[..., None] >= rows, axis=-1, dtype=jnp.int32)
+
+
 def sample_actions(key: jax.Array, theta: jax.Array, states: jax.Array) -> jax.Array:
-    """Draw ``a_i ~ π_i(·|s_i)`` independently: states ``[..., n]`` → actions ``[..., n]``."""
-    n = theta.shape[0]
-    logits = theta[jnp.arange(n), states]
-    return jax.random.categorical(key, logits, axis=-1).astype(jnp.int32)
+    """Draw ``a_i ~ π_i(·|s_i)`` independently (:func:`sample_from_cdf`): states ``[..., n]``
+    → actions ``[..., n]``."""
+    return sample_from_cdf(key, policy_cdf(theta), states)
 
 
 def log_prob_grad(probs: jax.Array, actions: jax.Array) -> jax.Array:
@@ -63,10 +95,11 @@ def rollout(env: NetworkedEnv, theta: jax.Array, key: jax.Array, batch_size: int
     """Sample ``batch_size`` episodes of ``env.spec.horizon`` steps under π_θ (jit-able)."""
     reset_key, scan_key = jax.random.split(key)
     start = env.reset(reset_key, batch_size)
+    cdf = policy_cdf(theta)  # once per rollout, not per step
 
     def one_step(state, step_key):
         act_key, env_key = jax.random.split(step_key)
-        actions = sample_actions(act_key, theta, state.states)
+        actions = sample_from_cdf(act_key, cdf, state.states)
         nxt, rewards, done = env.step(env_key, state, actions)
         return nxt, (state.states, actions, rewards, done)
 
