@@ -655,21 +655,22 @@ def td_direction(
     table = weights.reshape(-1, num_obj)
 
     def body(carry: tuple[jax.Array, ...], t: jax.Array, j: jax.Array):
-        q_next, acc, sq = carry  # q_next: [B / c, c, n, M], Q̂ at t + 1 (0 at t = H − 1)
+        q_next, acc, per_step, sq = carry  # q_next: [B / c, c, n, M], Q̂ at t + 1 (0 at H − 1)
         rows = _rows(fmap, batch_slice(idx, t, j, chunk))  # [c, F', n]
         q = _step_values(table, fmap, rows, t)  # [c, n, M]
         delta = batch_slice(rewards, t, j, chunk) + gamma * q_next[j] - q
         acc = _scatter_sparse(acc, fmap, rows, delta)
-        carry = (q_next.at[j].set(q), acc, sq + jnp.sum(delta**2, axis=(0, 1)))
-        return carry, jnp.sum(delta, axis=0)  # [n, M], for the step block
+        per_step = per_step.at[t].add(jnp.sum(delta, axis=0))  # [H, n, M], the step block
+        return (q_next.at[j].set(q), acc, per_step, sq + jnp.sum(delta**2, axis=(0, 1))), None
 
     init = (
         jnp.zeros((batch // chunk, chunk, n, num_obj), weights.dtype),
         jnp.zeros_like(table),
+        jnp.zeros((horizon, n, num_obj), weights.dtype),
         jnp.zeros(num_obj, weights.dtype),
     )
-    (_, acc, sq), per_step = scan_batch(body, init, horizon, batch, chunk, reverse=True)
-    acc = _add_step_slabs(acc, fmap, per_step.sum(axis=1))
+    (_, acc, per_step, sq), _ = scan_batch(body, init, horizon, batch, chunk, reverse=True)
+    acc = _add_step_slabs(acc, fmap, per_step)
     return acc.reshape(weights.shape) * scale[..., None], sq
 
 

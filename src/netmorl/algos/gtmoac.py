@@ -647,10 +647,16 @@ def _update_fn(
         live_env = env_ref()
         assert live_env is not None, "the environment of this update was garbage-collected"
         fmap = tables.fmap
-        traj = rollout(live_env, state.theta, key, cfg.batch_size)
+        def reward_map(rewards: jax.Array) -> tuple[jax.Array, jax.Array]:
+            """Per step: r̄ (2.1) and the team reward (1/n) Σ_i r_i (for J_sample)."""
+            bar = truncated_rewards(rewards, tables.reward_index, tables.reward_mask)
+            return bar, rewards.mean(axis=-2)
+
+        # The raw [H, B, n, M] rewards are never stored: each step keeps r̄ and the mean.
+        traj = rollout(live_env, state.theta, key, cfg.batch_size, reward_map)
+        rewards_bar, team_rewards = traj.rewards
         # s_H is never needed (φ(H) = 0); slicing it off lets XLA drop rollout's concatenation.
         states, actions = traj.states[:-1], traj.actions
-        rewards_bar = truncated_rewards(traj.rewards, tables.reward_index, tables.reward_mask)
         idx = features.batch_indices(fmap, states, actions)  # once, for critic and actor
         critic, td_rms = fit_critic(state.critic, fmap, states, actions, rewards_bar, gamma, cfg,
                                     idx)
@@ -661,7 +667,7 @@ def _update_fn(
         theta = state.theta + actor_step * jnp.einsum("nm,mnsa->nsa", lam, grads)
         lam_mean = lam.mean(axis=0)
         metrics = {
-            "J_sample": discounted_returns(traj.rewards.mean(axis=2), gamma).mean(axis=0),
+            "J_sample": discounted_returns(team_rewards, gamma).mean(axis=0),
             "ps_sample": ps,
             "lambda": lam_mean,
             "lambda_disagreement": jnp.max(jnp.abs(lam - lam_mean)),

@@ -6,7 +6,8 @@ DESIGN section 1: ``π_θ(a|s) = Π_i π_i(a_i | s_i; θ_i)`` with
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,7 +31,8 @@ class Trajectory(NamedTuple):
     Attributes:
         states: ``[H + 1, B, n]`` int32 local states ``s_0 … s_H``.
         actions: ``[H, B, n]`` int32 actions.
-        rewards: ``[H, B, n, M]`` float32 reward vectors.
+        rewards: ``[H, B, n, M]`` float32 reward vectors (or what ``reward_map`` of
+            :func:`rollout` made of them).
         done: ``[H, B, n]`` bool, agent terminal after step t.
     """
 
@@ -91,8 +93,20 @@ def log_prob_grad(probs: jax.Array, actions: jax.Array) -> jax.Array:
     return jax.nn.one_hot(actions, probs.shape[-1], dtype=probs.dtype) - probs
 
 
-def rollout(env: NetworkedEnv, theta: jax.Array, key: jax.Array, batch_size: int) -> Trajectory:
-    """Sample ``batch_size`` episodes of ``env.spec.horizon`` steps under π_θ (jit-able)."""
+def rollout(
+    env: NetworkedEnv,
+    theta: jax.Array,
+    key: jax.Array,
+    batch_size: int,
+    reward_map: Callable[[jax.Array], Any] | None = None,
+) -> Trajectory:
+    """Sample ``batch_size`` episodes of ``env.spec.horizon`` steps under π_θ (jit-able).
+
+    ``reward_map``, if given, is applied to each step's rewards ``[B, n, M]`` inside the
+    scan, and ``Trajectory.rewards`` holds its outputs stacked over t (any pytree) instead
+    of the raw ``[H, B, n, M]`` rewards, which are then never stored: at large n that is
+    the largest array of a rollout.
+    """
     reset_key, scan_key = jax.random.split(key)
     start = env.reset(reset_key, batch_size)
     cdf = policy_cdf(theta)  # once per rollout, not per step
@@ -101,6 +115,8 @@ def rollout(env: NetworkedEnv, theta: jax.Array, key: jax.Array, batch_size: int
         act_key, env_key = jax.random.split(step_key)
         actions = sample_from_cdf(act_key, cdf, state.states)
         nxt, rewards, done = env.step(env_key, state, actions)
+        if reward_map is not None:
+            rewards = reward_map(rewards)
         return nxt, (state.states, actions, rewards, done)
 
     keys = jax.random.split(scan_key, env.spec.horizon)
