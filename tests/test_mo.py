@@ -141,7 +141,7 @@ def test_enumeration_vs_daqp_and_grid(seed: int, num_objectives: int, dim: int) 
     assert objective(exact, gram) <= brute + F32_RTOL * scale
 
 
-@pytest.mark.parametrize("num_objectives", [4, 6])
+@pytest.mark.parametrize("num_objectives", [3, 4, 6])
 def test_enumeration_float64_matches_daqp_to_1e6(num_objectives: int) -> None:
     # Dtype-agnostic: in float64 the enumeration agrees with DAQP to the reference's own
     # accuracy, so any gap above is float32 rounding, not the method.
@@ -418,3 +418,24 @@ def test_random_simplex_is_uniform_and_deterministic() -> None:
     np.testing.assert_array_equal(three, np.asarray(random_simplex(jax.random.key(1), 5, 3)))
     np.testing.assert_array_equal(three, np.asarray(random_simplex(1, 5, 3)))
     assert not np.allclose(three, np.asarray(random_simplex(2, 5, 3)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), dim=st.integers(1, 6),
+       rank_one=st.booleans())
+def test_three_objective_closed_form_equals_enumeration(seed: int, dim: int,
+                                                        rank_one: bool) -> None:
+    """M = 3 has its own closed form; it must reach the objective of the face enumeration
+    (float64), also for singular Grams (rank 1: all gradients parallel)."""
+    from netmorl.mo.min_norm import _enumerated_weights, _three_objective_weights
+
+    g = random_gradients(seed, 3, dim)
+    if rank_one:
+        g = g[:, :1] * np.ones((1, dim))
+    gram = g @ g.T
+    with jax.enable_x64(True):
+        ours = np.asarray(_three_objective_weights(jnp.asarray(gram, jnp.float64)))
+        ref = np.asarray(_enumerated_weights(jnp.asarray(gram, jnp.float64), 1e-12))
+    assert ours.dtype == np.float64
+    assert ours.min() >= 0 and abs(ours.sum() - 1) < 1e-9
+    assert objective(ours, gram) <= objective(ref, gram) + 1e-9 * gram_scale(gram)

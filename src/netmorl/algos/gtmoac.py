@@ -40,7 +40,7 @@ from netmorl.algos import features
 from netmorl.algos.policy import action_probs, discounted_returns, rollout
 from netmorl.algos.runner import train_loop
 from netmorl.envs.base import NetworkedEnv
-from netmorl.mo import min_norm_weights, pareto_stationarity
+from netmorl.mo import min_norm_weights
 
 __all__ = [
     "LAMBDA_MODES",
@@ -460,8 +460,17 @@ def _own_action_gradients(
 # ---- Pareto weights (2.5) --------------------------------------------------------------------
 def local_grams(grads: jax.Array) -> jax.Array:
     """Each agent's block of the Gram matrix, ``⟨g_i^m, g_i^{m'}⟩``: ``[M, n, S, A]`` →
-    ``[n, M, M]``; ``G = Σ_i`` of it."""
-    return jnp.einsum("mnsa,knsa->nmk", grads, grads)
+    ``[n, M, M]``; ``G = Σ_i`` of it.
+
+    Products and sums, one pair of objectives at a time (the matrix is symmetric), not an
+    einsum: a dot batched over n is several times slower on CPU."""
+    num_obj = grads.shape[0]
+    flat = grads.reshape(num_obj, grads.shape[1], -1)  # [M, n, S·A]
+    pairs = {(m, k): jnp.sum(flat[m] * flat[k], axis=-1)
+             for m in range(num_obj) for k in range(m, num_obj)}
+    rows = [jnp.stack([pairs[min(m, k), max(m, k)] for k in range(num_obj)], axis=-1)
+            for m in range(num_obj)]
+    return jnp.stack(rows, axis=-2)
 
 
 def metropolis_weights(graph: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -499,7 +508,11 @@ def consensus_average(values: jax.Array, neighbours: Any, weights: Any, rounds: 
     w = jnp.asarray(weights, values.dtype).reshape(weights.shape + (1,) * (values.ndim - 1))
 
     def one_round(_: int, x: jax.Array) -> jax.Array:
-        return x + jnp.sum(w * (x[nbrs] - x[:, None]), axis=1)
+        # One neighbour slot at a time: no [n, K, ...] temporary, gathers of whole rows.
+        total = x
+        for k in range(nbrs.shape[1]):
+            total = total + w[:, k] * (x[nbrs[:, k]] - x)
+        return total
 
     return jax.lax.fori_loop(0, rounds, one_round, values)
 
@@ -522,11 +535,23 @@ def pareto_weights(
 
     Returns:
         ``(lam [n, M], ps_sample, lam_central [M])``: the new weights; the Pareto-stationarity
-        of the sampled gradients ``min_λ ‖Σ_m λ_m g^m‖²`` (an *estimate*: the noise in the
-        gradients biases it upwards); and the central min-norm weights behind it.
+        of the sampled gradients ``min_λ ‖Σ_m λ_m g^m‖² = λ̂ᵀGλ̂`` (an *estimate*: the noise
+        in the gradients biases it upwards; taken from G, which makes float32 rounding
+        matter only below ~1e-7·tr G, far under that noise); and the central min-norm
+        weights behind it.
+
+    One pass over the gradients builds G: the local blocks (consensus mode), summed, or
+    one ``[M, ·] @ [·, M]`` product.
     """
-    ps, lam_central = pareto_stationarity(grads)
-    n = lam.shape[0]
+    num_obj, n = grads.shape[0], lam.shape[0]
+    local = local_grams(grads) if cfg.lambda_mode == "consensus" else None
+    if local is not None:
+        gram = local.sum(axis=0)
+    else:
+        flat = grads.reshape(num_obj, -1)
+        gram = flat @ flat.T
+    lam_central = min_norm_weights(gram)
+    ps = jnp.maximum(lam_central @ gram @ lam_central, 0.0)
     if cfg.lambda_mode == "fixed":
         if preference is None:
             raise ValueError("lambda_mode 'fixed' needs the preference weights")
@@ -534,10 +559,10 @@ def pareto_weights(
     if cfg.lambda_mode == "central":
         lam_hat = jnp.broadcast_to(lam_central, lam.shape)
     else:
-        if consensus is None:
+        if consensus is None or local is None:
             raise ValueError("lambda_mode 'consensus' needs the graph's metropolis_weights")
         # Each agent holds n·G_i so that the consensus average is G itself.
-        held = consensus_average(n * local_grams(grads), *consensus, cfg.consensus_rounds)
+        held = consensus_average(n * local, *consensus, cfg.consensus_rounds)
         lam_hat = jax.vmap(min_norm_weights)(held)
     eta = cfg.lambda_momentum
     return (1.0 - eta) * lam + eta * lam_hat, ps, lam_central

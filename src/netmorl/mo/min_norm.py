@@ -52,6 +52,37 @@ def _two_objective_weights(gram: jax.Array) -> jax.Array:
     return jnp.stack([lam1, 1.0 - lam1]).astype(gram.dtype)
 
 
+def _three_objective_weights(gram: jax.Array) -> jax.Array:
+    """Exact min-norm weights for M = 3 in closed form, elementwise (vmaps at full speed).
+
+    The optimum lies in the relative interior of a face of Δ_3 (see
+    :func:`_enumerated_weights`). Candidates: each edge ``{m, k}`` by the M = 2 closed form
+    (which covers the vertices by clipping), and the interior point of ``min λᵀGλ`` s.t.
+    ``Σ λ = 1``, which is ``λ ∝ adj(G) 1``: for invertible G this is ``G⁻¹ 1 / 1ᵀG⁻¹1``,
+    and for G of rank 2 it is the affine combination with ``Σ_m λ_m g^m = 0``; for rank ≤ 1
+    ``adj(G) = 0`` and an edge is optimal. As in the enumeration, each candidate is made
+    feasible (clipped, renormalised) and the best under ``λᵀGλ`` wins.
+    """
+    g = 0.5 * (gram + gram.T)
+    dtype = g.dtype
+    candidates = []
+    for m, k in ((0, 1), (0, 2), (1, 2)):
+        pair = _two_objective_weights(g[jnp.array([m, k])][:, jnp.array([m, k])])
+        candidates.append(jnp.zeros(3, dtype).at[m].set(pair[0]).at[k].set(pair[1]))
+    g00, g11, g22 = g[0, 0], g[1, 1], g[2, 2]
+    g01, g02, g12 = g[0, 1], g[0, 2], g[1, 2]
+    a00, a11, a22 = g11 * g22 - g12**2, g00 * g22 - g02**2, g00 * g11 - g01**2
+    a01, a02, a12 = g02 * g12 - g01 * g22, g01 * g12 - g02 * g11, g01 * g02 - g00 * g12
+    interior = jnp.clip(jnp.stack([a00 + a01 + a02, a01 + a11 + a12, a02 + a12 + a22]), 0.0)
+    total = interior.sum()
+    valid = jnp.isfinite(total) & (total > 0)
+    interior = jnp.where(valid, interior / jnp.where(valid, total, 1.0), candidates[0])
+    candidates.append(interior)
+    stacked = jnp.stack(candidates)  # [4, 3]
+    objective = jnp.einsum("fm,mk,fk->f", stacked, g, stacked)
+    return stacked[jnp.argmin(objective)]
+
+
 def _support_masks(num_objectives: int) -> np.ndarray:
     """All non-empty faces of Δ_M as 0/1 masks: [2^M - 1, M] (a static constant)."""
     return np.array(
@@ -123,6 +154,8 @@ def _min_norm_weights_jit(gram: jax.Array, ridge: float) -> jax.Array:
         return jnp.ones((1,), dtype=gram.dtype)
     if num_objectives == 2:
         weights = _two_objective_weights(gram)
+    elif num_objectives == 3:
+        weights = _three_objective_weights(gram)
     else:
         weights = _enumerated_weights(gram, ridge)
     # A NaN/inf Gram (e.g. diverged gradients) must surface as NaN weights, not as a
@@ -144,8 +177,9 @@ def min_norm_weights(gram: ArrayLike, ridge: float = 1e-12) -> jax.Array:
     Returns:
         λ: [M], on the simplex (λ ≥ 0, Σ λ = 1); all NaN if gram is not finite (M ≥ 2).
 
-    M = 1 gives [1]; M = 2 uses the closed form (equal gradients give [0.5, 0.5]);
-    M ≥ 3 enumerates the 2^M - 1 faces of Δ_M. Pure and shape-static: works under
+    M = 1 gives [1]; M = 2 uses the closed form (equal gradients give [0.5, 0.5]); M = 3
+    the closed form over the faces of Δ_3 (an adjugate for the interior); M ≥ 4 enumerates
+    the 2^M - 1 faces of Δ_M by small linear solves. Pure and shape-static: works under
     ``jit`` and ``vmap`` (vmap over a batch of [M, M] matrices).
     """
     gram = jnp.asarray(gram)
@@ -196,7 +230,8 @@ def pareto_stationarity(grads: Any) -> tuple[jax.Array, jax.Array]:
     flat = _flatten_objective_gradients(grads)  # [M, D]
     gram = flat @ flat.T
     weights = min_norm_weights(gram)
-    combined = weights @ flat
+    # A weighted sum of rows, not a [M] @ [M, D] dot, which is several times slower on CPU.
+    combined = jnp.sum(weights[:, None] * flat, axis=0)
     return jnp.vdot(combined, combined), weights
 
 
