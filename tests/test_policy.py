@@ -106,3 +106,22 @@ def test_rollout_draws_actions_from_the_policy():
             expected = probs[i, s]
             bound = 4 * np.sqrt(expected * (1 - expected) / len(picked)) + 1e-9
             assert np.all(np.abs(freq - expected) <= bound), (i, s, freq, expected)
+
+
+def test_compact_rollout_with_reward_map_stores_the_same_batch():
+    """compact=True keeps states/actions exactly (in uint8) and drops done; a reward_map is
+    applied per step to the very rewards the plain rollout returns."""
+    env = netmorl.make("robot-paths-v0", network="5-5-5-3")
+    spec = env.spec
+    theta = jax.random.normal(jax.random.key(7), (spec.n, spec.num_states, spec.num_actions))
+    plain = rollout(env, theta, jax.random.key(8), 6)
+    small = rollout(env, theta, jax.random.key(8), 6, lambda r: (2.0 * r, r.sum(axis=-2)),
+                    compact=True)
+    assert small.states.dtype == jnp.uint8 and small.actions.dtype == jnp.uint8
+    assert small.done is None
+    np.testing.assert_array_equal(np.asarray(small.states), np.asarray(plain.states))
+    np.testing.assert_array_equal(np.asarray(small.actions), np.asarray(plain.actions))
+    doubled, team = small.rewards
+    np.testing.assert_allclose(np.asarray(doubled), 2.0 * np.asarray(plain.rewards), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(team), np.asarray(plain.rewards).sum(axis=-2),
+                               rtol=1e-5, atol=1e-6)

@@ -73,6 +73,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from netmorl.algos.policy import compact_dtype, shrink
 from netmorl.envs.base import EnvSpec
 
 __all__ = [
@@ -484,17 +485,15 @@ def batch_indices(fmap: FeatureMap, states: jax.Array, actions: jax.Array) -> ja
     dtype = _index_dtype(fmap)
 
     def one_step(_: None, t: jax.Array) -> tuple[None, jax.Array]:
-        idx = feature_indices(fmap, states[t], t, actions[t])  # [B, n, F]
+        idx = feature_indices(fmap, states[t].astype(jnp.int32), t,
+                              actions[t].astype(jnp.int32))  # [B, n, F]
         return None, jnp.swapaxes(jnp.take(idx, cols, axis=-1), -1, -2).astype(dtype)
 
     return jax.lax.scan(one_step, None, jnp.arange(horizon))[1]
 
 
 def _index_dtype(fmap: FeatureMap) -> Any:
-    for dtype in (jnp.uint8, jnp.uint16):
-        if fmap.num_features <= np.iinfo(dtype).max + 1:
-            return dtype
-    return jnp.int32
+    return compact_dtype(fmap.num_features)
 
 
 def _rows(fmap: FeatureMap, idx: jax.Array) -> jax.Array:
@@ -701,10 +700,12 @@ def td_update(
         its step.
     """
     idx = batch_indices(fmap, states, actions) if idx is None else idx
-    scale = preconditioner(fmap, visit_counts(fmap, states, actions, idx))
+    # Counts are integers ≤ B·H: kept compact, P is recomputed inside each pass's update.
+    counts = shrink(visit_counts(fmap, states, actions, idx), int(np.prod(actions.shape[:2])) + 1)
     size = float(np.prod(actions.shape))
 
     def one_pass(w: jax.Array, _: None) -> tuple[jax.Array, jax.Array]:
+        scale = preconditioner(fmap, counts.astype(jnp.float32))
         direction, sq = td_direction(w, fmap, idx, rewards, gamma, scale)
         return w + lr * direction, jnp.sqrt(sq / size)
 

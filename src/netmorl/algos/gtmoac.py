@@ -387,8 +387,8 @@ def actor_gradients(
         idx = features.batch_indices(fmap, states, actions)
 
     def body(counts: jax.Array, t: jax.Array, j: jax.Array) -> tuple[jax.Array, None]:
-        s = features.batch_slice(states, t, j, chunk)
-        a = features.batch_slice(actions, t, j, chunk)
+        s = features.batch_slice(states, t, j, chunk).astype(jnp.int32)
+        a = features.batch_slice(actions, t, j, chunk).astype(jnp.int32)
         idx_t = features.batch_slice(idx, t, j, chunk)
         q_all = features.step_action_values(critic, fmap, idx_t, a, t)  # [c, n, A, M]
         q_taken = jnp.take_along_axis(q_all, a[..., None, None], axis=-2)[..., 0, :]
@@ -444,7 +444,8 @@ def _own_action_gradients(
     agent_row = jnp.arange(n, dtype=jnp.int32) * num_states
 
     def body(counts: jax.Array, t: jax.Array) -> tuple[jax.Array, None]:
-        flat = ((agent_row + states[t]) * num_actions + actions[t]).reshape(-1)  # [B·n]
+        s_t, a_t = states[t].astype(jnp.int32), actions[t].astype(jnp.int32)
+        flat = ((agent_row + s_t) * num_actions + a_t).reshape(-1)  # [B·n]
         discount = jnp.broadcast_to(gamma ** t.astype(gamma.dtype), (flat.shape[0],
                                                                      gamma.shape[0]))
         return counts.at[flat].add(discount), None
@@ -678,13 +679,17 @@ def _update_fn(
             return bar, rewards.mean(axis=-2)
 
         # The raw [H, B, n, M] rewards are never stored: each step keeps r̄ and the mean.
-        traj = rollout(live_env, state.theta, key, cfg.batch_size, reward_map)
+        # States and actions stored as uint8 (S, A ≤ 256): a quarter of int32 at large n.
+        traj = rollout(live_env, state.theta, key, cfg.batch_size, reward_map, compact=True)
         rewards_bar, team_rewards = traj.rewards
         # s_H is never needed (φ(H) = 0); slicing it off lets XLA drop rollout's concatenation.
         states, actions = traj.states[:-1], traj.actions
         idx = features.batch_indices(fmap, states, actions)  # once, for critic and actor
         critic, td_rms = fit_critic(state.critic, fmap, states, actions, rewards_bar, gamma, cfg,
                                     idx)
+        # The actor's buffers ([n, S, A, M] visit sums) need not coexist with the critic's:
+        # the barrier keeps XLA from scheduling the actor's batch work before the fit ends.
+        critic, states, actions, idx = jax.lax.optimization_barrier((critic, states, actions, idx))
         grads = actor_gradients(state.theta, critic, fmap, states, actions, gamma, cfg.baseline,
                                 idx)
         consensus = (tables.neighbours, tables.weights)

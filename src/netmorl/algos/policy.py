@@ -17,11 +17,13 @@ from netmorl.envs.base import NetworkedEnv
 __all__ = [
     "Trajectory",
     "action_probs",
+    "compact_dtype",
     "log_prob_grad",
     "policy_cdf",
     "rollout",
     "sample_actions",
     "sample_from_cdf",
+    "shrink",
 ]
 
 
@@ -33,13 +35,14 @@ class Trajectory(NamedTuple):
         actions: ``[H, B, n]`` int32 actions.
         rewards: ``[H, B, n, M]`` float32 reward vectors (or what ``reward_map`` of
             :func:`rollout` made of them).
-        done: ``[H, B, n]`` bool, agent terminal after step t.
+        done: ``[H, B, n]`` bool, agent terminal after step t (None from a ``compact``
+            rollout).
     """
 
     states: jax.Array
     actions: jax.Array
     rewards: jax.Array
-    done: jax.Array
+    done: jax.Array | None
 
 
 def action_probs(theta: jax.Array, states: jax.Array) -> jax.Array:
@@ -99,13 +102,19 @@ def rollout(
     key: jax.Array,
     batch_size: int,
     reward_map: Callable[[jax.Array], Any] | None = None,
+    compact: bool = False,
 ) -> Trajectory:
     """Sample ``batch_size`` episodes of ``env.spec.horizon`` steps under π_θ (jit-able).
 
-    ``reward_map``, if given, is applied to each step's rewards ``[B, n, M]`` inside the
-    scan, and ``Trajectory.rewards`` holds its outputs stacked over t (any pytree) instead
-    of the raw ``[H, B, n, M]`` rewards, which are then never stored: at large n that is
-    the largest array of a rollout.
+    For large n, two options keep the stored batch small:
+
+    * ``reward_map``, if given, is applied to each step's rewards ``[B, n, M]`` inside the
+      scan, and ``Trajectory.rewards`` holds its outputs stacked over t (any pytree)
+      instead of the raw ``[H, B, n, M]`` rewards, which are then never stored (at large n
+      the largest array of a rollout);
+    * ``compact=True`` stores states and actions in the smallest unsigned type that holds
+      them (uint8 for S, A ≤ 256: a quarter of int32) and does not store ``done``
+      (``Trajectory.done`` is None).
     """
     reset_key, scan_key = jax.random.split(key)
     start = env.reset(reset_key, batch_size)
@@ -117,12 +126,30 @@ def rollout(
         nxt, rewards, done = env.step(env_key, state, actions)
         if reward_map is not None:
             rewards = reward_map(rewards)
+        if compact:
+            return nxt, (shrink(state.states, spec.num_states),
+                         shrink(actions, spec.num_actions), rewards, None)
         return nxt, (state.states, actions, rewards, done)
 
-    keys = jax.random.split(scan_key, env.spec.horizon)
+    spec = env.spec
+    keys = jax.random.split(scan_key, spec.horizon)
     last, (states, actions, rewards, done) = jax.lax.scan(one_step, start, keys)
-    states = jnp.concatenate([states, last.states[None]], axis=0)
+    final = shrink(last.states, spec.num_states) if compact else last.states
+    states = jnp.concatenate([states, final[None]], axis=0)
     return Trajectory(states=states, actions=actions, rewards=rewards, done=done)
+
+
+def compact_dtype(bound: int) -> Any:
+    """The smallest of uint8, uint16, int32 that holds ``0 … bound − 1``."""
+    for dtype in (jnp.uint8, jnp.uint16):
+        if bound <= jnp.iinfo(dtype).max + 1:
+            return dtype
+    return jnp.int32
+
+
+def shrink(values: jax.Array, bound: int) -> jax.Array:
+    """Non-negative integers below ``bound`` in :func:`compact_dtype` (exact)."""
+    return values.astype(compact_dtype(bound))
 
 
 def discounted_returns(rewards: jax.Array, gamma: jax.Array) -> jax.Array:
