@@ -311,22 +311,31 @@ def iteration_stages(
     gamma = jnp.asarray(spec.gamma, jnp.float32)
     key = jax.random.key(seed)
 
-    def sample(theta: jax.Array, key: jax.Array) -> Any:
-        return rollout(env, theta, key, cfg.batch_size)
+    def sample(theta: jax.Array, key: jax.Array) -> Any:  # as the update samples
+        def reward_map(rewards: jax.Array) -> Any:
+            bar = gtmoac.truncated_rewards(rewards, reward_nbh.index, reward_nbh.mask)
+            return bar, rewards.mean(axis=-2)
 
-    def reward_bar(rewards: jax.Array) -> jax.Array:
-        return gtmoac.truncated_rewards(rewards, reward_nbh.index, reward_nbh.mask)
+        return rollout(env, theta, key, cfg.batch_size, reward_map, compact=True)
 
-    def critic(weights: jax.Array, states: jax.Array, actions: jax.Array, rbar: jax.Array) -> Any:
-        return gtmoac.fit_critic(weights, fmap, states, actions, rbar, gamma, cfg)
+    def indices(states: jax.Array, actions: jax.Array) -> jax.Array:
+        return features.batch_indices(fmap, states, actions)
 
-    def actor(theta: jax.Array, weights: jax.Array, states: jax.Array, actions: jax.Array) -> Any:
-        return gtmoac.actor_gradients(theta, weights, fmap, states, actions, gamma, cfg.baseline)
+    def critic(weights: jax.Array, states: jax.Array, actions: jax.Array, rbar: jax.Array,
+               idx: jax.Array) -> Any:
+        return gtmoac.fit_critic(weights, fmap, states, actions, rbar, gamma, cfg, idx)
+
+    def actor(theta: jax.Array, weights: jax.Array, states: jax.Array, actions: jax.Array,
+              idx: jax.Array) -> Any:
+        return gtmoac.actor_gradients(theta, weights, fmap, states, actions, gamma, cfg.baseline,
+                                      idx)
 
     traj = jax.jit(sample)(state.theta, key)
-    rbar = jax.jit(reward_bar)(traj.rewards)
-    weights, _ = jax.jit(critic)(state.critic, traj.states, traj.actions, rbar)
-    grads = jax.jit(actor)(state.theta, weights, traj.states, traj.actions)
+    rbar = traj.rewards[0]
+    states, actions = traj.states[:-1], traj.actions
+    idx = jax.jit(indices)(states, actions)
+    weights, _ = jax.jit(critic)(state.critic, states, actions, rbar, idx)
+    grads = jax.jit(actor)(state.theta, weights, states, actions, idx)
 
     preference = jnp.full((spec.num_objectives,), 1.0 / spec.num_objectives, jnp.float32)
     consensus_cfg = dataclasses.replace(cfg, lambda_mode="consensus")
@@ -350,12 +359,12 @@ def iteration_stages(
     }
     if settings.stages:
         out["stages_s"] = {
-            "rollout": _time_jitted(sample, (state.theta, key), settings),
-            "truncated_rewards": _time_jitted(reward_bar, (traj.rewards,), settings),
-            "critic_fit": _time_jitted(critic, (state.critic, traj.states, traj.actions, rbar),
+            "rollout_and_truncated_rewards": _time_jitted(sample, (state.theta, key), settings),
+            "batch_indices": _time_jitted(indices, (states, actions), settings),
+            "critic_fit": _time_jitted(critic, (state.critic, states, actions, rbar, idx),
                                        settings),
-            "actor_gradients": _time_jitted(actor, (state.theta, weights, traj.states,
-                                                    traj.actions), settings),
+            "actor_gradients": _time_jitted(actor, (state.theta, weights, states, actions, idx),
+                                            settings),
             "pareto_weights": central_s,
         }
     return out

@@ -510,6 +510,7 @@ def consensus_average(values: jax.Array, neighbours: Any, weights: Any, rounds: 
 
     def one_round(_: int, x: jax.Array) -> jax.Array:
         # One neighbour slot at a time: no [n, K, ...] temporary, gathers of whole rows.
+        # (Rounds stay in a loop: unrolled, XLA fuses gathers of gathers and recomputes.)
         total = x
         for k in range(nbrs.shape[1]):
             total = total + w[:, k] * (x[nbrs[:, k]] - x)
