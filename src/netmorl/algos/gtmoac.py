@@ -542,8 +542,9 @@ def pareto_weights(
         matter only below ~1e-7·tr G, far under that noise); and the central min-norm
         weights behind it.
 
-    One pass over the gradients builds G: the local blocks (consensus mode), summed, or
-    one ``[M, ·] @ [·, M]`` product.
+    G is built once: from the local blocks (consensus mode), or from the ``M(M+1)/2``
+    products ``⟨g^m, g^{m'}⟩`` (about half the time of an ``[M, ·] @ [·, M]`` product on
+    CPU at large n).
     """
     num_obj, n = grads.shape[0], lam.shape[0]
     local = local_grams(grads) if cfg.lambda_mode == "consensus" else None
@@ -551,7 +552,10 @@ def pareto_weights(
         gram = local.sum(axis=0)
     else:
         flat = grads.reshape(num_obj, -1)
-        gram = flat @ flat.T
+        pairs = {(m, k): jnp.sum(flat[m] * flat[k])
+                 for m in range(num_obj) for k in range(m, num_obj)}
+        gram = jnp.stack([jnp.stack([pairs[min(m, k), max(m, k)] for k in range(num_obj)])
+                          for m in range(num_obj)])
     lam_central = min_norm_weights(gram)
     ps = jnp.maximum(lam_central @ gram @ lam_central, 0.0)
     if cfg.lambda_mode == "fixed":
