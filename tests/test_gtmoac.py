@@ -511,3 +511,35 @@ def test_presets_reduce_exact_pareto_stationarity_on_robot_paths(name, factor, a
     assert end["ps_exact"] * factor <= start["ps_exact"], (start["ps_exact"], end["ps_exact"])
     if all_better:
         assert all(e > s for e, s in zip(end["J_exact"], start["J_exact"], strict=True))
+
+
+def test_train_seeds_split_over_host_devices_gives_each_seed_its_own_numbers(tmp_path):
+    """With two host devices (a fresh process: the XLA flag must precede JAX),
+    make_train_seeds pmaps the seeds and every seed gets the parameters of a one-device run."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "seeds.py"
+    script.write_text(
+        "import sys, jax, numpy as np\n"
+        "import netmorl\n"
+        "from netmorl.algos import gtmoac\n"
+        "env = netmorl.make('robot-paths-v0', network='3-3-2')\n"
+        "cfg = gtmoac.preset('default', batch_size=4, critic_passes=1)\n"
+        "keys = jax.random.split(jax.random.key(0), 2)\n"
+        "states, _ = gtmoac.make_train_seeds(env, cfg, 2, 2)(keys)\n"
+        "np.save(sys.argv[1], np.asarray(states.theta))\n"
+        "print(jax.local_device_count())\n"
+    )
+    outs = []
+    for devices in (1, 2):
+        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+                   JAX_PLATFORMS="cpu")
+        target = tmp_path / f"theta{devices}.npy"
+        proc = subprocess.run([sys.executable, str(script), str(target)], env=env,
+                              capture_output=True, text=True, check=True)
+        assert proc.stdout.strip().splitlines()[-1] == str(devices)
+        outs.append(np.load(target))
+    assert outs[0].shape[0] == 2 and np.abs(outs[0]).max() > 0
+    np.testing.assert_allclose(outs[1], outs[0], rtol=1e-5, atol=1e-7)

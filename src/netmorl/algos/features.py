@@ -648,29 +648,45 @@ def td_direction(
     Returns:
         ``(direction: [D, n, M], Σ δ²: [M])``.
     """
+    sums, sq = _td_sums(weights, fmap, idx, rewards, gamma, with_counts=False)
+    return sums.reshape(weights.shape) * scale[..., None], sq
+
+
+def _td_sums(
+    weights: jax.Array,
+    fmap: FeatureMap,
+    idx: jax.Array,
+    rewards: jax.Array,
+    gamma: jax.Array,
+    with_counts: bool,
+) -> tuple[jax.Array, jax.Array]:
+    """``Σ_{b,t} δ φ`` as ``[D·n, M]`` rows (with ``with_counts``, ``[D·n, M + 1]``: the
+    last column is the visit count ``N``, scattered in the same pass), and ``Σ δ²``."""
     horizon, batch, n = idx.shape[0], idx.shape[1], idx.shape[-1]
     num_obj = rewards.shape[-1]
+    width = num_obj + int(with_counts)
     chunk = _chunk(fmap, batch)
     table = weights.reshape(-1, num_obj)
+    ones = jnp.ones((chunk, n, 1), weights.dtype)
 
     def body(carry: tuple[jax.Array, ...], t: jax.Array, j: jax.Array):
         q_next, acc, per_step, sq = carry  # q_next: [B / c, c, n, M], Q̂ at t + 1 (0 at H − 1)
         rows = _rows(fmap, batch_slice(idx, t, j, chunk))  # [c, F', n]
         q = _step_values(table, fmap, rows, t)  # [c, n, M]
         delta = batch_slice(rewards, t, j, chunk) + gamma * q_next[j] - q
-        acc = _scatter_sparse(acc, fmap, rows, delta)
-        per_step = per_step.at[t].add(jnp.sum(delta, axis=0))  # [H, n, M], the step block
+        values = jnp.concatenate([delta, ones], axis=-1) if with_counts else delta
+        acc = _scatter_sparse(acc, fmap, rows, values)
+        per_step = per_step.at[t].add(jnp.sum(values, axis=0))  # [H, n, ·], the step block
         return (q_next.at[j].set(q), acc, per_step, sq + jnp.sum(delta**2, axis=(0, 1))), None
 
     init = (
         jnp.zeros((batch // chunk, chunk, n, num_obj), weights.dtype),
-        jnp.zeros_like(table),
-        jnp.zeros((horizon, n, num_obj), weights.dtype),
+        jnp.zeros((table.shape[0], width), weights.dtype),
+        jnp.zeros((horizon, n, width), weights.dtype),
         jnp.zeros(num_obj, weights.dtype),
     )
     (_, acc, per_step, sq), _ = scan_batch(body, init, horizon, batch, chunk, reverse=True)
-    acc = _add_step_slabs(acc, fmap, per_step)
-    return acc.reshape(weights.shape) * scale[..., None], sq
+    return _add_step_slabs(acc, fmap, per_step), sq
 
 
 def td_update(
@@ -700,14 +716,24 @@ def td_update(
         its step.
     """
     idx = batch_indices(fmap, states, actions) if idx is None else idx
-    # Counts are integers ≤ B·H: kept compact, P is recomputed inside each pass's update.
-    counts = shrink(visit_counts(fmap, states, actions, idx), int(np.prod(actions.shape[:2])) + 1)
     size = float(np.prod(actions.shape))
+    num_obj = weights.shape[-1]
+    # The first pass scatters the visit counts beside δ (P needs them, and one scatter of
+    # M + 1 numbers costs about what one of M does). Counts are integers ≤ B·H: kept compact
+    # for the other passes, which recompute P inside their update.
+    sums, sq = _td_sums(weights, fmap, idx, rewards, gamma, with_counts=True)
+    counts = sums[:, num_obj].reshape(weights.shape[:-1])
+    scale = preconditioner(fmap, counts)
+    weights = weights + lr * sums[:, :num_obj].reshape(weights.shape) * scale[..., None]
+    rms = jnp.sqrt(sq / size)
+    if passes == 1:
+        return weights, rms
+    counts = shrink(counts, int(np.prod(actions.shape[:2])) + 1)
 
     def one_pass(w: jax.Array, _: None) -> tuple[jax.Array, jax.Array]:
         scale = preconditioner(fmap, counts.astype(jnp.float32))
         direction, sq = td_direction(w, fmap, idx, rewards, gamma, scale)
         return w + lr * direction, jnp.sqrt(sq / size)
 
-    weights, rms = jax.lax.scan(one_pass, weights, None, length=passes)
-    return weights, rms[-1]
+    weights, rms_rest = jax.lax.scan(one_pass, weights, None, length=passes - 1)
+    return weights, rms_rest[-1]

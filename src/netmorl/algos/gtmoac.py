@@ -58,6 +58,7 @@ __all__ = [
     "local_grams",
     "make_tables",
     "make_train",
+    "make_train_seeds",
     "make_update",
     "metropolis_weights",
     "pareto_weights",
@@ -822,3 +823,32 @@ def make_train(
         return jax.lax.scan(body, state, jnp.arange(iterations))
 
     return run
+
+
+def make_train_seeds(
+    env: NetworkedEnv, cfg: Config, iterations: int, seeds: int
+) -> Callable[[jax.Array], tuple[State, Metrics]]:
+    """Several seeds in one program: ``train(keys [seeds]) -> (states, metrics)`` stacked
+    over seeds (``[seeds, ...]``), :func:`make_train` vmapped over the keys and split across
+    the local devices with ``pmap`` when their number divides ``seeds``. Compiled once.
+
+    On a CPU, JAX has one device unless told otherwise; with
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=C`` (set before JAX starts) it has C,
+    each running on its own thread, so the seeds train on all cores at once instead of one
+    (``benchmarks/README.md`` has the measured speed-up). Seed k gets the numbers of
+    ``make_train(env, cfg, iterations)(keys[k])`` whatever the split.
+    """
+    _check_int("seeds", seeds, minimum=1)
+    run = jax.vmap(make_train(env, cfg, iterations))
+    devices = jax.local_device_count()
+    if devices == 1 or seeds % devices:
+        return jax.jit(run)  # type: ignore[no-any-return]
+    split_run = jax.pmap(run)
+
+    def train(keys: jax.Array) -> tuple[State, Metrics]:
+        if keys.shape[0] != seeds:
+            raise ValueError(f"expected {seeds} keys, got {keys.shape[0]}")
+        out = split_run(keys.reshape(devices, seeds // devices, *keys.shape[1:]))
+        return jax.tree_util.tree_map(lambda x: x.reshape(seeds, *x.shape[2:]), out)
+
+    return train
