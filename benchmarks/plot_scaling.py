@@ -54,7 +54,8 @@ def plot(report: dict[str, Any], out: Path) -> Path:
         ("Python loop step (robot paths)", ("loop_agent_steps_per_s",), "x--"),
         ("env step (ring)", ("ring", "env_agent_steps_per_s"), "o:"),
         ("GT-MOAC training (ring)", ("ring", "train_agent_steps_per_s"), "s:"),
-        ("GT-MOAC, seeds with vmap", ("vmap", "agent_steps_per_s"), "d-"),
+        ("GT-MOAC, seeds with vmap (1 device)", ("vmap", "agent_steps_per_s"), "d-"),
+        ("GT-MOAC, seeds over one device per core", ("vmap_cores", "agent_steps_per_s"), "D-"),
     ]
     for label, path, style in throughput:
         ns, values = _series(results, *path)

@@ -398,27 +398,32 @@ def moac_iteration(env: Any, settings: Settings, seed: int = 0) -> dict[str, Any
 def vmap_seeds(
     env: Any, settings: Settings, single_seed_agent_steps_per_s: float | None, seed: int = 0
 ) -> dict[str, Any]:
-    """``settings.vmap_seeds`` seeds trained at once, ``jit(vmap(gtmoac.make_train(...)))``:
-    agent-steps per second of all seeds together, and the speed-up over one seed's training
-    throughput (``single_seed_agent_steps_per_s``, from :func:`train_throughput`)."""
+    """``settings.vmap_seeds`` seeds trained at once by ``gtmoac.make_train_seeds`` (vmap on
+    one device; split over the devices by pmap when JAX has several, e.g. one per core with
+    ``--xla_force_host_platform_device_count``): agent-steps per second of all seeds
+    together, and the speed-up over one seed's training throughput
+    (``single_seed_agent_steps_per_s``, from :func:`train_throughput`)."""
     import jax
 
     from netmorl.algos import gtmoac
 
     cfg = gtmoac_config()
     iterations, seeds = settings.vmap_iterations, settings.vmap_seeds
-    train = gtmoac.make_train(env, cfg, iterations)
+    train = gtmoac.make_train_seeds(env, cfg, iterations, seeds)
     keys = jax.random.split(jax.random.key(seed), seeds)
     work = seeds * BATCH_SIZE * env.spec.horizon * env.spec.n * iterations
     started = time.perf_counter()
-    batched = jax.jit(jax.vmap(train)).lower(keys).compile()
-    compile_s = time.perf_counter() - started
-    samples = time_calls(lambda: jax.block_until_ready(batched(keys)), settings)
+    with compile_clock() as compiles:
+        jax.block_until_ready(train(keys))
+    first_s = time.perf_counter() - started
+    samples = time_calls(lambda: jax.block_until_ready(train(keys)), settings)
     seconds = statistics.median(samples)
     out = {
         "seeds": seeds,
         "iterations": iterations,
-        "compile_s": compile_s,
+        "devices": jax.local_device_count(),
+        "compile_s": sum(compiles),
+        "first_call_s": first_s,
         "seconds": seconds,
         "agent_steps_per_s": work / seconds,
         "speedup_vs_one_seed": None,
@@ -426,6 +431,16 @@ def vmap_seeds(
     if single_seed_agent_steps_per_s:
         out["speedup_vs_one_seed"] = out["agent_steps_per_s"] / single_seed_agent_steps_per_s
     return out
+
+
+def seeds_across_cores(n: int, settings: Settings) -> dict[str, Any]:
+    """:func:`vmap_seeds` with one JAX host device per core (a fresh process: the XLA flag
+    must be set before JAX starts); its speed-up is against one seed on one device, as
+    measured in the main worker."""
+    from netmorl.envs import RobotPaths
+
+    env = RobotPaths(network=robot_network(n))
+    return vmap_seeds(env, settings, None)
 
 
 def _device_peak_mb() -> float | None:
@@ -627,11 +642,18 @@ def _settings(args: argparse.Namespace) -> Settings:
     return base
 
 
-def _run_worker(n: int, settings: Settings) -> dict[str, Any]:
-    """Run :func:`run_size` in a fresh Python process and read its result."""
+def _run_worker(n: int, settings: Settings, cores: bool = False) -> dict[str, Any]:
+    """Run :func:`run_size` (or, with ``cores``, :func:`seeds_across_cores`) in a fresh
+    Python process and read its result."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
-    cmd = [sys.executable, "-m", "benchmarks.throughput", "--worker", str(n),
+    flag = "--worker"
+    if cores:
+        flag = "--seeds-worker"
+        count = os.cpu_count() or 1
+        env["XLA_FLAGS"] = " ".join(filter(None, [
+            env.get("XLA_FLAGS"), f"--xla_force_host_platform_device_count={count}"]))
+    cmd = [sys.executable, "-m", "benchmarks.throughput", flag, str(n),
            "--settings", json.dumps(dataclasses.asdict(settings))]
     proc = subprocess.run(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True, check=False)
     for line in reversed(proc.stdout.splitlines()):
@@ -679,6 +701,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "with --quick)")
     parser.add_argument("--no-ring", action="store_true", help="skip the ring-graph environment")
     parser.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--seeds-worker", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--settings", type=str, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.repeats is not None and args.repeats < 1:
@@ -688,6 +711,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         settings = Settings(**json.loads(args.settings)) if args.settings else Settings()
         result = run_size(args.worker, settings)
         print(RESULT_MARK + json.dumps(result), flush=True)
+        return 0
+    if args.seeds_worker is not None:  # one JAX device per core
+        settings = Settings(**json.loads(args.settings)) if args.settings else Settings()
+        print(RESULT_MARK + json.dumps(seeds_across_cores(args.seeds_worker, settings)),
+              flush=True)
         return 0
 
     settings = _settings(args)
@@ -702,7 +730,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     results = []
     for n in args.agents:
         _log(f"n = {n:,} ({robot_network(n)})")
-        results.append(_run_worker(n, settings))
+        row = _run_worker(n, settings)
+        cores = os.cpu_count() or 1
+        if cores > 1 and n <= settings.vmap_max_agents and settings.vmap_seeds % cores == 0:
+            _log(f"  n={n}: {settings.vmap_seeds} seeds over {cores} host devices (one per core)")
+            try:
+                split = _run_worker(n, settings, cores=True)
+                one = row.get("train_agent_steps_per_s")
+                split["speedup_vs_one_seed"] = (split["agent_steps_per_s"] / one) if one else None
+                row["vmap_cores"] = split
+            except RuntimeError as exc:
+                row.setdefault("errors", {})["vmap_cores"] = str(exc)
+        results.append(row)
     ns = [row["n"] for row in results]
     exponent = fit_exponent(ns, [row.get("iteration_s") for row in results])
     report: dict[str, Any] = {

@@ -81,7 +81,9 @@ class Config:
     The defaults are the ``default`` preset. They were chosen on ``robot-paths-v0`` ``3-3-2``
     and ``5-5-5-3`` against the exact Pareto-stationarity and objectives, from a 300-iteration
     sweep over 3 seeds per setting (PS fall from θ = 0 in brackets, 3-3-2 then 5-5-5-3;
-    ``benchmarks/presets_study.py --set FIELD=VALUE`` reruns any of them):
+    ``benchmarks/presets_study.py --set FIELD=VALUE`` reruns any of them; the sweep ran
+    before the sampler became inverse-CDF, so a rerun draws other episodes and gives other
+    digits, the ranking being the point):
 
     * ``actor_lr = 2`` (η_θ = 2n): 1 falls 3–4× less far (≈5·10³, ≈1.7·10³); 4 falls
       further (≈5·10⁴, ≈10⁴) but improves the worst objective of 3-3-2 ~10 % less.
@@ -96,9 +98,9 @@ class Config:
     * ``lambda_momentum = 0.1``: plain MGDA (1) works too, a little less well (≈1.5·10⁴ on
       3-3-2).
 
-    Over 1000 iterations the ``default`` preset lowers the exact PS about 2·10⁵× on 3-3-2 and
-    6·10⁴× on 5-5-5-3 with every objective better than at θ = 0 (seeds 0–2;
-    ``python benchmarks/presets_study.py --seeds 0 1 2`` prints the table).
+    Over 1000 iterations the ``default`` preset lowers the exact PS 2.3·10⁵× on 3-3-2 and
+    4.5·10⁴× on 5-5-5-3 (geometric means over 10 seeds) with every objective better than at
+    θ = 0 (``netmorl reproduce paper``; the tables are in ``docs/study/paper/report.md``).
     """
 
     #: κ, critic neighbourhood radius: agent i's critic sees ``s_{N_i^κ}`` (2.1).
