@@ -721,6 +721,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     settings = _settings(args)
     if args.no_ring:
         settings = dataclasses.replace(settings, ring=False)
+    import jax
+
     from benchmarks.reference_loop import check_against_jax
     from netmorl.envs import RobotPaths
 
@@ -732,7 +734,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         _log(f"n = {n:,} ({robot_network(n)})")
         row = _run_worker(n, settings)
         cores = os.cpu_count() or 1
-        if cores > 1 and n <= settings.vmap_max_agents and settings.vmap_seeds % cores == 0:
+        if (cores > 1 and jax.default_backend() == "cpu" and n <= settings.vmap_max_agents
+                and settings.vmap_seeds % cores == 0):
             _log(f"  n={n}: {settings.vmap_seeds} seeds over {cores} host devices (one per core)")
             try:
                 split = _run_worker(n, settings, cores=True)

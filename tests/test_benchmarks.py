@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -50,6 +51,11 @@ def test_quick_run_writes_json_with_required_keys(tmp_path: Path) -> None:
     assert 0 < row["pareto"]["pareto_central_share"] < 1
     assert _positive(row["ring"]["env_agent_steps_per_s"])
     assert row["vmap"]["seeds"] == 2 and _positive(row["vmap"]["agent_steps_per_s"])
+    assert row["vmap"]["devices"] == 1
+    cores = os.cpu_count() or 1
+    if cores == 2:  # 2 seeds split over one host device per core, in a second process
+        assert row["vmap_cores"]["devices"] == 2
+        assert _positive(row["vmap_cores"]["agent_steps_per_s"])
     assert set(report["targets"]) == set(throughput.TARGETS)
     assert all(t["met"] is None for t in report["targets"].values())  # nothing at 10^4, 10^5
 

@@ -431,6 +431,24 @@ def test_fixed_mode_keeps_the_preference_and_central_mode_uses_momentum():
     np.testing.assert_allclose(ps, combined @ combined, rtol=1e-4)
 
 
+@pytest.mark.parametrize("pairwise", [False, True])
+def test_central_gram_by_product_or_pairs_is_the_gram(monkeypatch, pairwise):
+    """Large gradients build G pair by pair, small ones by one product: both are g gᵀ."""
+    if pairwise:
+        monkeypatch.setattr(gtmoac, "_PAIRWISE_GRAM_SIZE", 0)
+    rng = np.random.default_rng(2)
+    grads = rng.normal(size=(3, 7, 4, 3))
+    cfg = gtmoac.Config(lambda_momentum=1.0)
+    lam, ps, lam_hat = jax.jit(lambda g: gtmoac.pareto_weights(g, jnp.full((7, 3), 1 / 3), cfg))(
+        jnp.asarray(grads, jnp.float32))
+    flat = grads.reshape(3, -1)
+    gram = flat @ flat.T
+    np.testing.assert_allclose(lam_hat, min_norm_weights_np(gram), atol=1e-4)
+    weights = np.asarray(lam_hat, np.float64)
+    np.testing.assert_allclose(ps, weights @ gram @ weights, rtol=1e-4)
+    np.testing.assert_allclose(lam, np.broadcast_to(lam_hat, (7, 3)))
+
+
 # ---- communication -------------------------------------------------------------------------
 def test_communication_counts_by_hand():
     env = netmorl.make("epidemic-v0", n=5, topology="line", horizon=4)  # degrees 1,2,2,2,1

@@ -545,16 +545,19 @@ def pareto_weights(
         matter only below ~1e-7·tr G, far under that noise); and the central min-norm
         weights behind it.
 
-    G is built once: from the local blocks (consensus mode), or from the ``M(M+1)/2``
-    products ``⟨g^m, g^{m'}⟩`` (about half the time of an ``[M, ·] @ [·, M]`` product on
-    CPU at large n).
+    G is built once: from the local blocks (consensus mode), or by one ``[M, ·] @ [·, M]``
+    product, or, for large gradients, from the ``M(M+1)/2`` products ``⟨g^m, g^{m'}⟩``
+    (on CPU the product is the faster below ~5·10⁵ numbers per objective and about twice
+    as slow at 6·10⁶; ``benchmarks/README.md``).
     """
     num_obj, n = grads.shape[0], lam.shape[0]
     local = local_grams(grads) if cfg.lambda_mode == "consensus" else None
+    flat = grads.reshape(num_obj, -1)
     if local is not None:
         gram = local.sum(axis=0)
+    elif flat.shape[1] < _PAIRWISE_GRAM_SIZE:
+        gram = flat @ flat.T
     else:
-        flat = grads.reshape(num_obj, -1)
         pairs = {(m, k): jnp.sum(flat[m] * flat[k])
                  for m in range(num_obj) for k in range(m, num_obj)}
         gram = jnp.stack([jnp.stack([pairs[min(m, k), max(m, k)] for k in range(num_obj)])
@@ -575,6 +578,10 @@ def pareto_weights(
         lam_hat = jax.vmap(min_norm_weights)(held)
     eta = cfg.lambda_momentum
     return (1.0 - eta) * lam + eta * lam_hat, ps, lam_central
+
+
+#: Gradient size (numbers per objective) from which the central Gram is built pair by pair.
+_PAIRWISE_GRAM_SIZE = 2**19
 
 
 # ---- communication ---------------------------------------------------------------------------
