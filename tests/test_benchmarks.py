@@ -174,3 +174,26 @@ def test_time_loop_counts_whole_row_steps() -> None:
     timing = reference_loop.time_loop(env, batch_size=3, budget_s=0.01)
     assert timing.agent_steps % env.spec.n == 0 and timing.agent_steps >= env.spec.n
     assert timing.agent_steps_per_s == pytest.approx(timing.agent_steps / timing.seconds)
+
+
+def test_median_runs_takes_per_size_medians_and_refits() -> None:
+    from benchmarks.median_runs import merge
+
+    def run(scale: float, commit: str) -> dict:
+        rows = [{"n": n, "horizon": 15, "batch_size": 8, "iteration_s": scale * n / 1e3,
+                 "train_agent_steps_per_s": 1e6 / scale, "env_agent_steps_per_s": 5e7,
+                 "peak_rss_mb": 500.0 * scale, "pareto": {"pareto_consensus_share": 0.01 * scale},
+                 "network": f"net{n}"} for n in (1_000, 10_000, 100_000)]
+        return {"machine": {"git_commit": commit}, "results": rows, "scaling_exponent": 1.0}
+
+    merged = merge([run(1.0, "a"), run(3.0, "b"), run(2.0, "c")])
+    assert merged["runs"] == 3 and merged["run_commits"] == ["a", "b", "c"]
+    row = merged["results"][1]
+    assert row["iteration_s"] == pytest.approx(2.0 * 10)  # median of 1, 3, 2 (times n / 1e3)
+    assert row["train_agent_steps_per_s"] == pytest.approx(1e6 / 2.0)
+    assert row["pareto"]["pareto_consensus_share"] == pytest.approx(0.02)
+    assert row["network"] == "net10000" and row["runs_values"]["peak_rss_mb"] == [500, 1500, 1000]
+    assert merged["scaling_exponent"] == pytest.approx(1.0)
+    assert merged["targets"]["peak_rss_mb_at_1e5"]["value"] == pytest.approx(1000.0)
+    with pytest.raises(ValueError, match="different sizes"):
+        merge([run(1.0, "a"), {"results": run(1.0, "b")["results"][:1]}])
