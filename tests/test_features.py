@@ -284,3 +284,29 @@ def test_batch_chunk_is_the_largest_fitting_divisor(monkeypatch):
     assert features.batch_chunk(12, 30) == 3
     assert features.batch_chunk(7, 30) == 1
     assert features.batch_chunk(8, 1000) == 1  # never below one episode
+
+
+@pytest.mark.parametrize("block", [3, 4, 5])
+def test_agent_blocks_do_not_change_the_numbers(monkeypatch, block):
+    """td_update fits agents block by block (CRITIC_BLOCK): full blocks in a loop plus a
+    remainder give the weights and TD error of one block of all agents."""
+    env = netmorl.make("robot-paths-v0", network="5-5-5-3")  # n = 10
+    spec = env.spec
+    fmap = features.make_feature_map(spec, 1, "local", True)
+    rng = np.random.default_rng(5)
+    H, B = spec.horizon, 4
+    states = jnp.asarray(random_states(rng, spec, (H, B)))
+    actions = jnp.asarray(rng.integers(0, spec.num_actions, size=(H, B, spec.n)))
+    rewards = jnp.asarray(rng.normal(size=(H, B, spec.n, 3)), jnp.float32)
+    gamma = jnp.asarray([0.9, 0.8, 0.7], jnp.float32)
+    weights = jnp.asarray(0.1 * rng.normal(size=(fmap.num_features, spec.n, 3)), jnp.float32)
+
+    def run():
+        return jax.jit(lambda w: features.td_update(w, fmap, states, actions, rewards, gamma,
+                                                    0.8, 3))(weights)
+
+    whole_w, whole_rms = run()
+    monkeypatch.setattr(features, "CRITIC_BLOCK", block)
+    blocked_w, blocked_rms = run()
+    np.testing.assert_allclose(blocked_w, whole_w, atol=1e-6)
+    np.testing.assert_allclose(blocked_rms, whole_rms, rtol=1e-5)

@@ -65,6 +65,7 @@ preconditioner ``P = (F · diag N)⁻¹`` on the batch TD direction ``b − A w`
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -78,6 +79,7 @@ from netmorl.envs.base import EnvSpec
 
 __all__ = [
     "CHUNK_ELEMENTS",
+    "CRITIC_BLOCK",
     "FEATURE_MAPS",
     "MAX_FEATURES",
     "FeatureMap",
@@ -689,6 +691,12 @@ def _td_sums(
     return _add_step_slabs(acc, fmap, per_step), sq
 
 
+#: Agents per block of the critic fit. Each agent's TD reads only its own weights and samples,
+#: so the passes run one block of agents at a time: the accumulators are a block's, not n
+#: agents', and a block's weights stay in cache across the scatters (benchmarks/README.md).
+CRITIC_BLOCK = 4096
+
+
 def td_update(
     weights: jax.Array,
     fmap: FeatureMap,
@@ -703,7 +711,9 @@ def td_update(
     """``passes`` normalised TD(0) steps on one batch (module docstring, DESIGN 2.3).
 
     Each pass takes one batch step ``w += α_w · P ⊙ Σ_{b,t} δ φ`` at the pass's weights
-    (:func:`td_direction`), not a sweep of per-sample steps.
+    (:func:`td_direction`), not a sweep of per-sample steps. Agents are fitted in blocks of
+    :data:`CRITIC_BLOCK` (the same numbers: agent i's TD involves only ``w_i`` and its own
+    ``δ_i``).
 
     Args:
         weights: ``[D, n, M]`` critic weights (feature-major).
@@ -717,23 +727,75 @@ def td_update(
     """
     idx = batch_indices(fmap, states, actions) if idx is None else idx
     size = float(np.prod(actions.shape))
+    bound = int(np.prod(actions.shape[:2])) + 1  # counts are at most B·H
+    n = fmap.num_agents
+    block = max(1, min(CRITIC_BLOCK, n))
+    full, rest = divmod(n, block)
+
+    def fit(w: jax.Array, fm: FeatureMap, ix: jax.Array, r: jax.Array):
+        return _td_passes(w, fm, ix, r, gamma, lr, passes, bound)
+
+    if full == 1 and rest == 0:
+        weights, sq = fit(weights, fmap, idx, rewards)
+        return weights, jnp.sqrt(sq / size)
+
+    def one_block(k: jax.Array, carry: tuple[jax.Array, jax.Array]):
+        weights, sq = carry
+        start = k * block
+        w_b, sq_b = fit(jax.lax.dynamic_slice_in_dim(weights, start, block, axis=1),
+                        _agent_block(fmap, start, block),
+                        jax.lax.dynamic_slice_in_dim(idx, start, block, axis=-1),
+                        jax.lax.dynamic_slice_in_dim(rewards, start, block, axis=-2))
+        return jax.lax.dynamic_update_slice_in_dim(weights, w_b, start, axis=1), sq + sq_b
+
+    init = (weights, jnp.zeros(weights.shape[-1], weights.dtype))
+    weights, sq = jax.lax.fori_loop(0, full, one_block, init)
+    if rest:
+        start = full * block
+        w_b, sq_b = fit(weights[:, start:], _agent_block(fmap, start, rest),
+                        idx[..., start:], rewards[..., start:, :])
+        weights, sq = weights.at[:, start:].set(w_b), sq + sq_b
+    return weights, jnp.sqrt(sq / size)
+
+
+def _agent_block(fmap: FeatureMap, start: Any, size: int) -> FeatureMap:
+    """The feature map of agents ``start … start + size − 1`` (their rows of every array;
+    ``source`` keeps global agent ids, which only :func:`batch_indices` reads)."""
+    def rows(x: Any) -> jax.Array:
+        return jax.lax.dynamic_slice_in_dim(jnp.asarray(x), start, size, axis=0)
+
+    return dataclasses.replace(fmap, offset=rows(fmap.offset), source=rows(fmap.source),
+                               stride=rows(fmap.stride), mask=rows(fmap.mask))
+
+
+def _td_passes(
+    weights: jax.Array,
+    fmap: FeatureMap,
+    idx: jax.Array,
+    rewards: jax.Array,
+    gamma: jax.Array,
+    lr: float | jax.Array,
+    passes: int,
+    bound: int,
+) -> tuple[jax.Array, jax.Array]:
+    """All passes of :func:`td_update` for the agents of ``fmap`` → ``(weights, Σ δ² of the
+    last pass [M])``."""
     num_obj = weights.shape[-1]
     # The first pass scatters the visit counts beside δ (P needs them, and one scatter of
-    # M + 1 numbers costs about what one of M does). Counts are integers ≤ B·H: kept compact
-    # for the other passes, which recompute P inside their update.
+    # M + 1 numbers costs about what one of M does). Counts are integers < bound: kept
+    # compact for the other passes, which recompute P inside their update.
     sums, sq = _td_sums(weights, fmap, idx, rewards, gamma, with_counts=True)
     counts = sums[:, num_obj].reshape(weights.shape[:-1])
     scale = preconditioner(fmap, counts)
     weights = weights + lr * sums[:, :num_obj].reshape(weights.shape) * scale[..., None]
-    rms = jnp.sqrt(sq / size)
     if passes == 1:
-        return weights, rms
-    counts = shrink(counts, int(np.prod(actions.shape[:2])) + 1)
+        return weights, sq
+    counts = shrink(counts, bound)
 
     def one_pass(w: jax.Array, _: None) -> tuple[jax.Array, jax.Array]:
         scale = preconditioner(fmap, counts.astype(jnp.float32))
         direction, sq = td_direction(w, fmap, idx, rewards, gamma, scale)
-        return w + lr * direction, jnp.sqrt(sq / size)
+        return w + lr * direction, sq
 
-    weights, rms_rest = jax.lax.scan(one_pass, weights, None, length=passes - 1)
-    return weights, rms_rest[-1]
+    weights, sq_rest = jax.lax.scan(one_pass, weights, None, length=passes - 1)
+    return weights, sq_rest[-1]
