@@ -351,9 +351,10 @@ def _flat(fmap: FeatureMap, idx: jax.Array) -> jax.Array:
     return idx * fmap.num_agents + jnp.arange(fmap.num_agents, dtype=jnp.int32)[:, None]
 
 
-# Scatters go one feature slot at a time with 1-D row indices (one concatenated scatter is no
-# faster on CPU, and this keeps the temporaries at [..., n, M]); few slots are unrolled, many
-# (large κ) run in a fori_loop. Gathers read all slots at once (benchmarks/README.md).
+# Gathers and scatters go one feature column at a time with 1-D row indices, read from
+# column-major indices ([..., F', n]: a column's rows contiguous), which on CPU is several
+# times faster than gathering [..., n, F] at once and keeps the temporaries at [..., n, M];
+# few columns are unrolled, many (large κ) run in a fori_loop (benchmarks/README.md).
 _UNROLL_SLOTS = 16
 
 
