@@ -33,7 +33,7 @@ import jax
 import numpy as np
 
 from netmorl import exact
-from netmorl.algos.runner import train_loop
+from netmorl.algos.runner import train_from_key
 from netmorl.envs.base import NetworkedEnv
 
 __all__ = ["PRESETS", "Config", "State", "init", "make_update", "train"]
@@ -172,16 +172,8 @@ def train(
     Returns:
         ``(final_state, rows)``, one metrics row per iteration (plus the θ_0 row).
     """
-    init_key, run_key = jax.random.split(key)
-    if state is None:
-        state = init(init_key, env, cfg)
-    return train_loop(
-        make_update(env, cfg),
-        state,
-        run_key,
-        iterations,
-        env,
-        start_iteration=start_iteration,
-        eval_every=eval_every,
+    return train_from_key(
+        key, lambda k: init(k, env, cfg), make_update(env, cfg), env, iterations, state=state,
+        copy_state=False, start_iteration=start_iteration, eval_every=eval_every,
         callback=callback,
     )

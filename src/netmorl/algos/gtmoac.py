@@ -38,7 +38,7 @@ import numpy as np
 
 from netmorl.algos import features
 from netmorl.algos.policy import action_probs, discounted_returns, rollout
-from netmorl.algos.runner import train_loop
+from netmorl.algos.runner import scan_train, train_from_key
 from netmorl.envs.base import NetworkedEnv
 from netmorl.mo import min_norm_weights
 
@@ -792,19 +792,9 @@ def train(
     Returns:
         ``(final_state, rows)``, one metrics row per iteration (plus the θ_0 row).
     """
-    init_key, run_key = jax.random.split(key)
-    if state is None:
-        state = init(init_key, env, cfg)
-    else:  # the loop donates its state to each update: keep the caller's arrays intact
-        state = jax.tree_util.tree_map(jnp.array, state)
-    return train_loop(
-        make_update(env, cfg, donate=True),
-        state,
-        run_key,
-        iterations,
-        env,
-        start_iteration=start_iteration,
-        eval_every=eval_every,
+    return train_from_key(
+        key, lambda k: init(k, env, cfg), make_update(env, cfg, donate=True), env, iterations,
+        state=state, copy_state=True, start_iteration=start_iteration, eval_every=eval_every,
         callback=callback,
     )
 
@@ -822,16 +812,8 @@ def make_train(
     update = _update_fn(env, cfg)
     tables = make_tables(env, cfg)
 
-    def run(key: jax.Array) -> tuple[State, Metrics]:
-        init_key, run_key = jax.random.split(key)
-        state = init(init_key, env, cfg)
-
-        def body(carry: State, it: jax.Array) -> tuple[State, Metrics]:
-            return update(tables, carry, jax.random.fold_in(run_key, it))
-
-        return jax.lax.scan(body, state, jnp.arange(iterations))
-
-    return run
+    return scan_train(lambda k: init(k, env, cfg),
+                      lambda state, k: update(tables, state, k), iterations)
 
 
 def make_train_seeds(

@@ -72,7 +72,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from netmorl.algos.policy import discounted_returns, policy_gradient, rollout
-from netmorl.algos.runner import train_loop
+from netmorl.algos.runner import scan_train, train_from_key
 from netmorl.envs.base import NetworkedEnv
 from netmorl.mo import pareto_stationarity
 
@@ -505,17 +505,9 @@ def train(
     Returns:
         ``(final_state, rows)``, one metrics row per iteration (plus the θ_0 row).
     """
-    init_key, run_key = jax.random.split(key)
-    if state is None:
-        state = init(init_key, env, cfg)
-    return train_loop(
-        make_update(env, cfg),
-        state,
-        run_key,
-        iterations,
-        env,
-        start_iteration=start_iteration,
-        eval_every=eval_every,
+    return train_from_key(
+        key, lambda k: init(k, env, cfg), make_update(env, cfg), env, iterations, state=state,
+        copy_state=False, start_iteration=start_iteration, eval_every=eval_every,
         callback=callback,
     )
 
@@ -532,13 +524,4 @@ def make_train(
     _check_int("iterations", iterations, minimum=0)
     update = _update_fn(env, cfg)
 
-    def run(key: jax.Array) -> tuple[State, Metrics]:
-        init_key, run_key = jax.random.split(key)
-        state = init(init_key, env, cfg)
-
-        def body(carry: State, it: jax.Array) -> tuple[State, Metrics]:
-            return update(carry, jax.random.fold_in(run_key, it))
-
-        return jax.lax.scan(body, state, jnp.arange(iterations))
-
-    return run
+    return scan_train(lambda k: init(k, env, cfg), update, iterations)

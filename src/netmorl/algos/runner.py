@@ -18,11 +18,12 @@ from collections.abc import Callable
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from netmorl.envs.base import NetworkedEnv
 
-__all__ = ["exact_metrics", "train_loop", "to_row"]
+__all__ = ["exact_metrics", "scan_train", "to_row", "train_from_key", "train_loop"]
 
 Update = Callable[[Any, jax.Array], tuple[Any, dict[str, jax.Array]]]
 Callback = Callable[[int, dict[str, Any], Any], None]
@@ -102,3 +103,46 @@ def train_loop(
         if callback is not None:
             callback(it, row, state)
     return state, rows
+
+
+def train_from_key(
+    key: jax.Array,
+    init_state: Callable[[jax.Array], Any],
+    update: Update,
+    env: NetworkedEnv,
+    iterations: int,
+    *,
+    state: Any = None,
+    copy_state: bool = False,
+    start_iteration: int = 0,
+    eval_every: int = 0,
+    callback: Callback | None = None,
+) -> tuple[Any, list[dict[str, Any]]]:
+    """The algorithms' common ``train``: ``split(key)`` gives the init key and the loop key;
+    the run starts from ``init_state(init_key)`` or, when resuming, from ``state`` (copied
+    first with ``copy_state``, for an ``update`` that donates its input), then
+    :func:`train_loop`."""
+    init_key, run_key = jax.random.split(key)
+    if state is None:
+        state = init_state(init_key)
+    elif copy_state:  # the loop donates its state to each update: keep the caller's arrays
+        state = jax.tree_util.tree_map(jnp.array, state)
+    return train_loop(update, state, run_key, iterations, env, start_iteration=start_iteration,
+                      eval_every=eval_every, callback=callback)
+
+
+def scan_train(
+    init_state: Callable[[jax.Array], Any], step: Update, iterations: int
+) -> Callable[[jax.Array], tuple[Any, dict[str, jax.Array]]]:
+    """A pure ``train(key) -> (state, metrics)`` by ``lax.scan`` with the keys of
+    :func:`train_from_key` (iteration t uses ``fold_in(loop_key, t)``), metrics stacked over
+    iterations."""
+    def run(key: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+        init_key, run_key = jax.random.split(key)
+
+        def body(carry: Any, it: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+            return step(carry, jax.random.fold_in(run_key, it))
+
+        return jax.lax.scan(body, init_state(init_key), jnp.arange(iterations))
+
+    return run
