@@ -7,6 +7,7 @@ import contextlib
 import functools
 import io
 import os
+import re
 import textwrap
 import warnings
 from typing import Any
@@ -119,6 +120,47 @@ def test_epidemic_same_key_same_trajectory_different_key_different() -> None:
     assert not np.array_equal(a.states, c.states)
     assert not np.array_equal(a.actions, c.actions)
     # (check_env also replays the same actions under two keys: they must differ too.)
+
+
+# ---- tables as arguments -------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", sorted(registry()))
+def test_arrays_as_arguments_give_the_same_steps(env_id: str) -> None:
+    """Stepping ``env.with_arrays(arrays)`` under jit, the arrays passed in, gives the numbers
+    of the env with its tables embedded, and the program then holds no constant as large as
+    a table."""
+    env = make(env_id)
+    arrays = env.arrays()
+    assert arrays, f"{env_id} hands no tables to jitted code"
+    theta = jax.random.normal(jax.random.key(3), (env.spec.n, env.spec.num_states,
+                                                   env.spec.num_actions))
+
+    def sample(tables: dict[str, jax.Array], theta: jax.Array, key: jax.Array) -> Any:
+        return rollout(env.with_arrays(tables), theta, key, 4)
+
+    key = jax.random.key(5)
+    embedded = jax.jit(lambda theta, k: rollout(env, theta, k, 4))(theta, key)
+    passed = jax.jit(sample)(arrays, theta, key)
+    for x, y in zip(embedded, passed, strict=True):
+        np.testing.assert_array_equal(x, y)
+    # The lowered program of the passed-in form embeds none of the tables (splat constants,
+    # dense<x> of one value, take no memory).
+    largest = max(int(np.prod(jnp.shape(a))) for a in arrays.values())
+    text = jax.jit(sample).lower(arrays, theta, key).as_text()
+    assert largest >= env.spec.n
+    for shape in re.findall(r"stablehlo.constant dense<\[[^>]*> : tensor<((?:[0-9]+x)+)", text):
+        assert int(np.prod([int(v) for v in shape.rstrip("x").split("x")])) < largest
+
+
+def test_with_arrays_rejects_other_names_and_shapes() -> None:
+    env = make("robot-paths-v0")
+    arrays = env.arrays()
+    with pytest.raises(ValueError, match="reads the arrays"):
+        env.with_arrays({k: v for k, v in arrays.items() if k != "_next_flat"})
+    bad = {**arrays, "_next_flat": arrays["_next_flat"][:-1]}
+    with pytest.raises(ValueError, match="'_next_flat' has shape"):
+        env.with_arrays(bad)
+    assert env.with_arrays(arrays) is not env  # a copy: the env itself is unchanged
+    assert env.arrays()["_next_flat"] is arrays["_next_flat"]
 
 
 # ---- the LocalEnv docstring example ----------------------------------------------------------

@@ -286,10 +286,12 @@ def test_batch_chunk_is_the_largest_fitting_divisor(monkeypatch):
     assert features.batch_chunk(8, 1000) == 1  # never below one episode
 
 
+@pytest.mark.parametrize("given_indices", [False, True])
 @pytest.mark.parametrize("block", [3, 4, 5])
-def test_agent_blocks_do_not_change_the_numbers(monkeypatch, block):
+def test_agent_blocks_do_not_change_the_numbers(monkeypatch, block, given_indices):
     """td_update fits agents block by block (CRITIC_BLOCK): full blocks in a loop plus a
-    remainder give the weights and TD error of one block of all agents."""
+    remainder give the weights and TD error of one block of all agents, whether each block
+    computes its feature indices or slices the batch's."""
     env = netmorl.make("robot-paths-v0", network="5-5-5-3")  # n = 10
     spec = env.spec
     fmap = features.make_feature_map(spec, 1, "local", True)
@@ -301,10 +303,13 @@ def test_agent_blocks_do_not_change_the_numbers(monkeypatch, block):
     gamma = jnp.asarray([0.9, 0.8, 0.7], jnp.float32)
     weights = jnp.asarray(0.1 * rng.normal(size=(fmap.num_features, spec.n, 3)), jnp.float32)
 
+    idx = features.batch_indices(fmap, states, actions) if given_indices else None
+
     def run():
         return jax.jit(lambda w: features.td_update(w, fmap, states, actions, rewards, gamma,
-                                                    0.8, 3))(weights)
+                                                    0.8, 3, idx=idx))(weights)
 
+    monkeypatch.setattr(features, "CRITIC_BLOCK", spec.n)
     whole_w, whole_rms = run()
     monkeypatch.setattr(features, "CRITIC_BLOCK", block)
     blocked_w, blocked_rms = run()

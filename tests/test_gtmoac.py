@@ -330,7 +330,8 @@ def test_actor_gradient_is_the_policy_gradient_of_the_critic_coefficients(
 ):
     """actor_gradients (chunked scatter-adds; for ``local`` and ``additive`` with the
     baseline, the closed form over (i, s_i, a_i)) = policy_gradient of γ^t (Q̂ − b) computed
-    densely, with the critic read for every action; and chunking does not change it."""
+    densely, with the critic read for every action; and neither chunking nor agent blocks
+    change it."""
     spec = line4.spec
     fmap = features.make_feature_map(spec, 1, name, True)
     rng = np.random.default_rng(3)
@@ -361,6 +362,9 @@ def test_actor_gradient_is_the_policy_gradient_of_the_critic_coefficients(
     np.testing.assert_allclose(ours(False), without, atol=1e-5)
     monkeypatch.setattr(features, "CHUNK_ELEMENTS", 1)  # one episode per scan step
     np.testing.assert_allclose(ours(True), with_baseline, atol=1e-5)
+    for block in (2, 3):  # agents in blocks (the closed form): 2 + 2, and 3 + a rest of 1
+        monkeypatch.setattr(features, "CRITIC_BLOCK", block)
+        np.testing.assert_allclose(ours(True), with_baseline, atol=1e-5)
 
 
 # ---- Pareto weights ------------------------------------------------------------------------
@@ -561,3 +565,46 @@ def test_train_seeds_split_over_host_devices_gives_each_seed_its_own_numbers(tmp
         outs.append(np.load(target))
     assert outs[0].shape[0] == 2 and np.abs(outs[0]).max() > 0
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-5, atol=1e-7)
+
+
+# ---- compiling ahead -----------------------------------------------------------------------
+def test_compile_first_traces_once_and_gives_the_numbers_of_jit():
+    """runner.compile_first (what make_update wraps its jitted core in): the first call
+    compiles ahead, releases the freed heap, then runs through the same jit cache, so the
+    function is traced once and every call returns what plain jit returns."""
+    from netmorl.algos import runner
+
+    traces = []
+
+    def f(x, y):
+        traces.append(1)
+        return jnp.sin(x) * y, x.sum()
+
+    wrapped = runner.compile_first(jax.jit(f))
+    x, y = jnp.arange(5.0), jnp.float32(3.0)
+    for _ in range(3):
+        out = wrapped(x, y)
+        expected = (jnp.sin(x) * y, x.sum())
+        for a, b in zip(out, expected, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-6)
+    assert len(traces) == 1
+    assert isinstance(runner.release_freed_heap(), bool)
+
+
+@pytest.mark.parametrize("env_id", ["robot-paths-v0", "epidemic-v0"])
+def test_make_update_matches_the_pure_update_and_donates(env_id):
+    """make_update(donate=True) (compiled ahead, tables as arguments) gives the numbers of
+    the un-jitted _update_fn, and consumes the state passed in."""
+    small_env = netmorl.make(env_id)
+    cfg = gtmoac.preset("default", batch_size=4)
+    state = gtmoac.init(jax.random.key(0), small_env, cfg)
+    key = jax.random.key(1)
+    expected, expected_metrics = gtmoac._update_fn(small_env, cfg)(
+        gtmoac.make_tables(small_env, cfg), state, key)
+    copy = jax.tree_util.tree_map(jnp.copy, state)
+    got, metrics = gtmoac.make_update(small_env, cfg, donate=True)(copy, key)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(expected),
+                    strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(metrics["J_sample"], expected_metrics["J_sample"], rtol=1e-6)
+    assert copy.critic.is_deleted()

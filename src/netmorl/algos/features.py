@@ -720,41 +720,45 @@ def td_update(
         weights: ``[D, n, M]`` critic weights (feature-major).
         states: ``[H (+ 1), B, n]``; actions ``[H, B, n]``; rewards ``[H, B, n, M]``.
         gamma: ``[M]`` discounts; lr: α_w ∈ (0, 1]; passes: steps on this batch.
-        idx: the batch's :func:`batch_indices`, if already computed.
+        idx: the batch's :func:`batch_indices`, if already computed; otherwise each block
+            computes its own (the same work, and the whole batch's ``[H, B, F', n]`` indices
+            are never stored: 69 MB at 10^5 agents).
 
     Returns:
         ``(weights, td_rms: [M])`` with the RMS TD error of the last pass, measured before
         its step.
     """
-    idx = batch_indices(fmap, states, actions) if idx is None else idx
     size = float(np.prod(actions.shape))
     bound = int(np.prod(actions.shape[:2])) + 1  # counts are at most B·H
     n = fmap.num_agents
     block = max(1, min(CRITIC_BLOCK, n))
     full, rest = divmod(n, block)
 
-    def fit(w: jax.Array, fm: FeatureMap, ix: jax.Array, r: jax.Array):
+    def fit(w: jax.Array, start: Any, count: int, r: jax.Array):
+        fm = _agent_block(fmap, start, count) if count < n else fmap
+        if idx is None:  # the block's indices: its own actions, everyone's states
+            ix = batch_indices(fm, states, jax.lax.dynamic_slice_in_dim(actions, start, count,
+                                                                        axis=-1))
+        else:
+            ix = jax.lax.dynamic_slice_in_dim(idx, start, count, axis=-1)
         return _td_passes(w, fm, ix, r, gamma, lr, passes, bound)
 
     if full == 1 and rest == 0:
-        weights, sq = fit(weights, fmap, idx, rewards)
+        weights, sq = fit(weights, 0, n, rewards)
         return weights, jnp.sqrt(sq / size)
 
     def one_block(k: jax.Array, carry: tuple[jax.Array, jax.Array]):
         weights, sq = carry
         start = k * block
-        w_b, sq_b = fit(jax.lax.dynamic_slice_in_dim(weights, start, block, axis=1),
-                        _agent_block(fmap, start, block),
-                        jax.lax.dynamic_slice_in_dim(idx, start, block, axis=-1),
-                        jax.lax.dynamic_slice_in_dim(rewards, start, block, axis=-2))
+        w_b, sq_b = fit(jax.lax.dynamic_slice_in_dim(weights, start, block, axis=1), start,
+                        block, jax.lax.dynamic_slice_in_dim(rewards, start, block, axis=-2))
         return jax.lax.dynamic_update_slice_in_dim(weights, w_b, start, axis=1), sq + sq_b
 
     init = (weights, jnp.zeros(weights.shape[-1], weights.dtype))
     weights, sq = jax.lax.fori_loop(0, full, one_block, init)
     if rest:
         start = full * block
-        w_b, sq_b = fit(weights[:, start:], _agent_block(fmap, start, rest),
-                        idx[..., start:], rewards[..., start:, :])
+        w_b, sq_b = fit(weights[:, start:], start, rest, rewards[..., start:, :])
         weights, sq = weights.at[:, start:].set(w_b), sq + sq_b
     return weights, jnp.sqrt(sq / size)
 

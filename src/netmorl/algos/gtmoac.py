@@ -38,7 +38,7 @@ import numpy as np
 
 from netmorl.algos import features
 from netmorl.algos.policy import action_probs, discounted_returns, rollout
-from netmorl.algos.runner import scan_train, train_from_key
+from netmorl.algos.runner import compile_first, scan_train, train_from_key
 from netmorl.envs.base import NetworkedEnv
 from netmorl.mo import min_norm_weights
 
@@ -432,6 +432,10 @@ def _own_action_gradients(
     ``C_i[s, a, m] = (1/B) Σ_{b,t: s_i=s, a_i=a} γ_m^t``: one scatter per agent-step and no
     critic gathers at all. The general path gives the same numbers
     (``tests/test_gtmoac.py``).
+
+    Agents are taken :data:`~netmorl.algos.features.CRITIC_BLOCK` at a time (each one's
+    gradient reads only its own states, actions, θ and weights): the visit sums and the
+    advantage are a block's, a few MB, and only the ``[M, n, S, A]`` gradients are whole.
     """
     horizon, batch, n = actions.shape
     _, num_states, num_actions = theta.shape
@@ -440,25 +444,46 @@ def _own_action_gradients(
     state_stride = jnp.asarray(fmap.stride)[0, column, 0]  # A (local) or 0 (additive)
     rows = (start + state_stride * jnp.arange(num_states)[:, None]
             + jnp.arange(num_actions)[None, :])  # [S, A]
-    own = jnp.moveaxis(critic[rows], 2, 0)  # [n, S, A, M]
-    probs = jax.nn.softmax(theta, axis=-1)  # [n, S, A]
-    advantage = own - jnp.sum(probs[..., None] * own, axis=2, keepdims=True)
+    discounts = gamma[None, :] ** jnp.arange(horizon, dtype=gamma.dtype)[:, None]  # [H, M]
 
-    agent_row = jnp.arange(n, dtype=jnp.int32) * num_states
+    def block_gradients(first: Any, count: int) -> jax.Array:
+        """``[M, count, S, A]`` gradients of agents ``first … first + count − 1``."""
+        def agents(x: jax.Array, axis: int) -> jax.Array:
+            return jax.lax.dynamic_slice_in_dim(x, first, count, axis=axis)
 
-    def body(counts: jax.Array, t: jax.Array) -> tuple[jax.Array, None]:
-        s_t, a_t = states[t].astype(jnp.int32), actions[t].astype(jnp.int32)
-        flat = ((agent_row + s_t) * num_actions + a_t).reshape(-1)  # [B·n]
-        discount = jnp.broadcast_to(gamma ** t.astype(gamma.dtype), (flat.shape[0],
-                                                                     gamma.shape[0]))
-        return counts.at[flat].add(discount), None
+        own = jnp.moveaxis(agents(critic, 1)[rows], 2, 0)  # [count, S, A, M]
+        probs = jax.nn.softmax(agents(theta, 0), axis=-1)  # [count, S, A]
+        advantage = own - jnp.sum(probs[..., None] * own, axis=2, keepdims=True)
+        agent_row = jnp.arange(count, dtype=jnp.int32) * num_states
+        s_all, a_all = agents(states[:horizon], 2), agents(actions, 2)  # [H, B, count]
 
-    init = jnp.zeros((n * num_states * num_actions, gamma.shape[0]), jnp.float32)
-    visits, _ = jax.lax.scan(body, init, jnp.arange(horizon))
-    visits = visits.reshape(n, num_states, num_actions, -1) / batch  # C_i[s, a, m]
-    counts = advantage * visits  # N_i[s, a, m]
-    grad = counts - probs[..., None] * counts.sum(axis=2, keepdims=True)
-    return jnp.moveaxis(grad, -1, 0)
+        def body(visits: jax.Array, t: jax.Array) -> tuple[jax.Array, None]:
+            s_t, a_t = s_all[t].astype(jnp.int32), a_all[t].astype(jnp.int32)
+            flat = ((agent_row + s_t) * num_actions + a_t).reshape(-1)  # [B·count]
+            weight = jnp.broadcast_to(discounts[t], (flat.shape[0], gamma.shape[0]))
+            return visits.at[flat].add(weight), None
+
+        init = jnp.zeros((count * num_states * num_actions, gamma.shape[0]), jnp.float32)
+        visits, _ = jax.lax.scan(body, init, jnp.arange(horizon))
+        visits = visits.reshape(count, num_states, num_actions, -1) / batch  # C_i[s, a, m]
+        counts = advantage * visits  # N_i[s, a, m]
+        grad = counts - probs[..., None] * counts.sum(axis=2, keepdims=True)
+        return jnp.moveaxis(grad, -1, 0)
+
+    block = max(1, min(features.CRITIC_BLOCK, n))
+    full, rest = divmod(n, block)
+    if full == 1 and rest == 0:
+        return block_gradients(0, n)
+
+    def one_block(k: jax.Array, grads: jax.Array) -> jax.Array:
+        return jax.lax.dynamic_update_slice_in_dim(grads, block_gradients(k * block, block),
+                                                   k * block, axis=1)
+
+    grads = jnp.zeros((gamma.shape[0],) + theta.shape, jnp.float32)
+    grads = jax.lax.fori_loop(0, full, one_block, grads)
+    if rest:
+        grads = grads.at[:, full * block:].set(block_gradients(full * block, rest))
+    return grads
 
 
 # ---- Pareto weights (2.5) --------------------------------------------------------------------
@@ -643,6 +668,8 @@ class Tables(NamedTuple):
         reward_index, reward_mask: ``[n, K_r]`` padded ``N_i^{κ_r}`` (2.1).
         neighbours, weights: ``[n, K_1]`` Metropolis consensus weights (2.5).
         preference: ``[M]`` the fixed-mode λ.
+        env_arrays: the environment's own tables (:meth:`NetworkedEnv.arrays`), which the
+            rollout steps through ``env.with_arrays``.
     """
 
     fmap: features.FeatureMap
@@ -651,6 +678,7 @@ class Tables(NamedTuple):
     neighbours: jax.Array
     weights: jax.Array
     preference: jax.Array
+    env_arrays: dict[str, jax.Array]
 
 
 def make_tables(env: NetworkedEnv, cfg: Config) -> Tables:
@@ -665,6 +693,7 @@ def make_tables(env: NetworkedEnv, cfg: Config) -> Tables:
         neighbours=jnp.asarray(neighbours),
         weights=jnp.asarray(weights, jnp.float32),
         preference=jnp.asarray(_preference(env, cfg), jnp.float32),
+        env_arrays=env.arrays(),
     )
 
 
@@ -685,8 +714,9 @@ def _update_fn(
     agent_steps = cfg.batch_size * spec.horizon * spec.n
 
     def update(tables: Tables, state: State, key: jax.Array) -> tuple[State, Metrics]:
-        live_env = env_ref()
-        assert live_env is not None, "the environment of this update was garbage-collected"
+        base_env = env_ref()
+        assert base_env is not None, "the environment of this update was garbage-collected"
+        live_env = base_env.with_arrays(tables.env_arrays)
         fmap = tables.fmap
         def reward_map(rewards: jax.Array) -> tuple[jax.Array, jax.Array]:
             """Per step: r̄ (2.1) and the team reward (1/n) Σ_i r_i (for J_sample)."""
@@ -699,11 +729,15 @@ def _update_fn(
         rewards_bar, team_rewards = traj.rewards
         # s_H is never needed (φ(H) = 0); slicing it off lets XLA drop rollout's concatenation.
         states, actions = traj.states[:-1], traj.actions
-        idx = features.batch_indices(fmap, states, actions)  # once, for critic and actor
+        # The general actor reads the batch's feature indices too: computed once for both.
+        # The closed-form actor does not, and the critic then computes them block by block.
+        idx = None
+        if not (cfg.baseline and fmap.name in OWN_ACTION_MAPS):
+            idx = features.batch_indices(fmap, states, actions)
         critic, td_rms = fit_critic(state.critic, fmap, states, actions, rewards_bar, gamma, cfg,
                                     idx)
-        # The actor's buffers ([n, S, A, M] visit sums) need not coexist with the critic's:
-        # the barrier keeps XLA from scheduling the actor's batch work before the fit ends.
+        # The actor's buffers need not coexist with the critic's: the barrier keeps XLA from
+        # scheduling the actor's batch work before the fit ends.
         critic, states, actions, idx = jax.lax.optimization_barrier((critic, states, actions, idx))
         grads = actor_gradients(state.theta, critic, fmap, states, actions, gamma, cfg.baseline,
                                 idx)
@@ -745,7 +779,7 @@ def make_update(env: NetworkedEnv, cfg: Config, *, donate: bool = False) -> Upda
     _check(env, cfg)
     cache = _COMPILED.setdefault(env, {})
     if (cfg, donate) not in cache:
-        core = jax.jit(_update_fn(env, cfg), donate_argnums=(1,) if donate else ())
+        core = compile_first(jax.jit(_update_fn(env, cfg), donate_argnums=(1,) if donate else ()))
         tables = make_tables(env, cfg)
         comm = {name: np.float64(value) for name, value in communication(env, cfg).items()}
 

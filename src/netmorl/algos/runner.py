@@ -13,6 +13,9 @@ uninterrupted run would have produced.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
 import time
 from collections.abc import Callable
 from typing import Any
@@ -23,10 +26,61 @@ import numpy as np
 
 from netmorl.envs.base import NetworkedEnv
 
-__all__ = ["exact_metrics", "scan_train", "to_row", "train_from_key", "train_loop"]
+__all__ = [
+    "compile_first",
+    "exact_metrics",
+    "release_freed_heap",
+    "scan_train",
+    "to_row",
+    "train_from_key",
+    "train_loop",
+]
 
 Update = Callable[[Any, jax.Array], tuple[Any, dict[str, jax.Array]]]
 Callback = Callable[[int, dict[str, Any], Any], None]
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name)
+        return libc.malloc_trim  # type: ignore[no-any-return]
+    except (OSError, AttributeError, TypeError):  # not glibc (macOS, musl): nothing to trim
+        return None
+
+
+def release_freed_heap() -> bool:
+    """Give the C heap's free pages back to the operating system (glibc ``malloc_trim(0)``).
+
+    XLA's compiler allocates and frees hundreds of MB in small blocks; glibc keeps the freed
+    pages mapped, so they stay in the process's resident memory beside the buffers of every
+    later run (at 10^5 agents, about 300 MB of a GT-MOAC update's compile: ``benchmarks/
+    README.md``). Returns False where the C library has no ``malloc_trim``.
+    """
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)
+    return True
+
+
+def compile_first(jitted: Callable[..., Any]) -> Callable[..., Any]:
+    """``jitted`` (a ``jax.jit`` function) that, on its first call, compiles ahead of running
+    and then releases the compiler's freed heap (:func:`release_freed_heap`), so that the
+    compiler's garbage and the first run's buffers are never resident together. Later calls
+    go straight to ``jitted`` (its cache holds the compiled program)."""
+    compiled = False
+
+    def call(*args: Any) -> Any:
+        nonlocal compiled
+        if not compiled:
+            jitted.lower(*args).compile()  # type: ignore[attr-defined]
+            release_freed_heap()
+            compiled = True
+        return jitted(*args)
+
+    return call
 
 
 def to_row(metrics: dict[str, Any]) -> dict[str, Any]:

@@ -23,7 +23,9 @@ direct form, and the tests check that both agree.
 
 from __future__ import annotations
 
+import copy
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -140,6 +142,12 @@ class NetworkedEnv(ABC):
     def reward(self, states: jax.Array, actions: jax.Array, next_states: jax.Array) -> jax.Array:
         """Reward vectors ``r_i(s, a, s')``: ``[..., n]`` ints → ``[..., n, M]`` float32."""
 
+    def initial_logits(self) -> jax.Array:
+        """``[n, S]`` float32 ``log ρ`` (``-69`` for impossible states), what :meth:`reset`
+        samples from. Subclasses that keep it in :attr:`array_names` return that array."""
+        rho = jnp.asarray(self.initial_distribution(), dtype=jnp.float32)
+        return jnp.log(jnp.maximum(rho, 1e-30))
+
     def terminal(self, states: jax.Array) -> jax.Array:
         """``[..., n]`` bool: agent is done (absorbing). Default: never."""
         return jnp.zeros(states.shape, dtype=bool)
@@ -156,9 +164,7 @@ class NetworkedEnv(ABC):
     # ---- functional core -----------------------------------------------------------------
     def reset(self, key: jax.Array, batch_size: int) -> EnvState:
         """Sample ``batch_size`` initial global states from ρ."""
-        rho = jnp.asarray(self.initial_distribution(), dtype=jnp.float32)
-        logits = jnp.log(jnp.maximum(rho, 1e-30))
-        states = jax.random.categorical(key, logits, shape=(batch_size, self.spec.n))
+        states = jax.random.categorical(key, self.initial_logits(), shape=(batch_size, self.spec.n))
         return EnvState(states=states.astype(jnp.int32), t=jnp.zeros(batch_size, jnp.int32))
 
     def step(
@@ -180,6 +186,38 @@ class NetworkedEnv(ABC):
         nxt = jax.random.categorical(key, logits, axis=-1).astype(jnp.int32)
         rewards = self.reward(state.states, actions, nxt)
         return EnvState(states=nxt, t=state.t + 1), rewards, self.terminal(nxt)
+
+    # ---- tables as arguments ---------------------------------------------------------------
+    #: attribute names of the device arrays that the functional core reads (subclasses).
+    array_names: tuple[str, ...] = ()
+
+    def arrays(self) -> dict[str, jax.Array]:
+        """The device arrays that :meth:`reset` and :meth:`step` read, by name.
+
+        A jitted function that takes them as an argument and steps ``env.with_arrays(arrays)``
+        compiles without them embedded as constants. Embedded, the tables of a large network
+        are copied into the program several times over while it compiles (at 10^5 robots,
+        about 100 MB of compile memory that stays resident).
+        """
+        return {name: getattr(self, name) for name in self.array_names}
+
+    def with_arrays(self, arrays: Mapping[str, Any]) -> NetworkedEnv:
+        """A shallow copy of this environment whose functional core reads ``arrays`` (the
+        same names and shapes as :meth:`arrays`; inside jit, usually tracers)."""
+        if set(arrays) != set(self.array_names):
+            raise ValueError(
+                f"{type(self).__name__} reads the arrays {sorted(self.array_names)}, "
+                f"got {sorted(arrays)}"
+            )
+        clone = copy.copy(self)
+        for name in self.array_names:
+            if jnp.shape(arrays[name]) != jnp.shape(getattr(self, name)):
+                raise ValueError(
+                    f"array {name!r} has shape {jnp.shape(arrays[name])}, "
+                    f"{type(self).__name__} needs {jnp.shape(getattr(self, name))}"
+                )
+            setattr(clone, name, arrays[name])
+        return clone
 
     # ---- views ---------------------------------------------------------------------------
     def parallel_env(self, render_mode: str | None = None) -> Any:

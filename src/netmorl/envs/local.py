@@ -63,6 +63,7 @@ class LocalEnv(NetworkedEnv):
     """
 
     env_id = "local"
+    array_names = ("_nbr_index", "_nbr_mask", "_logits")
 
     def __init__(
         self,
@@ -100,6 +101,7 @@ class LocalEnv(NetworkedEnv):
         if np.any(rho < 0) or not np.allclose(rho.sum(axis=1), 1.0):
             raise ValueError("initial distribution must be nonnegative and sum to 1 per agent")
         self._rho = rho
+        self._logits = super().initial_logits()
         self._transition = transition
         self._reward = reward
         self._terminal = terminal
@@ -109,6 +111,9 @@ class LocalEnv(NetworkedEnv):
 
     def initial_distribution(self) -> np.ndarray:
         return self._rho
+
+    def initial_logits(self) -> jax.Array:
+        return self._logits
 
     def _per_agent(self, fn: Callable[..., jax.Array], states: jax.Array, *rest: jax.Array):
         """Apply a one-agent function to every agent of ``states: [..., n]``."""

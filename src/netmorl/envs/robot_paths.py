@@ -41,7 +41,6 @@ objective, default 0.9).
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -245,12 +244,13 @@ class RobotPaths(NetworkedEnv):
         next_local = np.concatenate(
             [np.where(has_edge, target_local, stay), local[None, :, None].repeat(num_starts, 0)],
             axis=2,
-        ).astype(np.int64)
-        move_cost = np.full((num_starts, num_states, num_actions), self.hover_cost)
+        ).astype(np.int32)
+        move_cost = np.full((num_starts, num_states, num_actions), self.hover_cost, np.float32)
         move_cost[..., :-1] = np.where(has_edge, road.edge_length[node_of], self.hover_cost)
         #: ``[groups, S]`` node id of each local state of a start group.
-        self.node_of = node_of
-        #: ``[groups, S, A]`` next local state; ``[groups, S, A]`` energy cost of the action.
+        self.node_of = node_of = node_of.astype(np.int32)
+        #: ``[groups, S, A]`` next local state (int32); ``[groups, S, A]`` energy cost of the
+        #: action (float32, as the step computes it).
         self.next_local = next_local
         self.move_cost = move_cost
         #: ``[groups, S]`` local state lies in the last layer.
@@ -278,14 +278,28 @@ class RobotPaths(NetworkedEnv):
             gamma=spec.gamma.tolist(),
         )
         self._objective_index = np.array([OBJECTIVES.index(o) for o in objectives])
-        self._jnp = {
-            "start_of": jnp.asarray(self.start_of, jnp.int32),
-            "node_of": jnp.asarray(node_of, jnp.int32),
-            "next_local": jnp.asarray(next_local, jnp.int32),
-            "move_cost": jnp.asarray(move_cost, jnp.float32),
-            "done_local": jnp.asarray(self.done_local),
-            "counted": jnp.asarray(~road.last_layer),
-        }
+        if num_starts * num_states * num_actions >= 2**31:
+            raise ValueError(
+                f"network {network!r} needs {num_starts * num_states * num_actions} table "
+                "entries, more than int32 indices address"
+            )
+        # The fast step's tables, flattened for 1-D gathers with one shared index (see "the
+        # fast step" below); :meth:`arrays` hands them to jitted code as arguments.
+        #: ``[n]`` ``g_i·S``, the first flat row of robot i's group.
+        self._group_base = jnp.asarray(self.start_of * num_states, jnp.int32)
+        #: ``[G·S·A]`` next local state and energy cost at ``(g·S + s)·A + a``.
+        self._next_flat = jnp.asarray(next_local.reshape(-1), jnp.int32)
+        self._cost_flat = jnp.asarray(move_cost.reshape(-1), jnp.float32)
+        #: ``[G·S]`` node id and last-layer flag of local state s of group g, at ``g·S + s``.
+        self._node_flat = jnp.asarray(node_of.reshape(-1), jnp.int32)
+        self._done_flat = jnp.asarray(self.done_local.reshape(-1))
+        #: ``[num_nodes]`` node counts for congestion (not in the last layer).
+        self._counted = jnp.asarray(~road.last_layer)
+        #: static robot-index window of the congestion count (or None: a scatter-add).
+        self._window = _congestion_window(self)
+
+    array_names = ("_group_base", "_next_flat", "_cost_flat", "_node_flat", "_done_flat",
+                   "_counted")
 
     # ---- the model -----------------------------------------------------------------------
     def initial_distribution(self) -> np.ndarray:
@@ -300,40 +314,34 @@ class RobotPaths(NetworkedEnv):
 
     def next_states(self, states: jax.Array, actions: jax.Array) -> jax.Array:
         """Deterministic move: ``[..., n]`` states and actions → ``[..., n]`` next states."""
-        flat = self._flat
-        return flat["next_local"][self._sa_index(states, actions)]
+        return self._next_flat[self._sa_index(states, actions)]
 
     def transition_probs(self, states: jax.Array, actions: jax.Array) -> jax.Array:
         return jax.nn.one_hot(self.next_states(states, actions), self.spec.num_states)
 
     def terminal(self, states: jax.Array) -> jax.Array:
-        t = self._jnp
-        return t["done_local"][t["start_of"], states]
+        return self._done_flat[self._group_base + states]
 
     def observation(self, states: jax.Array) -> jax.Array:
-        t = self._jnp
-        return t["node_of"][t["start_of"], states]
+        return self._node_flat[self._group_base + states]
 
     @property
     def num_observations(self) -> int:
         return self.road.num_nodes
 
     def reward(self, states: jax.Array, actions: jax.Array, next_states: jax.Array) -> jax.Array:
-        flat = self._flat
-        base = flat["group_base"]
-        node = flat["node_of"][base + next_states]
+        node = self._node_flat[self._group_base + next_states]
         return self._rewards(states, self._sa_index(states, actions), node)
 
     def step(
         self, key: jax.Array, state: EnvState, actions: jax.Array
     ) -> tuple[EnvState, jax.Array, jax.Array]:
         del key  # deterministic moves
-        flat = self._flat
         sa = self._sa_index(state.states, actions)
-        nxt = flat["next_local"][sa]
-        at_next = flat["group_base"] + nxt
-        rewards = self._rewards(state.states, sa, flat["node_of"][at_next])
-        return EnvState(nxt, state.t + 1), rewards, flat["done_local"][at_next]
+        nxt = self._next_flat[sa]
+        at_next = self._group_base + nxt
+        rewards = self._rewards(state.states, sa, self._node_flat[at_next])
+        return EnvState(nxt, state.t + 1), rewards, self._done_flat[at_next]
 
     # ---- the fast step ---------------------------------------------------------------------
     # Profiled at 10^4 robots, B = 8, in a scan over H (2-core CPU, CPU time): the first form
@@ -343,39 +351,9 @@ class RobotPaths(NetworkedEnv):
     # scatter, and in one output fusion that recomputed every reward column per element.
     # Flat 1-D tables with one shared index, a windowed count of the robots at a node and
     # slot-wise writes of the columns: ~21 ns. See benchmarks/README.md.
-    @functools.cached_property
-    def _flat(self) -> dict[str, Any]:
-        """The per-group tables flattened for 1-D gathers with one shared index.
-
-        ``next_local``, ``move_cost``: ``[G·S·A]`` at ``(g·S + s)·A + a``; ``node_of``,
-        ``done_local``: ``[G·S]`` at ``g·S + s``; ``group_base``: ``[n]`` ``g_i·S``;
-        ``counted``: ``[num_nodes]``; ``window``: the static count window (or None).
-        """
-        groups, num_states, num_actions = self.next_local.shape
-        if groups * num_states * num_actions >= 2**31:
-            raise ValueError(
-                f"network {self.kwargs['network']!r} needs {groups * num_states * num_actions} "
-                "table entries, more than int32 indices address"
-            )
-        # First use may happen while tracing (inside jit/scan): without compile-time eval the
-        # cached tables would be that trace's tracers and leak into every later call.
-        with jax.ensure_compile_time_eval():
-            return self._flat_tables(num_states)
-
-    def _flat_tables(self, num_states: int) -> dict[str, Any]:
-        return {
-            "group_base": jnp.asarray(self.start_of * num_states, jnp.int32),
-            "next_local": jnp.asarray(self.next_local.reshape(-1), jnp.int32),
-            "move_cost": jnp.asarray(self.move_cost.reshape(-1), jnp.float32),
-            "node_of": jnp.asarray(self.node_of.reshape(-1), jnp.int32),
-            "done_local": jnp.asarray(self.done_local.reshape(-1)),
-            "counted": jnp.asarray(~self.road.last_layer),
-            "window": _congestion_window(self),
-        }
-
     def _sa_index(self, states: jax.Array, actions: jax.Array) -> jax.Array:
         """``[..., n]`` flat table index ``(g_i·S + s_i)·A + a_i`` of each robot."""
-        return (self._flat["group_base"] + states) * self.spec.num_actions + actions
+        return (self._group_base + states) * self.spec.num_actions + actions
 
     def _rewards(self, states: jax.Array, sa: jax.Array, node: jax.Array) -> jax.Array:
         """Reward vectors (module docstring) from the flat index and the end nodes.
@@ -388,17 +366,16 @@ class RobotPaths(NetworkedEnv):
         Returns:
             ``[..., n, M]`` float32 rewards.
         """
-        flat = self._flat
-        active = ~flat["done_local"][flat["group_base"] + states]
+        active = ~self._done_flat[self._group_base + states]
         costs = []  # the cost of each objective, >= 0; the reward is its negative
         for name in self.spec.objectives:
             if name == "time":
                 cost = jnp.ones(node.shape, jnp.float32)
             elif name == "congestion":
-                others = _others_at_node(node, flat["window"], self.road.num_nodes)
-                cost = jnp.where(flat["counted"][node], others, 0).astype(jnp.float32)
+                others = _others_at_node(node, self._window, self.road.num_nodes)
+                cost = jnp.where(self._counted[node], others, 0).astype(jnp.float32)
             else:
-                cost = flat["move_cost"][sa]
+                cost = self._cost_flat[sa]
             costs.append(cost)
         # Each column is written into its slot of the last axis rather than stacked: a stack
         # of computed columns compiles (XLA, CPU) to one loop that evaluates every column's
