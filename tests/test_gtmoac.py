@@ -435,13 +435,14 @@ def test_fixed_mode_keeps_the_preference_and_central_mode_uses_momentum():
     np.testing.assert_allclose(ps, combined @ combined, rtol=1e-4)
 
 
-@pytest.mark.parametrize("pairwise", [False, True])
-def test_central_gram_by_product_or_pairs_is_the_gram(monkeypatch, pairwise):
-    """Large gradients build G pair by pair, small ones by one product: both are g gᵀ."""
-    if pairwise:
-        monkeypatch.setattr(gtmoac, "_PAIRWISE_GRAM_SIZE", 0)
+@pytest.mark.parametrize("from_local", [False, True])
+def test_central_gram_by_product_or_local_blocks_is_the_gram(monkeypatch, from_local):
+    """Large gradients sum G from the local blocks, small ones take one product: both are
+    g gᵀ. (S·A = 70 > 64: the local sums take two stages of the tree.)"""
+    if from_local:
+        monkeypatch.setattr(gtmoac, "_LOCAL_GRAM_SIZE", 0)
     rng = np.random.default_rng(2)
-    grads = rng.normal(size=(3, 7, 4, 3))
+    grads = rng.normal(size=(3, 7, 10, 7))
     cfg = gtmoac.Config(lambda_momentum=1.0)
     lam, ps, lam_hat = jax.jit(lambda g: gtmoac.pareto_weights(g, jnp.full((7, 3), 1 / 3), cfg))(
         jnp.asarray(grads, jnp.float32))

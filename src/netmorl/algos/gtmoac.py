@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from netmorl.algos import features
+from netmorl.algos.reduce import sum_last
 from netmorl.algos.policy import action_probs, discounted_returns, rollout
 from netmorl.algos.runner import compile_first, scan_train, train_from_key
 from netmorl.envs.base import NetworkedEnv
@@ -491,14 +492,27 @@ def local_grams(grads: jax.Array) -> jax.Array:
     """Each agent's block of the Gram matrix, ``⟨g_i^m, g_i^{m'}⟩``: ``[M, n, S, A]`` →
     ``[n, M, M]``; ``G = Σ_i`` of it.
 
-    Products and sums, one pair of objectives at a time (the matrix is symmetric), not an
-    einsum: a dot batched over n is several times slower on CPU."""
+    One pair of objectives at a time (the matrix is symmetric), each sum over ``(s, a)`` a
+    tree of adds (:func:`~netmorl.algos.reduce.sum_last`): on CPU, ``jnp.sum`` of a product
+    or an einsum (a dot batched over n) is several times slower. Built as ``[n, M, M]``,
+    XLA computes every entry of an agent in one pass over its gradients (six separate
+    ``[n]`` sums would stream the gradients six times: 1.5x slower at 10^5 agents)."""
     num_obj = grads.shape[0]
     flat = grads.reshape(num_obj, grads.shape[1], -1)  # [M, n, S·A]
-    pairs = {(m, k): jnp.sum(flat[m] * flat[k], axis=-1)
+    pairs = {(m, k): sum_last(flat[m] * flat[k])
              for m in range(num_obj) for k in range(m, num_obj)}
     rows = [jnp.stack([pairs[min(m, k), max(m, k)] for k in range(num_obj)], axis=-1)
             for m in range(num_obj)]
+    return jnp.stack(rows, axis=-2)
+
+
+def _unpack_symmetric(packed: jax.Array, num_obj: int) -> jax.Array:
+    """``[..., P]`` upper-triangle entries (``np.triu_indices`` order) → ``[..., M, M]``
+    symmetric, built by stacking (no scatter)."""
+    position = {(int(m), int(k)): p for p, (m, k) in enumerate(zip(*np.triu_indices(num_obj),
+                                                                   strict=True))}
+    rows = [jnp.stack([packed[..., position[min(m, k), max(m, k)]] for k in range(num_obj)],
+                      axis=-1) for m in range(num_obj)]
     return jnp.stack(rows, axis=-2)
 
 
@@ -570,23 +584,22 @@ def pareto_weights(
         matter only below ~1e-7·tr G, far under that noise); and the central min-norm
         weights behind it.
 
-    G is built once: from the local blocks (consensus mode), or by one ``[M, ·] @ [·, M]``
-    product, or, for large gradients, from the ``M(M+1)/2`` products ``⟨g^m, g^{m'}⟩``
-    (on CPU the product is the faster below ~5·10⁵ numbers per objective and about twice
-    as slow at 6·10⁶; ``benchmarks/README.md``).
+    G is built once: by one ``[M, ·] @ [·, M]`` product for small gradients, else as the
+    sum of the local blocks :func:`local_grams` (which consensus mode needs anyway). On CPU
+    the product is the faster at 6·10⁴ numbers per objective, 1.5x slower at 6·10⁵ and 5x
+    slower at 6·10⁶ (``python -m benchmarks.reductions``).
+
+    Consensus mode averages the ``M(M+1)/2`` distinct entries of each symmetric block, not
+    all ``M²``: every round moves that many numbers per edge.
     """
     num_obj, n = grads.shape[0], lam.shape[0]
-    local = local_grams(grads) if cfg.lambda_mode == "consensus" else None
     flat = grads.reshape(num_obj, -1)
-    if local is not None:
+    local = None
+    if cfg.lambda_mode == "consensus" or flat.shape[1] >= _LOCAL_GRAM_SIZE:
+        local = local_grams(grads)  # [n, M, M]
         gram = local.sum(axis=0)
-    elif flat.shape[1] < _PAIRWISE_GRAM_SIZE:
-        gram = flat @ flat.T
     else:
-        pairs = {(m, k): jnp.sum(flat[m] * flat[k])
-                 for m in range(num_obj) for k in range(m, num_obj)}
-        gram = jnp.stack([jnp.stack([pairs[min(m, k), max(m, k)] for k in range(num_obj)])
-                          for m in range(num_obj)])
+        gram = flat @ flat.T
     lam_central = min_norm_weights(gram)
     ps = jnp.maximum(lam_central @ gram @ lam_central, 0.0)
     if cfg.lambda_mode == "fixed":
@@ -596,17 +609,21 @@ def pareto_weights(
     if cfg.lambda_mode == "central":
         lam_hat = jnp.broadcast_to(lam_central, lam.shape)
     else:
-        if consensus is None or local is None:
+        if consensus is None or local is None:  # (local is always set in this mode)
             raise ValueError("lambda_mode 'consensus' needs the graph's metropolis_weights")
-        # Each agent holds n·G_i so that the consensus average is G itself.
-        held = consensus_average(n * local, *consensus, cfg.consensus_rounds)
-        lam_hat = jax.vmap(min_norm_weights)(held)
+        # Each agent holds n·G_i so that the consensus average is G itself; its distinct
+        # entries are averaged, not all M².
+        packed = jnp.stack([local[:, m, k] for m, k in zip(*np.triu_indices(num_obj),
+                                                            strict=True)], axis=-1)
+        held = consensus_average(n * packed, *consensus, cfg.consensus_rounds)
+        lam_hat = jax.vmap(min_norm_weights)(_unpack_symmetric(held, num_obj))
     eta = cfg.lambda_momentum
     return (1.0 - eta) * lam + eta * lam_hat, ps, lam_central
 
 
-#: Gradient size (numbers per objective) from which the central Gram is built pair by pair.
-_PAIRWISE_GRAM_SIZE = 2**19
+#: Gradient size (numbers per objective) from which the central Gram is summed from the
+#: local blocks rather than computed by a product.
+_LOCAL_GRAM_SIZE = 2**19
 
 
 # ---- communication ---------------------------------------------------------------------------

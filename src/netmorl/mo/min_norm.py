@@ -61,26 +61,46 @@ def _three_objective_weights(gram: jax.Array) -> jax.Array:
     ``Σ λ = 1``, which is ``λ ∝ adj(G) 1``: for invertible G this is ``G⁻¹ 1 / 1ᵀG⁻¹1``,
     and for G of rank 2 it is the affine combination with ``Σ_m λ_m g^m = 0``; for rank ≤ 1
     ``adj(G) = 0`` and an edge is optimal. As in the enumeration, each candidate is made
-    feasible (clipped, renormalised) and the best under ``λᵀGλ`` wins.
+    feasible (clipped, renormalised) and the best under ``λᵀGλ`` wins (the first on ties).
+
+    Written on the six distinct entries of G as scalars, without gathers, scatters or a
+    dot: vmapped over 10^5 agents' Grams it is one elementwise pass.
     """
     g = 0.5 * (gram + gram.T)
-    dtype = g.dtype
-    candidates = []
-    for m, k in ((0, 1), (0, 2), (1, 2)):
-        pair = _two_objective_weights(g[jnp.array([m, k])][:, jnp.array([m, k])])
-        candidates.append(jnp.zeros(3, dtype).at[m].set(pair[0]).at[k].set(pair[1]))
     g00, g11, g22 = g[0, 0], g[1, 1], g[2, 2]
     g01, g02, g12 = g[0, 1], g[0, 2], g[1, 2]
+    zero = jnp.zeros_like(g00)
+
+    def edge(gmm: jax.Array, gmk: jax.Array, gkk: jax.Array) -> jax.Array:
+        """λ_m of the M = 2 closed form on the edge {m, k} (:func:`_two_objective_weights`)."""
+        gap = gmm + gkk - 2.0 * gmk
+        has_gap = gap > 0
+        safe_gap = jnp.where(has_gap, gap, jnp.ones_like(gap))
+        return jnp.where(has_gap, jnp.clip((gkk - gmk) / safe_gap, 0.0, 1.0), 0.5)
+
+    l01, l02, l12 = edge(g00, g01, g11), edge(g00, g02, g22), edge(g11, g12, g22)
+    candidates = [(l01, 1.0 - l01, zero), (l02, zero, 1.0 - l02), (zero, l12, 1.0 - l12)]
     a00, a11, a22 = g11 * g22 - g12**2, g00 * g22 - g02**2, g00 * g11 - g01**2
     a01, a02, a12 = g02 * g12 - g01 * g22, g01 * g12 - g02 * g11, g01 * g02 - g00 * g12
-    interior = jnp.clip(jnp.stack([a00 + a01 + a02, a01 + a11 + a12, a02 + a12 + a22]), 0.0)
-    total = interior.sum()
+    interior = [jnp.maximum(v, 0.0) for v in (a00 + a01 + a02, a01 + a11 + a12, a02 + a12 + a22)]
+    total = interior[0] + interior[1] + interior[2]
     valid = jnp.isfinite(total) & (total > 0)
-    interior = jnp.where(valid, interior / jnp.where(valid, total, 1.0), candidates[0])
-    candidates.append(interior)
-    stacked = jnp.stack(candidates)  # [4, 3]
-    objective = jnp.einsum("fm,mk,fk->f", stacked, g, stacked)
-    return stacked[jnp.argmin(objective)]
+    safe_total = jnp.where(valid, total, 1.0)
+    candidates.append(tuple(jnp.where(valid, v / safe_total, c)
+                            for v, c in zip(interior, candidates[0], strict=True)))
+
+    def objective(lam: tuple[jax.Array, ...]) -> jax.Array:
+        x0, x1, x2 = lam
+        return (x0 * x0 * g00 + x1 * x1 * g11 + x2 * x2 * g22
+                + 2.0 * (x0 * x1 * g01 + x0 * x2 * g02 + x1 * x2 * g12))
+
+    best, best_value = candidates[0], objective(candidates[0])
+    for lam in candidates[1:]:
+        value = objective(lam)
+        better = value < best_value
+        best = tuple(jnp.where(better, v, b) for v, b in zip(lam, best, strict=True))
+        best_value = jnp.where(better, value, best_value)
+    return jnp.stack(best).astype(gram.dtype)
 
 
 def _support_masks(num_objectives: int) -> np.ndarray:
