@@ -37,8 +37,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from netmorl.algos import features
-from netmorl.algos.reduce import sum_last
 from netmorl.algos.policy import action_probs, discounted_returns, rollout
+from netmorl.algos.reduce import sum_last
 from netmorl.algos.runner import compile_first, scan_train, train_from_key
 from netmorl.envs.base import NetworkedEnv
 from netmorl.mo import min_norm_weights
