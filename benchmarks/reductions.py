@@ -65,7 +65,7 @@ def measure(n: int, repeats: int = 7, seed: int = 0) -> dict[str, Any]:
     num_obj = 3
     grads = 1e-3 * jax.random.normal(jax.random.key(seed),
                                      (num_obj, n, spec.num_states, spec.num_actions))
-    rows, cols = np.triu_indices(num_obj)
+    rows, cols = ([int(v) for v in side] for side in np.triu_indices(num_obj))
 
     def blocks_from(pair: Callable[[Any, Any], Any]) -> Callable[[Any], Any]:
         def local(g: Any) -> Any:
@@ -122,7 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--json", type=Path, help="write the results here")
     args = parser.parse_args(argv)
-    report = {"machine": machine_info(),
+    report: dict[str, Any] = {"machine": machine_info(),
               "results": [measure(int(v), args.repeats) for v in args.agents.split(",")]}
     for row in report["results"]:
         cells = [f"n={row['n']}"]

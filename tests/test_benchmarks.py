@@ -197,3 +197,18 @@ def test_median_runs_takes_per_size_medians_and_refits() -> None:
     assert merged["targets"]["peak_rss_mb_at_1e5"]["value"] == pytest.approx(1000.0)
     with pytest.raises(ValueError, match="different sizes"):
         merge([run(1.0, "a"), {"results": run(1.0, "b")["results"][:1]}])
+
+
+def test_reductions_formulations_agree() -> None:
+    """benchmarks.reductions times several ways of the Pareto step's sums: on the same
+    gradients they give the same Grams (up to float32 rounding)."""
+    from benchmarks.reductions import measure
+
+    row = measure(200, repeats=1)
+    assert row["n"] == 200
+    for quantity in ("local_grams", "central_gram"):
+        for name, variant in row[quantity].items():
+            assert variant["ms"] > 0, (quantity, name)
+            # Gram entries are about 1e-2 here: a wrong sum would be off by that much.
+            assert variant.get("max_abs_diff", 0.0) < 1e-6, (quantity, name)
+    assert row["min_norm_ms"] > 0 and row["consensus_rounds_ms"] > 0

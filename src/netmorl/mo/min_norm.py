@@ -79,7 +79,9 @@ def _three_objective_weights(gram: jax.Array) -> jax.Array:
         return jnp.where(has_gap, jnp.clip((gkk - gmk) / safe_gap, 0.0, 1.0), 0.5)
 
     l01, l02, l12 = edge(g00, g01, g11), edge(g00, g02, g22), edge(g11, g12, g22)
-    candidates = [(l01, 1.0 - l01, zero), (l02, zero, 1.0 - l02), (zero, l12, 1.0 - l12)]
+    candidates: list[tuple[jax.Array, ...]] = [
+        (l01, 1.0 - l01, zero), (l02, zero, 1.0 - l02), (zero, l12, 1.0 - l12)
+    ]
     a00, a11, a22 = g11 * g22 - g12**2, g00 * g22 - g02**2, g00 * g11 - g01**2
     a01, a02, a12 = g02 * g12 - g01 * g22, g01 * g12 - g02 * g11, g01 * g02 - g00 * g12
     interior = [jnp.maximum(v, 0.0) for v in (a00 + a01 + a02, a01 + a11 + a12, a02 + a12 + a22)]
