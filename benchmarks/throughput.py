@@ -286,6 +286,35 @@ def _time_jitted(fn: Callable[..., Any], args: Sequence[Any], settings: Settings
     return statistics.median(time_calls(lambda: jax.block_until_ready(compiled(*args)), settings))
 
 
+#: Pareto steps run back to back in one compiled program by :func:`_time_in_program`.
+PROGRAM_STEPS = 20
+
+
+def _time_in_program(step: Callable[..., Any], grads: Any, lam: Any, settings: Settings,
+                     steps: int = PROGRAM_STEPS) -> float:
+    """Median seconds per Pareto step when ``steps`` of them run back to back in one
+    compiled program, each on the previous one's λ, as the step runs inside an iteration.
+
+    Timed alone, one call of a ~1 ms program pays the call's dispatch and the wake-up of
+    XLA's worker threads, which on this VM cost 0.1–1 ms per call and vary from run to run
+    (measured: the same central step took 0.15–1.25 ms per call at 10^3 agents); inside an
+    iteration the step follows the actor with the threads already running. An optimization
+    barrier passes the gradients from one step to the next, so XLA cannot hoist the Gram
+    matrix out of the loop as loop-invariant.
+    """
+    import jax
+
+    def program(grads: Any, lam: Any) -> Any:
+        def body(_: Any, carry: Any) -> Any:
+            g, lam, _ = carry
+            lam, ps, _ = step(g, lam)
+            return jax.lax.optimization_barrier((g, lam, ps))
+
+        return jax.lax.fori_loop(0, steps, body, (grads, lam, jax.numpy.zeros(())))[1:]
+
+    return _time_jitted(program, (grads, lam), settings) / steps
+
+
 def iteration_stages(
     env: Any, state: Any, iteration_s: float, settings: Settings, seed: int = 1
 ) -> dict[str, Any]:
@@ -347,8 +376,8 @@ def iteration_stages(
     def pareto_consensus(grads: jax.Array, lam: jax.Array) -> Any:
         return gtmoac.pareto_weights(grads, lam, consensus_cfg, consensus, preference)
 
-    central_s = _time_jitted(pareto_central, (grads, state.lam), settings)
-    consensus_s = _time_jitted(pareto_consensus, (grads, state.lam), settings)
+    central_s = _time_in_program(pareto_central, grads, state.lam, settings)
+    consensus_s = _time_in_program(pareto_consensus, grads, state.lam, settings)
     consensus_iteration_s = iteration_s - central_s + consensus_s
     out: dict[str, Any] = {
         "pareto_central_s": central_s,
@@ -356,6 +385,9 @@ def iteration_stages(
         "pareto_consensus_s": consensus_s,
         "consensus_rounds": consensus_cfg.consensus_rounds,
         "pareto_consensus_share": consensus_s / consensus_iteration_s,
+        # One call of each, jitted alone (dispatch and thread wake-up included).
+        "pareto_central_call_s": _time_jitted(pareto_central, (grads, state.lam), settings),
+        "pareto_consensus_call_s": _time_jitted(pareto_consensus, (grads, state.lam), settings),
     }
     if settings.stages:
         out["stages_s"] = {
@@ -365,7 +397,7 @@ def iteration_stages(
                                        settings),
             "actor_gradients": _time_jitted(actor, (state.theta, weights, states, actions, idx),
                                             settings),
-            "pareto_weights": central_s,
+            "pareto_weights": out["pareto_central_call_s"],
         }
     return out
 
