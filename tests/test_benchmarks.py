@@ -212,3 +212,19 @@ def test_reductions_formulations_agree() -> None:
             # Gram entries are about 1e-2 here: a wrong sum would be off by that much.
             assert variant.get("max_abs_diff", 0.0) < 1e-6, (quantity, name)
     assert row["min_norm_ms"] > 0 and row["consensus_rounds_ms"] > 0
+
+
+def test_memory_phases_are_recorded(tmp_path: Path) -> None:
+    """benchmarks.memory on 200 robots: every phase recorded, the peak never falls and is
+    never below the resident size, and XLA reports the update's temporaries."""
+    from benchmarks.memory import main
+
+    out = tmp_path / "memory.json"
+    assert main(["--agents", "200", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    names = [p["phase"] for p in report["phases"]]
+    assert names[0] == "start" and names[-1] == "iteration 3" and len(names) == 8
+    peaks = [p["peak_mb"] for p in report["phases"]]
+    assert peaks == sorted(peaks)
+    assert all(p["rss_mb"] <= p["peak_mb"] + 1e-9 for p in report["phases"])
+    assert report["xla_update_mb"]["temp"] > 0

@@ -13,18 +13,17 @@ A networked multi-objective environment (DESIGN section 1) is
 * the model itself, for exact evaluation: a product initial distribution
   ``initial_distribution() -> [n, S]``, factorised transitions
   ``transition_probs(states[..., n], actions[..., n]) -> [..., n, S]`` and the reward
-  ``reward(states, actions, next_states) -> [..., n, M]``.
-
+  ``reward(states, actions, next_states) -> [..., n, M]``;
 * the device arrays the functional core reads, ``arrays() -> {name: array}``, and
   ``with_arrays(arrays)``, a copy that reads the given ones instead: compiled training
-  takes the tables as arguments rather than embedding them (see :meth:`NetworkedEnv.arrays`).
+  takes the tables as arguments rather than embedding them (:meth:`NetworkedEnv.arrays`).
 
 Subclasses implement :meth:`NetworkedEnv.transition_probs`, :meth:`NetworkedEnv.reward`
 and optionally :meth:`NetworkedEnv.terminal`; :meth:`reset` and :meth:`step` then follow by
-sampling. A subclass that keeps large tables names their attributes in
-:attr:`NetworkedEnv.array_names` (without, they are embedded in each compiled program:
-correct, only heavier to compile). Deterministic environments (robot paths) override :meth:`step` with a faster
-direct form, and the tests check that both agree.
+sampling. Deterministic environments (robot paths) override :meth:`step` with a faster
+direct form, and the tests check that both agree. A subclass that keeps large tables names
+their attributes in :attr:`NetworkedEnv.array_names` (without, they are embedded in each
+compiled program: correct, only heavier to compile).
 """
 
 from __future__ import annotations
