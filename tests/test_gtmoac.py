@@ -463,14 +463,15 @@ def test_communication_counts_by_hand():
     steps, m = 3 * 4, 2
     others_1 = np.array([1, 2, 2, 2, 1])
     others_2 = np.array([2, 3, 4, 3, 2])
-    per_agent = steps * others_1 + steps * m * others_2 + 7 * others_1 * m * m
+    block = 3  # distinct entries of a symmetric 2×2 Gram block
+    per_agent = steps * others_1 + steps * m * others_2 + 7 * others_1 * block
     assert comm["comm_sent_mean"] == comm["comm_received_mean"] == per_agent.mean()
     assert comm["comm_received_max"] == per_agent.max()
     assert comm["comm_total"] == per_agent.sum()
     assert comm["comm_states"] == (steps * others_1).mean()
     central = gtmoac.communication(env, gtmoac.Config(kappa=0, batch_size=3))
-    assert central["comm_sent_mean"] == m * m and central["comm_received_mean"] == m
-    assert central["comm_total"] == 5 * (m * m + m)
+    assert central["comm_sent_mean"] == block and central["comm_received_mean"] == m
+    assert central["comm_total"] == 5 * (block + m)
 
 
 # ---- update, determinism, make_train -------------------------------------------------------

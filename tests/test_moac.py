@@ -490,9 +490,9 @@ def test_communication_counts(robot_envs):
     env = robot_envs["3-3-2"]  # n = 6, H = 10, M = 3
     comm = moac.communication(env, moac.Config(batch_size=32))
     steps = 32 * 10
-    assert comm["comm_sent_mean"] == comm["comm_sent_max"] == steps * (2 + 3) + 9
+    assert comm["comm_sent_mean"] == comm["comm_sent_max"] == steps * (2 + 3) + 6  # 6 = 3·4/2
     assert comm["comm_received_mean"] == comm["comm_received_max"] == steps * 3 + 3
-    assert comm["comm_total"] == 6 * (steps * 5 + 9 + steps * 3 + 3)
+    assert comm["comm_total"] == 6 * (steps * 5 + 6 + steps * 3 + 3)
 
 
 def test_same_seed_same_parameters_and_resume(robot_envs):

@@ -496,7 +496,7 @@ def local_grams(grads: jax.Array) -> jax.Array:
     tree of adds (:func:`~netmorl.algos.reduce.sum_last`): on CPU, ``jnp.sum`` of a product
     or an einsum (a dot batched over n) is several times slower. Built as ``[n, M, M]``,
     XLA computes every entry of an agent in one pass over its gradients (six separate
-    ``[n]`` sums would stream the gradients six times: 1.5x slower at 10^5 agents)."""
+    ``[n]`` sums would stream the gradients six times: 1.9x slower at 10^5 agents)."""
     num_obj = grads.shape[0]
     flat = grads.reshape(num_obj, grads.shape[1], -1)  # [M, n, S·A]
     pairs = {(m, k): sum_last(flat[m] * flat[k])
@@ -635,8 +635,10 @@ def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
     * critic states: agent i needs ``s_j(t)`` of every ``j ∈ N_i^κ \\ {i}`` at each of the
       ``B·H`` steps. No neighbour *actions* are needed: the critic is action-averaged (2.2).
     * rewards: ``r_j^m(t)`` of every ``j ∈ N_i^{κ_r} \\ {i}``, ``B·H·M`` per neighbour.
-    * λ: ``consensus`` sends ``K·deg_i·M²`` (one M×M matrix per neighbour per round);
-      ``central`` sends ``M²`` up to a coordinator and receives ``M`` back; ``fixed`` nothing.
+    * λ: ``consensus`` sends ``K·deg_i·M(M+1)/2`` (the distinct entries of one symmetric
+      M×M block per neighbour per round, what :func:`pareto_weights` averages); ``central``
+      sends its block's ``M(M+1)/2`` up to a coordinator and receives ``M`` back; ``fixed``
+      nothing.
 
     Neighbourhoods are symmetric, so what an agent sends equals what it receives, except in
     central mode. Returns ``comm_{sent,received}_{mean,max}``, ``comm_total`` (every number
@@ -645,17 +647,18 @@ def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
     """
     spec = env.spec
     m, steps = spec.num_objectives, cfg.batch_size * spec.horizon
+    block = m * (m + 1) // 2  # distinct entries of a symmetric M×M Gram block
     graph = spec.graph
     others_k = graph.neighbourhoods(cfg.kappa).sizes - 1
     others_r = graph.neighbourhoods(cfg.reward_radius).sizes - 1
     states = steps * others_k
     rewards = steps * m * others_r
     if cfg.lambda_mode == "consensus":
-        lam_sent = lam_recv = cfg.consensus_rounds * graph.degrees() * m * m
+        lam_sent = lam_recv = cfg.consensus_rounds * graph.degrees() * block
         coordinator = 0
     elif cfg.lambda_mode == "central":
-        lam_sent, lam_recv = np.full(spec.n, m * m), np.full(spec.n, m)
-        coordinator = spec.n * m * m  # what the coordinator receives
+        lam_sent, lam_recv = np.full(spec.n, block), np.full(spec.n, m)
+        coordinator = spec.n * block  # what the coordinator receives
     else:
         lam_sent = lam_recv = np.zeros(spec.n, np.int64)
         coordinator = 0

@@ -54,9 +54,9 @@ agents* (plus, with step features, a function of t alone).
   is a single point of failure.
 
 **Communication counted** (numbers per iteration; :func:`communication`): each agent sends
-its state, action and M rewards every step (``B·H·(2+M)``) and its M×M block
-``⟨g_i^m, g_i^{m'}⟩`` of the Gram matrix (``M²``) to the centre, and receives the M-vector δ
-every step (``B·H·M``) and the weights λ (``M``) back.
+its state, action and M rewards every step (``B·H·(2+M)``) and its symmetric M×M block
+``⟨g_i^m, g_i^{m'}⟩`` of the Gram matrix (its ``M(M+1)/2`` distinct entries) to the
+centre, and receives the M-vector δ every step (``B·H·M``) and the weights λ (``M``) back.
 """
 
 from __future__ import annotations
@@ -393,7 +393,8 @@ def pareto_weights(
 def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
     """Numbers each agent sends and receives per iteration (module docstring).
 
-    Sent: state, action and M rewards per step, ``B·H·(2+M)``, and a Gram block, ``M²``.
+    Sent: state, action and M rewards per step, ``B·H·(2+M)``, and a Gram block's distinct
+    entries, ``M(M+1)/2``.
     Received: δ per step, ``B·H·M``, and λ, ``M``. Every agent is alike, so means equal
     maxima. ``comm_total`` counts every number on every link, both ways, the centre's
     sends included: ``n · (sent + received)``. The GT-MOAC breakdown keys, for MOAC:
@@ -403,7 +404,7 @@ def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
     spec = env.spec
     m, steps = spec.num_objectives, cfg.batch_size * spec.horizon
     states, rewards = 2 * steps, steps * m
-    sent = states + rewards + m * m
+    sent = states + rewards + m * (m + 1) // 2
     received = steps * m + m
     return {
         "comm_sent_mean": float(sent),
