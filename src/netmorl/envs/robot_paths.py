@@ -293,7 +293,7 @@ class RobotPaths(NetworkedEnv):
         #: ``[G·S]`` node id and last-layer flag of local state s of group g, at ``g·S + s``.
         self._node_flat = jnp.asarray(node_of.reshape(-1), jnp.int32)
         self._done_flat = jnp.asarray(self.done_local.reshape(-1))
-        #: ``[num_nodes]`` node counts for congestion (not in the last layer).
+        #: ``[num_nodes]`` True where congestion is counted (every layer but the last).
         self._counted = jnp.asarray(~road.last_layer)
         #: static robot-index window of the congestion count (or None: a scatter-add).
         self._window = _congestion_window(self)
