@@ -70,9 +70,8 @@ def measure(n: int, repeats: int = 7, seed: int = 0) -> dict[str, Any]:
     def blocks_from(pair: Callable[[Any, Any], Any]) -> Callable[[Any], Any]:
         def local(g: Any) -> Any:
             flat = g.reshape(num_obj, n, -1)
-            sums = {(m, k): pair(flat[m], flat[k]) for m, k in zip(rows, cols, strict=True)}
-            return jnp.stack([jnp.stack([sums[min(m, k), max(m, k)] for k in range(num_obj)],
-                                        axis=-1) for m in range(num_obj)], axis=-2)
+            return gtmoac._symmetric({(m, k): pair(flat[m], flat[k])
+                                      for m, k in zip(rows, cols, strict=True)}, num_obj)
         return local
 
     def separate_trees(g: Any) -> Any:
@@ -85,9 +84,8 @@ def measure(n: int, repeats: int = 7, seed: int = 0) -> dict[str, Any]:
 
     def whole_sums(g: Any) -> Any:
         flat = g.reshape(num_obj, -1)
-        sums = {(m, k): jnp.sum(flat[m] * flat[k]) for m, k in zip(rows, cols, strict=True)}
-        return jnp.stack([jnp.stack([sums[min(m, k), max(m, k)] for k in range(num_obj)])
-                          for m in range(num_obj)])
+        return gtmoac._symmetric({(m, k): jnp.sum(flat[m] * flat[k])
+                                  for m, k in zip(rows, cols, strict=True)}, num_obj)
 
     fused_sum = blocks_from(lambda a, b: jnp.sum(a * b, axis=-1))
     quantities: dict[str, dict[str, Callable[[Any], Any]]] = {

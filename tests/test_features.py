@@ -74,6 +74,15 @@ def random_states(rng, spec, shape):
     return rng.integers(0, spec.state_counts, size=(*shape, spec.n))
 
 
+def random_td_batch(rng, spec, batch):
+    """Random states, actions and 3-objective rewards of ``batch`` episodes, and γ."""
+    H = spec.horizon
+    states = jnp.asarray(random_states(rng, spec, (H, batch)))
+    actions = jnp.asarray(rng.integers(0, spec.num_actions, size=(H, batch, spec.n)))
+    rewards = jnp.asarray(rng.normal(size=(H, batch, spec.n, 3)), jnp.float32)
+    return states, actions, rewards, jnp.asarray([0.9, 0.8, 0.7], jnp.float32)
+
+
 CASES = [
     ("robots", "additive", 1, False),
     ("robots", "additive", 0, True),
@@ -257,11 +266,8 @@ def test_batch_chunks_do_not_change_the_numbers(robots, monkeypatch):
     spec = robots.spec
     fmap = features.make_feature_map(spec, 1, "local", True)
     rng = np.random.default_rng(2)
-    H, B = spec.horizon, 6
-    states = jnp.asarray(random_states(rng, spec, (H, B)))
-    actions = jnp.asarray(rng.integers(0, spec.num_actions, size=(H, B, spec.n)))
-    rewards = jnp.asarray(rng.normal(size=(H, B, spec.n, 3)), jnp.float32)
-    gamma = jnp.asarray([0.9, 0.8, 0.7], jnp.float32)
+    B = 6
+    states, actions, rewards, gamma = random_td_batch(rng, spec, B)
     weights = jnp.zeros((fmap.num_features, spec.n, 3))
 
     def run():
@@ -296,11 +302,7 @@ def test_agent_blocks_do_not_change_the_numbers(monkeypatch, block, given_indice
     spec = env.spec
     fmap = features.make_feature_map(spec, 1, "local", True)
     rng = np.random.default_rng(5)
-    H, B = spec.horizon, 4
-    states = jnp.asarray(random_states(rng, spec, (H, B)))
-    actions = jnp.asarray(rng.integers(0, spec.num_actions, size=(H, B, spec.n)))
-    rewards = jnp.asarray(rng.normal(size=(H, B, spec.n, 3)), jnp.float32)
-    gamma = jnp.asarray([0.9, 0.8, 0.7], jnp.float32)
+    states, actions, rewards, gamma = random_td_batch(rng, spec, 4)
     weights = jnp.asarray(0.1 * rng.normal(size=(fmap.num_features, spec.n, 3)), jnp.float32)
 
     idx = features.batch_indices(fmap, states, actions) if given_indices else None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import platform
 from collections import defaultdict
 
 import jax
@@ -590,7 +591,8 @@ def test_compile_first_traces_once_and_gives_the_numbers_of_jit():
         for a, b in zip(out, expected, strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-6)
     assert len(traces) == 1
-    assert isinstance(runner.release_freed_heap(), bool)
+    # glibc has malloc_trim: there the heap is really trimmed; elsewhere it is a no-op.
+    assert runner.release_freed_heap() is (platform.libc_ver()[0] == "glibc")
 
 
 @pytest.mark.parametrize("env_id", ["robot-paths-v0", "epidemic-v0"])

@@ -499,20 +499,15 @@ def local_grams(grads: jax.Array) -> jax.Array:
     ``[n]`` sums would stream the gradients six times: 1.9x slower at 10^5 agents)."""
     num_obj = grads.shape[0]
     flat = grads.reshape(num_obj, grads.shape[1], -1)  # [M, n, S·A]
-    pairs = {(m, k): sum_last(flat[m] * flat[k])
-             for m in range(num_obj) for k in range(m, num_obj)}
-    rows = [jnp.stack([pairs[min(m, k), max(m, k)] for k in range(num_obj)], axis=-1)
+    return _symmetric({(m, k): sum_last(flat[m] * flat[k])
+                       for m in range(num_obj) for k in range(m, num_obj)}, num_obj)
+
+
+def _symmetric(upper: dict[tuple[int, int], jax.Array], num_obj: int) -> jax.Array:
+    """The symmetric ``[..., M, M]`` matrix whose entries ``(m, k)``, ``m ≤ k``, are
+    ``upper[m, k]`` (each ``[...]``), built by stacking (no scatter)."""
+    rows = [jnp.stack([upper[min(m, k), max(m, k)] for k in range(num_obj)], axis=-1)
             for m in range(num_obj)]
-    return jnp.stack(rows, axis=-2)
-
-
-def _unpack_symmetric(packed: jax.Array, num_obj: int) -> jax.Array:
-    """``[..., P]`` upper-triangle entries (``np.triu_indices`` order) → ``[..., M, M]``
-    symmetric, built by stacking (no scatter)."""
-    position = {(int(m), int(k)): p for p, (m, k) in enumerate(zip(*np.triu_indices(num_obj),
-                                                                   strict=True))}
-    rows = [jnp.stack([packed[..., position[min(m, k), max(m, k)]] for k in range(num_obj)],
-                      axis=-1) for m in range(num_obj)]
     return jnp.stack(rows, axis=-2)
 
 
@@ -613,10 +608,11 @@ def pareto_weights(
             raise ValueError("lambda_mode 'consensus' needs the graph's metropolis_weights")
         # Each agent holds n·G_i so that the consensus average is G itself; its distinct
         # entries are averaged, not all M².
-        packed = jnp.stack([local[:, m, k] for m, k in zip(*np.triu_indices(num_obj),
-                                                            strict=True)], axis=-1)
+        upper = [(m, k) for m in range(num_obj) for k in range(m, num_obj)]
+        packed = jnp.stack([local[:, m, k] for m, k in upper], axis=-1)  # [n, M(M+1)/2]
         held = consensus_average(n * packed, *consensus, cfg.consensus_rounds)
-        lam_hat = jax.vmap(min_norm_weights)(_unpack_symmetric(held, num_obj))
+        lam_hat = jax.vmap(min_norm_weights)(
+            _symmetric({mk: held[:, p] for p, mk in enumerate(upper)}, num_obj))
     eta = cfg.lambda_momentum
     return (1.0 - eta) * lam + eta * lam_hat, ps, lam_central
 
