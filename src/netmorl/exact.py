@@ -374,6 +374,11 @@ class _RobotPathsObjective:
     columns: tuple[int, ...]
 
     def __call__(self, theta: jax.Array, tables: Any) -> jax.Array:
+        return jnp.mean(self.per_agent(theta, tables), axis=0)
+
+    def per_agent(self, theta: jax.Array, tables: Any) -> jax.Array:
+        """``[n, M]`` each robot's own discounted expected reward ``J^{(i),m}``; J is their
+        mean over robots."""
         n, num_states, _ = theta.shape
         probs = jax.nn.softmax(theta, axis=-1)  # [n, S, A]
         active = tables["active"]
@@ -396,11 +401,12 @@ class _RobotPathsObjective:
             time = jnp.sum(mu * active, axis=1)
             congestion = jnp.sum(moved_on_road * tables["counted"] * others, axis=1)
             energy = jnp.sum(on_road * tables["move_cost"], axis=(1, 2))
-            rewards = -jnp.stack([time, congestion, energy], axis=-1)  # [n, 3]
-            return mu_next, jnp.mean(rewards, axis=0)
+            return mu_next, -jnp.stack([time, congestion, energy], axis=-1)  # [n, 3]
 
         _, per_step = jax.lax.scan(one_step, tables["mu0"], None, length=self.horizon)
-        return _discounted_sum(per_step[:, list(self.columns)], tables["gamma"])
+        per_step = per_step[:, :, list(self.columns)]  # [H, n, M]
+        powers = tables["gamma"] ** jnp.arange(self.horizon, dtype=tables["gamma"].dtype)[:, None]
+        return jnp.sum(per_step * powers[:, None, :], axis=0)
 
 
 # ---- enumeration evaluator: any small networked MDP ------------------------------------------
@@ -486,8 +492,10 @@ def _expected_rewards(
     global_states: np.ndarray,
     global_actions: np.ndarray,
     transition: np.ndarray,
+    per_agent: bool = False,
 ) -> np.ndarray:
-    """``[G, GA, M]`` ``R(s, a) = Σ_{s'} P(s'|s,a) (1/n) Σ_i r_i(s, a, s')``.
+    """``[G, GA, M]`` ``R(s, a) = Σ_{s'} P(s'|s,a) (1/n) Σ_i r_i(s, a, s')``, or with
+    ``per_agent`` ``[G, GA, n, M]`` each agent's ``R_i(s, a) = Σ_{s'} P(s'|s,a) r_i(s, a, s')``.
 
     ``env.reward`` is evaluated only on the triples with ``P(s'|s,a) > 0`` (one per (s, a)
     for deterministic environments), in fixed-size chunks so that it compiles once.
@@ -495,7 +503,8 @@ def _expected_rewards(
     s_idx, a_idx, next_idx = np.nonzero(transition)
     reward_fn = jax.jit(env.reward)
     num = len(s_idx)
-    mean_reward = np.zeros((num, env.spec.num_objectives))
+    shape = (env.spec.n, env.spec.num_objectives) if per_agent else (env.spec.num_objectives,)
+    mean_reward = np.zeros((num, *shape))
     for start in range(0, num, _REWARD_CHUNK):
         rows = np.arange(start, start + _REWARD_CHUNK).clip(max=num - 1)  # pad with the last
         r = reward_fn(
@@ -503,15 +512,17 @@ def _expected_rewards(
             jnp.asarray(global_actions[a_idx[rows]], jnp.int32),
             jnp.asarray(global_states[next_idx[rows]], jnp.int32),
         )  # [chunk, n, M]
-        r = np.asarray(r, np.float64).mean(axis=1)
+        r = np.asarray(r, np.float64)
+        if not per_agent:
+            r = r.mean(axis=1)
         stop = min(start + _REWARD_CHUNK, num)
         mean_reward[start:stop] = r[: stop - start]
     if not np.all(np.isfinite(mean_reward)):
         raise ValueError(f"reward of {env!r} returned NaN or infinite values")
-    weighted = transition[s_idx, a_idx, next_idx][:, None] * mean_reward  # [K, M]
-    expected = np.zeros((transition.shape[0] * transition.shape[1], env.spec.num_objectives))
-    np.add.at(expected, s_idx * transition.shape[1] + a_idx, weighted)
-    return expected.reshape(transition.shape[0], transition.shape[1], -1)
+    prob = transition[s_idx, a_idx, next_idx].reshape(-1, *([1] * len(shape)))
+    expected = np.zeros((transition.shape[0] * transition.shape[1], *shape))
+    np.add.at(expected, s_idx * transition.shape[1] + a_idx, prob * mean_reward)
+    return expected.reshape(transition.shape[0], transition.shape[1], *shape)
 
 
 @dataclass(frozen=True)
@@ -541,3 +552,20 @@ class _EnumerationObjective:
 
         _, per_step = jax.lax.scan(one_step, tables["initial"], None, length=self.horizon)
         return _discounted_sum(per_step, tables["gamma"])
+
+
+#: Names of :mod:`netmorl.truncation` (the exact truncation analysis) reachable from here.
+_TRUNCATION = (
+    "action_averaged_q", "agent_jacobian", "agent_objectives", "critic_fixed_point",
+    "enumerate_model", "projected_gradients", "truncated_gradients",
+)
+
+
+def __getattr__(name: str) -> Any:
+    """``exact.truncated_gradients`` etc.: the truncation analysis lives in
+    :mod:`netmorl.truncation` (imported on first use: it builds on this module)."""
+    if name in _TRUNCATION:
+        from netmorl import truncation
+
+        return getattr(truncation, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -34,6 +34,13 @@ laid out in the order listed:
   ``(Σ_k s_{slot k} · R_k)·A + a_i`` with mixed radix ``R_k = Π_{k'<k} S_{slot k'}`` over the
   members' valid state counts (padding slots contribute nothing). Tabular: ``F = 1``.
 * ``step_features=True`` appends a block of ``H``: one-hot of the time step ``t``.
+* ``<map>-t`` (``local-t``, ``pairwise-t``, ``joint-t``, ``additive-t``): every block of
+  ``<map>`` crossed with the time step, one copy of the block per ``t`` (``step_stride_f`` is
+  the block's width): ``D`` grows ``H``-fold and the critic can represent a Q that depends
+  on ``t`` jointly with the states, as a finite-horizon Q does. ``pairwise-t`` is exact for
+  agents whose transitions are independent (robot paths) once κ covers the interacting pairs,
+  ``joint-t`` is tabular in ``(s_{N_i^κ}, a_i, t)`` (``docs/truncation.md``). These maps
+  already contain the step, so ``step_features`` adds no block to them.
 
 Padding slots (agents with smaller neighbourhoods than ``K``) are masked out: they point at a
 valid index but contribute nothing. ``F_i`` (active features of agent ``i``) is the number of
@@ -99,7 +106,9 @@ __all__ = [
     "visit_counts",
 ]
 
-FEATURE_MAPS: tuple[str, ...] = ("additive", "local", "pairwise", "joint")
+#: The base maps, and each crossed with the time step (``-t``: every block one-hot in t too).
+BASE_FEATURE_MAPS: tuple[str, ...] = ("additive", "local", "pairwise", "joint")
+FEATURE_MAPS: tuple[str, ...] = BASE_FEATURE_MAPS + tuple(f"{m}-t" for m in BASE_FEATURE_MAPS)
 
 #: Largest padded feature dimension ``D`` per agent (indices are int32; tables stay sane).
 MAX_FEATURES = 2**24
@@ -183,6 +192,8 @@ class _Block:
     size: int
     action: bool = False
     step: bool = False
+    #: Width of one time copy of a block crossed with t (0: not crossed).
+    time_stride: int = 0
 
 
 def _slot_block(others: np.ndarray, mask: np.ndarray, num_states: int, num_actions: int) -> _Block:
@@ -234,6 +245,11 @@ def _joint_block(
                   size, action=True)
 
 
+def _cross_time(block: _Block, horizon: int) -> _Block:
+    """``block`` with one copy per time step: entry ``e`` at step t moves to ``t·size + e``."""
+    return dataclasses.replace(block, size=block.size * horizon, time_stride=block.size)
+
+
 def make_feature_map(
     spec: EnvSpec, kappa: int, name: str = "local", step_features: bool = False
 ) -> FeatureMap:
@@ -244,22 +260,25 @@ def make_feature_map(
     """
     if name not in FEATURE_MAPS:
         raise ValueError(f"unknown feature map {name!r}; choose one of {list(FEATURE_MAPS)}")
+    base, crossed = (name[:-2], True) if name.endswith("-t") else (name, False)
     nbh = spec.graph.neighbourhoods(kappa)
     index, mask = nbh.index.astype(np.int64), nbh.mask
     n = index.shape[0]
     num_states, num_actions = spec.num_states, spec.num_actions
     pair = num_states * num_actions
-    if name == "additive":
+    if base == "additive":
         blocks = [_slot_block(index, mask, num_states, 0), _own_block(n, num_actions, 0)]
-    elif name == "local":
+    elif base == "local":
         blocks = [_slot_block(index[:, 1:], mask[:, 1:], num_states, 0),
                   _own_block(n, pair, num_actions)]
-    elif name == "pairwise":
+    elif base == "pairwise":
         blocks = [_slot_block(index[:, 1:], mask[:, 1:], num_states, num_actions),
                   _own_block(n, pair, num_actions)]
     else:
         blocks = [_joint_block(index, mask, spec.state_counts, num_actions, kappa)]
-    if step_features:
+    if crossed:
+        blocks = [_cross_time(b, spec.horizon) for b in blocks if b.size > 0]
+    elif step_features:
         blocks.append(_own_block(n, spec.horizon, 0, step=True))
 
     starts = np.cumsum([0] + [b.size for b in blocks])
@@ -281,20 +300,24 @@ def make_feature_map(
 
     offsets = [start + b.within for start, b in zip(starts[:-1], blocks, strict=True)]
 
-    def per_column(flag: bool, b: _Block) -> np.ndarray:
-        return np.full(b.mask.shape[1], int(flag))
+    def per_column(value: int, b: _Block) -> np.ndarray:
+        return np.full(b.mask.shape[1], int(value))
 
     fmap = FeatureMap(
         name=name,
         kappa=int(kappa),
-        step_features=bool(step_features),
+        step_features=bool(step_features) or crossed,
         num_features=num_features,
         num_actions=int(num_actions),
         offset=np.concatenate(offsets, axis=1).astype(np.int32),
         # Padding sources repeat the last real one (edge) with stride 0: valid, and inert.
         source=np.concatenate([padded(b.source, "edge") for b in blocks], 1).astype(np.int32),
         stride=np.concatenate([padded(b.stride, "constant") for b in blocks], 1).astype(np.int32),
-        step_stride=tuple(int(v) for v in np.concatenate([per_column(b.step, b) for b in blocks])),
+        step_stride=tuple(
+            int(v) for v in np.concatenate(
+                [per_column(1 if b.step else b.time_stride, b) for b in blocks]
+            )
+        ),
         action_stride=tuple(
             int(v) for v in np.concatenate([per_column(b.action, b) for b in blocks])
         ),
@@ -302,7 +325,7 @@ def make_feature_map(
     )
     # Step columns are read and written as dense slabs (_step_slab): the same offset for
     # every agent, no state or action terms.
-    for f in np.flatnonzero(fmap.step_stride):
+    for f in _step_columns(fmap):
         assert np.all(fmap.offset[:, f] == fmap.offset[0, f]) and not fmap.stride[:, f].any()
         assert fmap.action_stride[f] == 0 and fmap.mask[:, f].all()
     return fmap
@@ -387,15 +410,22 @@ def _step_slab(table: jax.Array, fmap: FeatureMap, column: int, t: Any) -> jax.A
     return jax.lax.dynamic_slice_in_dim(table, start, n, axis=0)
 
 
+def _is_step_column(fmap: FeatureMap) -> np.ndarray:
+    """``[F]`` bool: the step block's columns, whose position depends on t alone (stride 1 in
+    t and no action term; static, so it also holds for maps sliced inside compiled code).
+    Columns of a map crossed with t step by a whole block's width, not by 1."""
+    return (np.asarray(fmap.step_stride) == 1) & (np.asarray(fmap.action_stride) == 0)
+
+
 def _step_columns(fmap: FeatureMap) -> np.ndarray:
     """Static indices of the step columns (read and written as dense slabs at a scalar t)."""
-    return np.flatnonzero(np.asarray(fmap.step_stride, bool))
+    return np.flatnonzero(_is_step_column(fmap))
 
 
 def sparse_columns(fmap: FeatureMap) -> np.ndarray:
     """Static indices of the columns that are gathered and scattered: all but the step block
     (whose position depends on t alone)."""
-    return np.flatnonzero(~np.asarray(fmap.step_stride, bool))
+    return np.flatnonzero(~_is_step_column(fmap))
 
 
 def _gather_columns(table: jax.Array, rows: jax.Array, mask: jax.Array,

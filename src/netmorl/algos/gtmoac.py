@@ -54,6 +54,7 @@ __all__ = [
     "actor_gradients",
     "communication",
     "consensus_average",
+    "estimate_gradients",
     "fit_critic",
     "init",
     "local_grams",
@@ -812,6 +813,78 @@ def make_update(env: NetworkedEnv, cfg: Config, *, donate: bool = False) -> Upda
 _COMPILED: weakref.WeakKeyDictionary[NetworkedEnv, dict[tuple[Config, bool], Update]] = (
     weakref.WeakKeyDictionary()
 )
+
+
+# ---- gradient estimate at a fixed policy ------------------------------------------------------
+def estimate_gradients(
+    key: jax.Array,
+    env: NetworkedEnv,
+    cfg: Config,
+    theta: Any,
+    episodes: int,
+    *,
+    max_passes: int = 2000,
+    tol: float = 1e-5,
+) -> np.ndarray:
+    """GT-MOAC's per-objective gradient estimate at a frozen policy θ, critic at its fixed point.
+
+    Samples ``episodes`` episodes under π_θ (``key`` drives them), forms the truncated rewards
+    (2.1), runs the critic's batch TD(0) steps (2.3) from zero weights on all episodes until
+    the largest weight change of a pass is below ``tol`` times the largest weight (at most
+    ``max_passes`` passes), and returns the actor gradient (2.4) under that critic: the number
+    to compare with :func:`netmorl.exact.gradients` (its error mixes sampling noise, which
+    falls with ``episodes``, and the bias of the critic's class, which does not).
+
+    Args:
+        key: PRNG key; env: the environment; cfg: the GT-MOAC config (``kappa``,
+            ``reward_hop``, ``features``, ``step_features``, ``baseline``, ``critic_lr`` are
+            read; the λ and actor fields are not).
+        theta: ``[n, S, A]`` policy logits.
+        episodes: number of sampled episodes (≥ 1).
+        max_passes, tol: the fixed-point iteration's limit and tolerance.
+
+    Returns:
+        ``[M, n, S, A]`` float64 gradient estimates.
+    """
+    _check(env, cfg)
+    _check_int("episodes", episodes, minimum=1)
+    _check_int("max_passes", max_passes, minimum=1)
+    spec = env.spec
+    theta = jnp.asarray(theta, jnp.float32)
+    if theta.shape != (spec.n, spec.num_states, spec.num_actions):
+        raise ValueError(
+            f"theta must have shape [n, S, A] = {[spec.n, spec.num_states, spec.num_actions]}, "
+            f"got {list(theta.shape)}"
+        )
+    tables = make_tables(env, cfg)
+    fmap = tables.fmap
+    gamma = jnp.asarray(spec.gamma, jnp.float32)
+
+    @jax.jit
+    def sample(k: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        traj = rollout(env, theta, k, episodes, lambda r: truncated_rewards(
+            r, tables.reward_index, tables.reward_mask))
+        states, actions = traj.states[:-1], traj.actions
+        return states, actions, traj.rewards, features.batch_indices(fmap, states, actions)
+
+    states, actions, rewards_bar, idx = sample(key)
+    passes = 10
+
+    @jax.jit
+    def fit(critic: jax.Array) -> tuple[jax.Array, jax.Array]:
+        new, _ = features.td_update(critic, fmap, states, actions, rewards_bar, gamma,
+                                    cfg.critic_lr, passes, idx=idx)
+        change = jnp.max(jnp.abs(new - critic)) / jnp.maximum(jnp.max(jnp.abs(new)), 1e-30)
+        return new, change
+
+    critic = jnp.zeros((fmap.num_features, spec.n, spec.num_objectives), jnp.float32)
+    for _ in range(0, max_passes, passes):
+        critic, change = fit(critic)
+        if float(change) <= tol:
+            break
+    grads = jax.jit(actor_gradients, static_argnums=(6,))(
+        theta, critic, fmap, states, actions, gamma, cfg.baseline, idx)
+    return np.asarray(grads, np.float64)
 
 
 # ---- train -----------------------------------------------------------------------------------
