@@ -22,7 +22,8 @@ theme:
 
 nav:
   - Getting started: index.md
-  - GT-MOAC: gtmoac.md
+  - The method: method.md
+  - GT-MOAC implementation: gtmoac.md
   - Environments:
       - robot-paths-v0: envs/robot-paths.md
       - epidemic-v0: envs/epidemic.md
