@@ -1,4 +1,4 @@
-"""Benchmarks of netmorl: throughput and scaling against reference implementations (issue 6).
+"""Benchmarks of netmorl: throughput and scaling against reference implementations.
 
 Run from the repository root: ``python -m benchmarks.throughput`` (``netmorl bench``).
 """

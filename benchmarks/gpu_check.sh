@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Run the throughput benchmark on a GPU, quickly (issue 6, item 4). CI never needs it.
+# Run the throughput benchmark on a GPU, quickly. CI never needs it.
 #
 #   bash benchmarks/gpu_check.sh                  # 10^3, 10^4, 10^5 agents
 #   AGENTS=1000,10000 bash benchmarks/gpu_check.sh

@@ -1,4 +1,4 @@
-"""Medians over several whole runs of the benchmark (issue 6: "quote medians of repeated runs").
+"""Medians over several whole runs of the benchmark.
 
 Each run of :mod:`benchmarks.throughput` already takes the median of its repeats; on a shared
 virtual machine whole runs still differ by 10–20 % at some sizes. This merges K run JSONs

@@ -1,4 +1,4 @@
-"""Where the resident memory of GT-MOAC training goes, phase by phase (issue 6).
+"""Where the resident memory of GT-MOAC training goes, phase by phase.
 
 Builds the benchmark's robot-paths environment of n robots, initialises the ``default``
 preset (B = 8) and runs three iterations of ``gtmoac.make_update(env, cfg, donate=True)``

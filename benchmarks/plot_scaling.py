@@ -1,4 +1,4 @@
-"""Plot the benchmark's scaling and print its table (issue 6).
+"""Plot the benchmark's scaling and print its table.
 
 Reads the JSON of :mod:`benchmarks.throughput` and draws, log-log against the number of
 agents n, the throughput (agent-steps per second: the jitted env step, GT-MOAC training,

@@ -1,4 +1,4 @@
-"""GT-MOAC presets on robot paths, measured with the exact evaluator (issue 3).
+"""GT-MOAC presets on robot paths, measured with the exact evaluator.
 
 For each network and preset: train from θ = 0, then report the exact Pareto-stationarity at
 θ = 0 and at the end (and their ratio, the "fall"), the exact objectives at both ends, the λ

@@ -1,4 +1,4 @@
-"""The per-row cost of the two XLA primitives the GT-MOAC critic is made of (issue 6).
+"""The per-row cost of the two XLA primitives the GT-MOAC critic is made of.
 
 A TD pass of the linear critic (:mod:`netmorl.algos.features`) is, per agent-step and per
 sparse feature column, one gather of an ``M``-float row of the weight table and one

@@ -1,4 +1,4 @@
-"""The sums of the Pareto-weight step, each written the ways XLA:CPU can run it (issue 6).
+"""The sums of the Pareto-weight step, each written the ways XLA:CPU can run it.
 
 The Pareto step (:func:`netmorl.algos.gtmoac.pareto_weights`) sums products of the
 per-objective gradients ``[M, n, S, A]``: each agent's Gram block (consensus mode, and the

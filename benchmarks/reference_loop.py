@@ -1,6 +1,6 @@
 """The robot-paths step as a plain per-robot Python loop: the benchmark's side-by-side reference.
 
-This is the step of ``robot-paths-v0`` (DESIGN section 5) written the way most research code
+This is the step of ``robot-paths-v0`` (its docstring) written the way most research code
 for multi-robot path planning is written: every robot is a node id in a Python list, the
 batch and the robots are walked one at a time, and congestion is counted with a dictionary
 of node occupancy. :mod:`benchmarks.throughput` times it beside the jitted JAX step on the

@@ -1,4 +1,4 @@
-"""Throughput and scaling of netmorl: environment steps and GT-MOAC training (issue 6).
+"""Throughput and scaling of netmorl: environment steps and GT-MOAC training.
 
 For each number of agents n, in a fresh subprocess (so that peak memory is per n):
 
@@ -321,7 +321,7 @@ def iteration_stages(
     """Each stage of a GT-MOAC iteration jitted and timed alone (inputs from a real batch),
     and the Pareto-weight step's share of the iteration.
 
-    The Pareto-weight step (2.5) is ``gtmoac.pareto_weights``: the Gram matrix, min-norm
+    The Pareto-weight step (G.12)–(G.14) is ``gtmoac.pareto_weights``: the Gram matrix, min-norm
     weights and momentum; in ``consensus`` mode also K rounds of Metropolis averaging and n
     local M×M solves. The consensus iteration time is estimated as the measured iteration
     with its central Pareto step replaced by the consensus one (the other stages are the

@@ -1,4 +1,4 @@
-"""The benchmark (issue 6): a quick smoke run writes valid JSON with the required keys (no
+"""The benchmark: a quick smoke run writes valid JSON with the required keys (no
 assertion on any timing), the scaling fit recovers known exponents, and the per-robot Python
 loop it compares against agrees with the JAX step, by hand and along random episodes."""
 

@@ -1,4 +1,4 @@
-"""Critic feature maps and linear TD(0) against slow one-hot references (DESIGN 2.3)."""
+"""Critic features and linear TD(0) against slow one-hot references (docs/method.md (G.6)–(G.8))."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def one_hot(position: int, size: int) -> np.ndarray:
 
 
 def dense_phi(spec, kappa, name, step_features, states, actions, t, num_features):
-    """φ_i for every agent, written block by block from DESIGN 2.3: ``[n, D]``."""
+    """φ_i for every agent, written block by block from docs/method.md eq. (G.6): ``[n, D]``."""
     nbh = spec.graph.neighbourhoods(kappa)
     S, A = spec.num_states, spec.num_actions
     rows = []
@@ -164,7 +164,7 @@ def test_bad_feature_map_and_oversized_joint_are_refused(robots):
 
 
 def slow_td_update(spec, kappa, name, step, weights, states, actions, rewards, gamma, lr, passes):
-    """Normalised batch TD(0) of DESIGN 2.3 with explicit one-hot vectors, in loops."""
+    """Normalised batch TD(0) (docs/method.md eq. (G.8)) with explicit one-hot vectors, in loops."""
     H, B, n = actions.shape
     D = weights.shape[1]
     phis = np.zeros((H + 1, B, n, D))  # φ(H) = 0

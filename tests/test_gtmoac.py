@@ -1,4 +1,4 @@
-"""GT-MOAC (DESIGN section 2) against slow references, closed forms and exact gradients."""
+"""GT-MOAC (docs/method.md, section 2) against slow references, closed forms and exact gradients."""
 
 from __future__ import annotations
 
@@ -208,7 +208,7 @@ def enumerate_model(env, theta):
 
 
 def perfect_critic(env, theta, kappa):
-    """The truncated action-averaged critic of DESIGN 2.1–2.2, exactly:
+    """The truncated action-averaged critic of docs/method.md eqs. (G.2)–(G.3), exactly:
     ``Q̂_i(s_{N_i^κ}, a_i, t) = E[Σ_{t'≥t} γ^{t'-t} r̄_i(t') | s_{N_i^κ}(t), a_i(t)]`` under
     the on-policy distribution, expanded back to global states: ``[H, NS, n, A, M]``; and
     ``d_t(s)``: ``[H, NS]``."""

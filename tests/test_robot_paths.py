@@ -1,4 +1,4 @@
-"""``robot-paths-v0`` against a slow per-robot Python loop written from DESIGN section 5, plus
+"""``robot-paths-v0`` against a slow per-robot Python loop written from its docstring, plus
 hand-computed cases, the interaction graph, defaults and bad input."""
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from netmorl.envs.base import EnvState
 SQRT2 = math.sqrt(2.0)
 
 
-# ---- the slow reference, straight from DESIGN section 5 -------------------------------------
+# ---- the slow reference, straight from the docstring ---------------------------------------
 class Reference:
-    """Road network and dynamics of DESIGN section 5, one robot at a time, in plain Python."""
+    """Road network and dynamics of the env's docstring, one robot at a time, in plain Python."""
 
     def __init__(self, layers: list[int], robots_per_start: int = 2, hover_cost: float = 0.5):
         self.layers = layers
@@ -248,7 +248,7 @@ def test_defaults() -> None:
     np.testing.assert_allclose(
         netmorl.make("robot-paths-v0", gamma=[0.5, 0.8, 0.9]).spec.gamma, [0.5, 0.8, 0.9]
     )
-    # Observations are node ids, local states index the reachable nodes (DESIGN section 5).
+    # Observations are node ids, local states index the reachable nodes (the env's docstring).
     assert big.num_observations == 18
     assert big.spec.num_states < 18
 

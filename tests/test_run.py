@@ -1,4 +1,4 @@
-"""One run's directory: the files of DESIGN section 7, checkpoints, exact resume, errors.
+"""One run's directory: its files, checkpoints, exact resume, errors.
 
 The runs are tiny and share their compiled updates (same environment and config), so the
 whole file compiles MOAC once for ``epidemic-v0`` (no exact evaluator: no exact compile) and

@@ -1,11 +1,11 @@
-"""Exact objectives, gradients and Pareto-stationarity (DESIGN sections 1 and 4).
+"""Exact objectives, gradients and Pareto-stationarity (docs/method.md, sections 1 and 4).
 
 For a policy θ (``[n, S, A]`` logits, ``π_i(·|s_i) = softmax(θ_i[s_i, :])``) this module
-computes, with no sampling,
+computes, with no sampling (equations of docs/method.md),
 
-    (1.1)  J^m(θ) = E[ Σ_{t<H} γ_m^t (1/n) Σ_i r_i^m(t) ],
-    (1.2)  ∇J^m(θ)  by automatic differentiation of (1.1),
-    (1.3)  PS(θ) = min_{λ ∈ Δ_M} || Σ_m λ_m ∇J^m(θ) ||²   (with the min-norm λ).
+    (M.4)  J^m(θ) = E[ Σ_{t<H} γ_m^t (1/n) Σ_i r_i^m(t) ],
+    (E.1)  ∇J^m(θ)  by automatic differentiation of (M.4),
+    (M.7)  PS(θ) = min_{λ ∈ Δ_M} || Σ_m λ_m ∇J^m(θ) ||²   (with the min-norm λ).
 
 Two evaluators, chosen automatically (``method="auto"``):
 
@@ -78,10 +78,10 @@ class ExactResult(NamedTuple):
     """Everything exact at one θ (float64).
 
     Attributes:
-        objectives: ``[M]`` J(θ), eq. 1.1.
-        gradients: ``[M, n, S, A]`` ∇J(θ), eq. 1.2.
-        pareto_stationarity: PS(θ), eq. 1.3.
-        weights: ``[M]`` the min-norm λ of eq. 1.3 (DESIGN eq. 2.5).
+        objectives: ``[M]`` J(θ), eq. (M.4).
+        gradients: ``[M, n, S, A]`` ∇J(θ), eq. (E.1).
+        pareto_stationarity: PS(θ), eq. (M.7).
+        weights: ``[M]`` the min-norm λ of eq. (M.7), solving eq. (G.12) on the exact Gram.
     """
 
     objectives: np.ndarray
@@ -95,7 +95,7 @@ class Evaluator:
 
     Attributes:
         method: ``"factorised"`` or ``"enumeration"``.
-        objective_fn: pure JAX ``(theta [n, S, A] float64, tables) -> J [M] float64``, eq. 1.1;
+        objective_fn: pure JAX ``(theta [n, S, A] float64, tables) -> J [M] float64``, eq. (M.4);
             trace and call it under ``jax.enable_x64(True)``. A frozen dataclass of static
             settings: it never refers to the environment, and equal settings compare equal,
             so environments of the same shapes share compiled code.
@@ -152,7 +152,7 @@ class Evaluator:
 def _value_and_jacobian(
     objective_fn: ObjectiveFn, theta: jax.Array, tables: Any
 ) -> tuple[jax.Array, jax.Array]:
-    """``(J [M], ∇J [M, n, S, A])`` at θ (eqs. 1.1, 1.2).
+    """``(J [M], ∇J [M, n, S, A])`` at θ (eqs. (M.4), (E.1)).
 
     ``objective_fn`` is static and compares by value (a frozen dataclass), so environments
     of the same shapes and settings share compiled code; the tables are traced arguments.
@@ -166,7 +166,7 @@ def _value_and_jacobian(
     return value, jac
 
 
-# Min-norm λ of eq. 1.3 from the [M, M] Gram matrix: compiled once per M for every evaluator.
+# Min-norm λ of eq. (M.7) from the [M, M] Gram matrix: compiled once per M for every evaluator.
 _min_norm = jax.jit(min_norm_weights)
 
 
@@ -230,12 +230,12 @@ def evaluator(env: NetworkedEnv, method: Method = "auto") -> Evaluator:
 
 
 def objectives(env: NetworkedEnv, theta: Any, *, method: Method = "auto") -> np.ndarray:
-    """Exact ``J^m(θ)`` (eq. 1.1): θ ``[n, S, A]`` logits → ``[M]`` float64."""
+    """Exact ``J^m(θ)`` (eq. (M.4)): θ ``[n, S, A]`` logits → ``[M]`` float64."""
     return evaluate(env, theta, method=method).objectives
 
 
 def gradients(env: NetworkedEnv, theta: Any, *, method: Method = "auto") -> np.ndarray:
-    """Exact ``∇_θ J^m(θ)`` (eq. 1.2): θ ``[n, S, A]`` → ``[M, n, S, A]`` float64."""
+    """Exact ``∇_θ J^m(θ)`` (eq. (E.1)): θ ``[n, S, A]`` → ``[M, n, S, A]`` float64."""
     return evaluate(env, theta, method=method).gradients
 
 
@@ -254,7 +254,7 @@ def pareto_stationarity(
 def pareto_stationarity(
     env: NetworkedEnv, theta: Any, return_weights: bool = False, *, method: Method = "auto"
 ) -> float | tuple[float, np.ndarray]:
-    """Exact ``PS(θ) = min_{λ∈Δ_M} ||Σ_m λ_m ∇J^m(θ)||²`` (eq. 1.3).
+    """Exact ``PS(θ) = min_{λ∈Δ_M} ||Σ_m λ_m ∇J^m(θ)||²`` (eq. (M.7)).
 
     Returns the float PS, or ``(PS, λ [M])`` with the min-norm weights when
     ``return_weights`` is true.
@@ -311,7 +311,7 @@ def _discounted_sum(per_step: jax.Array, gamma: jax.Array) -> jax.Array:
 
 
 def _robot_paths_evaluator(env: NetworkedEnv) -> Evaluator:
-    """Per-robot marginals forward in time (DESIGN section 4, factorised)."""
+    """Per-robot marginals forward in time (docs/method.md eq. (E.3))."""
     if not isinstance(env, RobotPaths):
         raise ValueError(
             f"the factorised evaluator is for robot-paths-v0 only, got {type(env).__name__}; "
@@ -351,7 +351,7 @@ def _robot_paths_evaluator(env: NetworkedEnv) -> Evaluator:
 
 @dataclass(frozen=True)
 class _RobotPathsObjective:
-    """J(θ) of robot paths from per-robot marginals (eq. 1.1).
+    """J(θ) of robot paths from per-robot marginals (eqs. (E.3)–(E.4)).
 
     With ``μ_t[i, s] = P(s_i(t) = s)`` and ``x_t[i, s, a] = μ_t[i, s] π_i(a|s)``, robot i's
     expected rewards at step t are
@@ -407,7 +407,7 @@ class _RobotPathsObjective:
 
 
 def _enumeration_evaluator(env: NetworkedEnv) -> Evaluator:
-    """Forward recursion over the distribution on global states (DESIGN section 4)."""
+    """Forward recursion over the distribution on global states (docs/method.md eq. (E.2))."""
     size = enumeration_size(env)
     if size > MAX_ENUMERATION_SIZE:
         raise ValueError(
@@ -516,7 +516,7 @@ def _expected_rewards(
 
 @dataclass(frozen=True)
 class _EnumerationObjective:
-    """J(θ) by forward recursion on the global state distribution (eq. 1.1).
+    """J(θ) by forward recursion on the global state distribution (eq. (E.2)).
 
     ``π(a|s) = Π_i π_i(a_i|s_i)``; ``P_θ(s, s') = Σ_a π(a|s) P(s'|s,a)``;
     ``r_θ(s) = Σ_a π(a|s) R(s,a)``; ``d_0 = ρ``, ``d_{t+1} = d_t P_θ``;

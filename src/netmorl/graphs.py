@@ -1,4 +1,4 @@
-"""Interaction graphs and κ-hop neighbourhoods (DESIGN section 1).
+"""Interaction graphs and κ-hop neighbourhoods (docs/method.md eq. (M.1)).
 
 An :class:`InteractionGraph` is an undirected graph on agents ``0..n-1`` (self-loops implied).
 The vectorized code never walks the graph: it uses κ-hop neighbourhoods as padded index arrays

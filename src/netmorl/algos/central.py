@@ -1,13 +1,13 @@
-"""Exact central MGDA: the "central optimum" that GT-MOAC is measured against (DESIGN 3, 4).
+"""Exact central MGDA: the "central optimum" GT-MOAC is measured against (docs/method.md (B.3)).
 
 One learner that knows the model. Each iteration, at the current θ:
 
 1. **Exact gradients** ``∇J^m(θ)``, ``[M, n, S, A]``, from :mod:`netmorl.exact` (factorised
    for robot paths, enumeration for small networked MDPs): no sampling, no critic.
-2. **Min-norm weights** (DESIGN 2.5): ``λ̂ = argmin_{λ∈Δ_M} λᵀ G λ`` with the exact Gram
+2. **Min-norm weights** (eq. (B.3)): ``λ̂ = argmin_{λ∈Δ_M} λᵀ G λ`` with the exact Gram
    matrix ``G_{mm'} = ⟨∇J^m, ∇J^{m'}⟩``; then momentum ``λ ← (1 − η_λ) λ + η_λ λ̂``
    (η_λ = 1 is plain MGDA).
-3. **Ascent** (2.6): ``θ ← θ + η_θ Σ_m λ_m ∇J^m(θ)`` with ``η_θ = actor_lr · n``: J averages
+3. **Ascent** (B.3): ``θ ← θ + η_θ Σ_m λ_m ∇J^m(θ)`` with ``η_θ = actor_lr · n``: J averages
    over agents, so ``∇_{θ_i} J^m`` shrinks like 1/n, and the factor n moves each agent's
    logits alike at any n (the GT-MOAC and MOAC rule).
 

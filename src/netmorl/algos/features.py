@@ -1,8 +1,8 @@
-"""Critic feature maps and linear TD(0): the critic primitives of GT-MOAC (DESIGN section 2.3).
+"""Critic feature maps and linear TD(0): GT-MOAC's critic (docs/method.md, section 2.3).
 
 Agent ``i``'s critic is linear in a one-hot feature vector, one weight vector per objective,
 
-    (2.3)  Q̂_i^m(s_{N_i^κ}, a_i, t) = φ_i(s_{N_i^κ}, a_i, t)ᵀ w_i^m,
+    (G.6)  Q̂_i^m(s_{N_i^κ}, a_i, t) = φ_i(s_{N_i^κ}, a_i, t)ᵀ w_i^m,
 
 where ``φ_i`` concatenates one-hot blocks. The one-hot vector is never built: each block has
 exactly one active entry, whose position is an affine function of a few local states, the time
@@ -39,7 +39,7 @@ Padding slots (agents with smaller neighbourhoods than ``K``) are masked out: th
 valid index but contribute nothing. ``F_i`` (active features of agent ``i``) is the number of
 unmasked slots.
 
-**TD(0)** (2.3), per agent and objective, SARSA-style along sampled trajectories with
+**TD(0)** (G.7), per agent and objective, SARSA-style along sampled trajectories with
 ``φ(H) = 0``: ``δ_i^m(t) = r̄_i^m(t) + γ_m φ_i(t+1)ᵀ w_i^m − φ_i(t)ᵀ w_i^m``. The batch step
 is normalised per weight,
 
@@ -421,14 +421,14 @@ def _values(table: jax.Array, fmap: FeatureMap, flat: jax.Array) -> jax.Array:
 
 
 def linear_values(weights: jax.Array, fmap: FeatureMap, idx: jax.Array) -> jax.Array:
-    """``φ_iᵀ w_i^m`` (2.3): weights ``[D, n, M]``, indices ``[..., n, F]`` → ``[..., n, M]``."""
+    """``φ_iᵀ w_i^m`` (G.6): weights ``[D, n, M]``, indices ``[..., n, F]`` → ``[..., n, M]``."""
     return _values(weights.reshape(-1, weights.shape[-1]), fmap, _flat(fmap, idx))
 
 
 def action_values(
     weights: jax.Array, fmap: FeatureMap, states: jax.Array, t: jax.Array | int
 ) -> jax.Array:
-    """``Q̂_i^m(s_{N_i^κ}, a, t)`` for every own action ``a`` (for the baseline of 2.4).
+    """``Q̂_i^m(s_{N_i^κ}, a, t)`` for every own action ``a`` (for the baseline (G.10)).
 
     Only blocks that include ``a_i`` are read ``A`` times; the others once.
 
@@ -631,7 +631,7 @@ def td_direction(
     gamma: jax.Array,
     scale: jax.Array,
 ) -> tuple[jax.Array, jax.Array]:
-    """The preconditioned batch TD(0) direction ``P ⊙ Σ_{b,t} δ φ`` at fixed weights (2.3).
+    """The preconditioned batch TD(0) direction ``P ⊙ Σ_{b,t} δ φ`` at fixed weights (G.8).
 
     ``δ_i^m(t) = r̄_i^m(t) + γ_m Q̂_i^m(t+1) − Q̂_i^m(t)`` with ``Q̂(H) = 0`` and the next action
     the agent's own next action (SARSA); ``P`` is :func:`preconditioner`. One backward scan
@@ -644,7 +644,7 @@ def td_direction(
     Args:
         weights: ``[D, n, M]``.
         idx: ``[H, B, F', n]`` the batch's :func:`batch_indices`.
-        rewards: ``[H, B, n, M]`` the critic's rewards (the truncated r̄ of 2.1 in GT-MOAC).
+        rewards: ``[H, B, n, M]`` the critic's rewards (the truncated r̄ of (G.1) in GT-MOAC).
         gamma: ``[M]`` discounts.
         scale: ``[D, n]`` the :func:`preconditioner` of this batch's :func:`visit_counts`.
 
@@ -709,7 +709,7 @@ def td_update(
     passes: int = 1,
     idx: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """``passes`` normalised TD(0) steps on one batch (module docstring, DESIGN 2.3).
+    """``passes`` normalised TD(0) steps on one batch (docs/method.md eq. (G.8)).
 
     Each pass takes one batch step ``w += α_w · P ⊙ Σ_{b,t} δ φ`` at the pass's weights
     (:func:`td_direction`), not a sweep of per-sample steps. Agents are fitted in blocks of

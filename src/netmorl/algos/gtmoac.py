@@ -1,22 +1,22 @@
-"""GT-MOAC: the graph-truncated multi-objective actor-critic (DESIGN section 2).
+"""GT-MOAC: the graph-truncated multi-objective actor-critic (docs/method.md, section 2).
 
 Every agent ``i`` learns from its κ-hop neighbourhood only. One iteration:
 
 1. **Sample** ``B`` episodes of ``H`` steps under the product policy π_θ (the key drives the
    rollout and nothing else).
-2. **Truncated reward** (2.1): ``r̄_i^m(t) = (1/n) Σ_{j ∈ N_i^{κ_r}} r_j^m(t)``.
-3. **Critic** (2.2, 2.3): a linear, action-averaged critic per agent and objective,
+2. **Truncated reward** (G.1): ``r̄_i^m(t) = (1/n) Σ_{j ∈ N_i^{κ_r}} r_j^m(t)``.
+3. **Critic** (G.3), (G.6)–(G.8): a linear, action-averaged critic per agent and objective,
    ``Q̂_i^m(s_{N_i^κ}, a_i[, t]) = φ_iᵀ w_i^m``, fitted by ``critic_passes`` normalised batch
    TD(0) steps on the episodes (:mod:`netmorl.algos.features`). Action averaging is what lets
    the critic ignore the neighbours' actions: it needs their *states* only.
-4. **Actor gradient** (2.4): ``g_i^m = (1/B) Σ_b Σ_t γ_m^t (Q̂_i^m − b_i^m) ∇_{θ_i} log π_i``
+4. **Actor gradient** (G.9): ``g_i^m = (1/B) Σ_b Σ_t γ_m^t (Q̂_i^m − b_i^m) ∇_{θ_i} log π_i``
    with the optional state baseline ``b_i^m = Σ_a π_i(a|s_i) Q̂_i^m(s_{N_i^κ}, a)``.
-5. **Pareto weights** (2.5): min-norm weights of the Gram matrix, with momentum
+5. **Pareto weights** (G.12)–(G.14): min-norm weights of the Gram matrix, with momentum
    ``λ ← (1 − η_λ) λ + η_λ λ̂``; ``central`` (one exact ``G = Σ_i ⟨g_i^m, g_i^{m'}⟩``),
    ``consensus`` (K rounds of Metropolis averaging of ``n ⟨g_i^m, g_i^{m'}⟩`` over the
    interaction graph, then each agent solves its own M×M problem) or ``fixed`` (λ = a
    preference: linear scalarization).
-6. **Actor update** (2.6): ``θ_i ← θ_i + η_θ Σ_m λ_{i,m} g_i^m`` with ``η_θ = actor_lr · n``.
+6. **Actor update** (G.15): ``θ_i ← θ_i + η_θ Σ_m λ_{i,m} g_i^m`` with ``η_θ = actor_lr · n``.
 
 The module reads in that order: config → state → critic maths → actor maths → Pareto
 weights → communication → update → train. Per iteration the cost is linear in n (every array
@@ -77,7 +77,7 @@ Update = Callable[["State", jax.Array], tuple["State", Metrics]]
 # ---- config ----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Config:
-    """GT-MOAC hyper-parameters (DESIGN section 2; the module docstring has the steps).
+    """GT-MOAC hyper-parameters (docs/method.md, section 2; the module docstring has the steps).
 
     The defaults are the ``default`` preset. They were chosen on ``robot-paths-v0`` ``3-3-2``
     and ``5-5-5-3`` against the exact Pareto-stationarity and objectives, from a 300-iteration
@@ -104,13 +104,13 @@ class Config:
     θ = 0 (``netmorl reproduce paper``; the tables are in ``docs/study/paper/report.md``).
     """
 
-    #: κ, critic neighbourhood radius: agent i's critic sees ``s_{N_i^κ}`` (2.1).
+    #: κ, critic neighbourhood radius: agent i's critic sees ``s_{N_i^κ}`` (G.3).
     kappa: int = 1
-    #: κ_r, reward neighbourhood radius of ``r̄_i`` (2.1); None means κ_r = κ.
+    #: κ_r, reward neighbourhood radius of ``r̄_i`` (G.1); None means κ_r = κ.
     reward_hop: int | None = None
     #: B, episodes sampled per iteration.
     batch_size: int = 16
-    #: α_w ∈ (0, 1], critic step, normalised per weight by visits and active features (2.3).
+    #: α_w ∈ (0, 1], critic step, normalised per weight by visits and active features (G.8).
     critic_lr: float = 1.0
     #: Actor step; the applied step is η_θ = actor_lr · n, because ∇_{θ_i} J^m shrinks like
     #: 1/n (J averages over agents) and the same actor_lr then moves logits alike at any n.
@@ -119,13 +119,13 @@ class Config:
     lambda_momentum: float = 0.1
     #: TD(0) passes over each iteration's batch (≥ 1).
     critic_passes: int = 4
-    #: Critic feature map: ``additive``, ``local``, ``pairwise`` or ``joint`` (2.3).
+    #: Critic feature map: ``additive``, ``local``, ``pairwise`` or ``joint`` (G.6).
     features: str = "local"
     #: Append a one-hot of the step t to the features (finite horizon: Q depends on t).
     step_features: bool = True
-    #: Subtract the state baseline ``Σ_a π_i(a|s_i) Q̂_i(s_N, a)`` in the actor (2.4).
+    #: Subtract the state baseline ``Σ_a π_i(a|s_i) Q̂_i(s_N, a)`` in the actor (G.10).
     baseline: bool = True
-    #: How λ is found: ``central``, ``consensus`` or ``fixed`` (2.5).
+    #: How λ is found: ``central``, ``consensus`` or ``fixed`` (G.12)–(G.14).
     lambda_mode: str = "central"
     #: K, rounds of Metropolis average consensus per iteration (``consensus`` mode).
     consensus_rounds: int = 10
@@ -192,7 +192,7 @@ def _check_int(name: str, value: Any, minimum: int) -> None:
 
 #: Named configurations. ``default``: κ = 1, ``local`` features, state baseline, central λ with
 #: momentum. ``paper``: the study's setting, the same without the baseline; on robot paths its
-#: noisier gradient estimates drive λ to congestion alone (DESIGN 2.4), so PS falls but time
+#: noisier gradient estimates drive λ to congestion alone (eq. (G.10)), so PS falls but time
 #: and energy end worse than at θ = 0. ``independent``: κ = κ_r = 0, independent learners.
 #: ``scalarized``: λ fixed to a preference (uniform unless given), linear scalarization.
 PRESETS: dict[str, Config] = {
@@ -288,7 +288,7 @@ def init(key: jax.Array, env: NetworkedEnv, cfg: Config) -> State:
     )
 
 
-# ---- critic maths (2.1 – 2.3) ----------------------------------------------------------------
+# ---- critic maths (G.1 – G.8) ----------------------------------------------------------------
 def truncated_rewards(rewards: jax.Array, index: Any, mask: Any) -> jax.Array:
     """``r̄_i^m(t) = (1/n) Σ_{j ∈ N_i^{κ_r}} r_j^m(t)`` (2.1).
 
@@ -336,11 +336,11 @@ def fit_critic(
     )
 
 
-# ---- actor maths (2.4) -----------------------------------------------------------------------
+# ---- actor maths (G.9) -----------------------------------------------------------------------
 def actor_coefficients(
     q_taken: jax.Array, q_mean: jax.Array | None, discount: jax.Array
 ) -> jax.Array:
-    """``γ_m^t (Q̂_i^m − b_i^m)``, the weight of each score ``∇ log π_i`` in (2.4).
+    """``γ_m^t (Q̂_i^m − b_i^m)``, the weight of each score ``∇ log π_i`` in (G.9).
 
     Args:
         q_taken: ``[..., n, M]`` critic value of the action taken, ``Q̂_i(s_N, a_i)``.
@@ -361,7 +361,7 @@ def actor_gradients(
     baseline: bool,
     idx: jax.Array | None = None,
 ) -> jax.Array:
-    """``g_i^m = (1/B) Σ_b Σ_t γ_m^t (Q̂_i^m − b_i^m) ∇_{θ_i} log π_i(a_i | s_i)`` (2.4).
+    """``g_i^m = (1/B) Σ_b Σ_t γ_m^t (Q̂_i^m − b_i^m) ∇_{θ_i} log π_i(a_i | s_i)`` (G.9).
 
     The score-function sum uses the identity of :func:`netmorl.algos.policy.policy_gradient`:
     with ``∇_{θ_i[s,·]} log π_i(a|s) = e_a − π_i(·|s)``,
@@ -424,7 +424,7 @@ def _own_action_gradients(
     actions: jax.Array,
     gamma: jax.Array,
 ) -> jax.Array:
-    """(2.4) with the baseline for a map in :data:`OWN_ACTION_MAPS`, in closed form.
+    """(G.9) with the baseline for a map in :data:`OWN_ACTION_MAPS`, in closed form.
 
     Blocks without ``a_i`` add the same value to ``Q̂_i(s_N, a)`` for every a, so they cancel
     in ``Q̂ − Σ_a π Q̂``: the advantage is ``Adv_i[s, a] = u_i[s, a] − Σ_{a'} π_i(a'|s)
@@ -487,7 +487,7 @@ def _own_action_gradients(
     return grads
 
 
-# ---- Pareto weights (2.5) --------------------------------------------------------------------
+# ---- Pareto weights (G.12) -------------------------------------------------------------------
 def local_grams(grads: jax.Array) -> jax.Array:
     """Each agent's block of the Gram matrix, ``⟨g_i^m, g_i^{m'}⟩``: ``[M, n, S, A]`` →
     ``[n, M, M]``; ``G = Σ_i`` of it.
@@ -563,7 +563,7 @@ def pareto_weights(
     consensus: tuple[Any, Any] | None = None,
     preference: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Every agent's Pareto weights (2.5), with momentum ``λ ← (1 − η_λ) λ + η_λ λ̂``.
+    """Every agent's Pareto weights (G.12)–(G.14), with momentum ``λ ← (1 − η_λ) λ + η_λ λ̂``.
 
     Args:
         grads: ``[M, n, S, A]`` sampled gradients.
@@ -624,12 +624,12 @@ _LOCAL_GRAM_SIZE = 2**19
 
 # ---- communication ---------------------------------------------------------------------------
 def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
-    """Numbers each agent sends and receives per iteration (DESIGN 2, issue 3 item 3).
+    """Numbers each agent sends and receives per iteration (docs/method.md, section 2.6).
 
     Counted end to end (a number relayed over several hops counts once):
 
     * critic states: agent i needs ``s_j(t)`` of every ``j ∈ N_i^κ \\ {i}`` at each of the
-      ``B·H`` steps. No neighbour *actions* are needed: the critic is action-averaged (2.2).
+      ``B·H`` steps. No neighbour *actions* are needed: the critic is action-averaged (G.3).
     * rewards: ``r_j^m(t)`` of every ``j ∈ N_i^{κ_r} \\ {i}``, ``B·H·M`` per neighbour.
     * λ: ``consensus`` sends ``K·deg_i·M(M+1)/2`` (the distinct entries of one symmetric
       M×M block per neighbour per round, what :func:`pareto_weights` averages); ``central``
@@ -681,8 +681,8 @@ class Tables(NamedTuple):
 
     Attributes:
         fmap: the critic's :class:`~netmorl.algos.features.FeatureMap` (device arrays).
-        reward_index, reward_mask: ``[n, K_r]`` padded ``N_i^{κ_r}`` (2.1).
-        neighbours, weights: ``[n, K_1]`` Metropolis consensus weights (2.5).
+        reward_index, reward_mask: ``[n, K_r]`` padded ``N_i^{κ_r}`` (G.1).
+        neighbours, weights: ``[n, K_1]`` Metropolis consensus weights (G.14).
         preference: ``[M]`` the fixed-mode λ.
         env_arrays: the environment's own tables (:meth:`NetworkedEnv.arrays`), which the
             rollout steps through ``env.with_arrays``.
@@ -735,7 +735,7 @@ def _update_fn(
         live_env = base_env.with_arrays(tables.env_arrays)
         fmap = tables.fmap
         def reward_map(rewards: jax.Array) -> tuple[jax.Array, jax.Array]:
-            """Per step: r̄ (2.1) and the team reward (1/n) Σ_i r_i (for J_sample)."""
+            """Per step: r̄ (G.1) and the team reward (1/n) Σ_i r_i (for J_sample)."""
             bar = truncated_rewards(rewards, tables.reward_index, tables.reward_mask)
             return bar, rewards.mean(axis=-2)
 
@@ -781,7 +781,7 @@ def make_update(env: NetworkedEnv, cfg: Config, *, donate: bool = False) -> Upda
     ``Σ_t γ_m^t (1/n) Σ_i r_i^m``), ``ps_sample`` (Pareto-stationarity of the *sampled*
     gradients, an estimate biased upwards by their noise), ``lambda [M]`` (mean over agents),
     ``lambda_disagreement`` (``max_i ‖λ_i − mean λ‖_∞``, 0 unless consensus), ``td_error [M]``
-    (RMS TD error of the last critic pass; r̄ carries the 1/n of 2.1), ``agent_steps``
+    (RMS TD error of the last critic pass; r̄ carries the 1/n of (G.1)), ``agent_steps``
     (B·H·n), and the ``comm_*`` counts of :func:`communication` (constants, added outside
     the compiled function so that they are exact integers at any n).
 

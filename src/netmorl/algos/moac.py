@@ -1,7 +1,7 @@
-"""MOAC: the centralized multi-objective actor-critic baseline (DESIGN section 3).
+"""MOAC: the centralized multi-objective actor-critic baseline (docs/method.md eqs. (B.1)–(B.2)).
 
 Zhou et al., "Finite-time convergence and sample complexity of actor-critic multi-objective
-reinforcement learning", ICML 2024, on the networked problem of DESIGN section 1, with the
+reinforcement learning", ICML 2024, on the networked problem of docs/method.md section 1, with the
 same product softmax policy as GT-MOAC so that the two are compared like for like.
 
 One learner sees the global state and action. One iteration:
@@ -23,7 +23,7 @@ One learner sees the global state and action. One iteration:
        g_i^m = (1/B) Σ_b Σ_t γ_m^t δ_t^m ∇_{θ_i} log π_i(a_i^{b,t} | s_i^{b,t}).
 
 4. **Pareto weights**: min-norm weights of the central Gram matrix
-   ``G_{mm'} = Σ_i ⟨g_i^m, g_i^{m'}⟩`` (DESIGN eq. 2.5), ``λ ← (1 − η_λ) λ + η_λ λ̂``.
+   ``G_{mm'} = Σ_i ⟨g_i^m, g_i^{m'}⟩`` (docs/method.md eq. (G.12)), ``λ ← (1 − η_λ) λ + η_λ λ̂``.
 5. **Actor update**: ``θ ← θ + η_θ Σ_m λ_m g^m`` with ``η_θ = actor_lr · n``, the rule of
    GT-MOAC: ``∇_{θ_i} J^m`` shrinks like 1/n because J^m averages over the agents, and the
    same actor_lr then moves the logits alike at any n (``scale_actor_lr=False``: η_θ =
@@ -373,7 +373,7 @@ def actor_gradients(
 def pareto_weights(
     grads: jax.Array, lam: jax.Array, momentum: float
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Min-norm weights of the central Gram matrix, with momentum (DESIGN eq. 2.5).
+    """Min-norm weights of the central Gram matrix, with momentum (docs/method.md (G.12)–(G.13)).
 
     Args:
         grads: ``[M, n, S, A]`` per-objective gradients.

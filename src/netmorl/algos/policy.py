@@ -1,6 +1,6 @@
 """The product softmax policy and on-policy rollouts, shared by every algorithm.
 
-DESIGN section 1: ``π_θ(a|s) = Π_i π_i(a_i | s_i; θ_i)`` with
+docs/method.md eq. (M.3): ``π_θ(a|s) = Π_i π_i(a_i | s_i; θ_i)`` with
 ``π_i(·|s_i) = softmax(θ_i[s_i, :])``; θ has shape ``[n, S, A]`` and θ = 0 is uniform.
 """
 
@@ -165,7 +165,7 @@ def policy_gradient(
 ) -> jax.Array:
     """Score-function gradient of the product softmax policy, per objective.
 
-    Computes, for every agent i and objective m (DESIGN section 2.4),
+    Computes, for every agent i and objective m (docs/method.md eq. (G.11)),
     ``g_i^m = (1/B) Σ_b Σ_t coef[t, b, i, m] · ∇_{θ_i} log π_i(a_i^{b,t} | s_i^{b,t})``
     where ``coef`` already holds the discount and the critic value (e.g.
     ``γ_m^t (Q̂ − baseline)``). Because ``∇_{θ_i[s,·]} log π_i(a|s) = e_a − π_i(·|s)`` and

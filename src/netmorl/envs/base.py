@@ -1,6 +1,6 @@
 """The environment core: a typed spec plus a pure JAX functional core on batches.
 
-A networked multi-objective environment (DESIGN section 1) is
+A networked multi-objective environment (docs/method.md, section 1) is
 
 * an :class:`EnvSpec`: number of agents ``n``, interaction graph, local state and action
   counts ``S`` and ``A`` (padded maxima over agents), objective names (``M`` of them),

@@ -1,6 +1,6 @@
 """Build an environment from local functions: the way to define your own.
 
-A :class:`LocalEnv` is specified agent by agent, as DESIGN section 1 writes the model: agent
+A :class:`LocalEnv` is specified agent by agent, as docs/method.md eq. (M.2) writes the model: agent
 ``i`` sees its 1-hop neighbourhood ``s_{N_i}`` in padded form (``[K]`` states, slot 0 is ``i``
 itself, and a ``[K]`` mask), its own action ``a_i`` and, for the reward, its next state::
 

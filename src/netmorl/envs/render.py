@@ -1,7 +1,7 @@
 """Pictures of environments (the ``plot`` extra: matplotlib, drawn off-screen with Agg).
 
 * :func:`render_robot_paths`: the layered road network of ``robot-paths-v0`` at the positions
-  of DESIGN section 5, goal layer marked, robots drawn at their nodes;
+  of its docstring, goal layer marked, robots drawn at their nodes;
 * :func:`render_graph_states`: any environment's interaction graph (networkx spring layout,
   seeded) with agents coloured by local state, used by ``epidemic-v0``;
 * :func:`save_png`: ``env.render_rgb(states)`` written to a PNG file atomically.
@@ -96,7 +96,7 @@ def render_robot_paths(
 ) -> np.ndarray:
     """Picture of the road network with the robots at their nodes.
 
-    Nodes sit at their DESIGN section 5 positions ``(x, y) = (k, p − (l_k − 1)/2)``, edges are
+    Nodes sit at their documented positions ``(x, y) = (k, p − (l_k − 1)/2)``, edges are
     drawn as lines, the last (goal) layer is green. Robots are red dots spread on a small ring
     around their node; a node with more than one robot also shows the count.
 

@@ -1,6 +1,6 @@
 """``robot-paths-v0``: multi-robot path planning on a layered road network.
 
-The environment of the study that GT-MOAC comes from (DESIGN section 5).
+The environment of the study that GT-MOAC comes from (docs/method.md, section 5).
 
 **Road network.** A layered DAG with layer sizes ``l_1-…-l_K`` given as a string such as
 ``"3-3-2"`` or ``"5-5-5-3"``. Node ``p`` of layer ``k`` (0-based) has id

@@ -3,7 +3,7 @@
 * :mod:`~netmorl.experiments.spec`: :class:`RunSpec`, what one run is (JSON-able, named);
 * :mod:`~netmorl.experiments.store`: atomic writes and careful reads of the store's files;
 * :mod:`~netmorl.experiments.run`: :func:`run` one spec into a directory (config.json,
-  metrics.csv, checkpoint.npz, summary.json; DESIGN section 7), :func:`load_run` it back,
+  metrics.csv, checkpoint.npz, summary.json), :func:`load_run` it back,
   resume exactly from the checkpoint;
 * :mod:`~netmorl.experiments.sweep`: :func:`sweep` many specs serially, on processes or on
   Ray into one store with ``results.csv``; finished runs are skipped on a re-run;

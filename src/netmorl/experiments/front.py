@@ -1,11 +1,11 @@
-"""Tracing a Pareto front with GT-MOAC (issue 5, item 6).
+"""Tracing a Pareto front with GT-MOAC.
 
 :func:`trace_front` runs GT-MOAC from several random starts θ₀ with a set of preference
 vectors ``w`` (points of the simplex Δ_M, :func:`netmorl.mo.simplex_grid`) in two weighting
 modes:
 
 * ``scalarized`` — fixed-weight linear scalarization: λ = w for the whole run (the
-  ``scalarized`` preset with ``preference = w``, DESIGN 2.5 ``fixed`` mode), ascending
+  ``scalarized`` preset with ``preference = w``, the ``fixed`` λ mode), ascending
   ``Σ_m w_m J^m``;
 * ``scaled_min_norm`` — preference-scaled min-norm weights: every objective's gradient is
   scaled by ``w_m`` before the min-norm problem, ``λ̂ = argmin_λ ‖Σ_m λ_m w_m g^m‖²``, and θ

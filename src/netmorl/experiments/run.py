@@ -1,4 +1,4 @@
-"""One run, start to finish, in one directory that survives crashes (DESIGN section 7).
+"""One run, start to finish, in one directory that survives crashes.
 
 :func:`run` trains ``spec.algo`` on ``spec.make_env()`` and writes ``out_dir/``:
 
@@ -64,7 +64,7 @@ SUMMARY_FILE = "summary.json"
 CHECKPOINT_FILE = "checkpoint.npz"
 _CHECKPOINT_FORMAT = "netmorl-checkpoint-v1"
 
-#: The fields every ``summary.json`` holds (DESIGN section 7).
+#: The fields every ``summary.json`` holds.
 SUMMARY_FIELDS: tuple[str, ...] = (
     "algo",
     "env",
@@ -326,7 +326,7 @@ def _config_record(spec: RunSpec, env: Any, cfg: Any, checkpoint_every: int) -> 
 
 
 def summarize(spec: RunSpec, env: Any, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The summary of a finished run's rows (DESIGN section 7).
+    """The summary of a finished run's rows.
 
     ``J`` and ``pareto_stationarity`` are exact where the last row has exact values (the
     environment has an exact evaluator), else the sampled estimates; ``J_exact`` and

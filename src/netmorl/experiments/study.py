@@ -1,4 +1,4 @@
-"""The paper's study, reproduced, and its extension to wide networks (issue 5, items 4–5).
+"""The paper's study, reproduced, and its extension to wide networks.
 
 :func:`reproduce_paper` — robot paths ``3-3-2`` (6 robots): GT-MOAC with κ = 1 in the
 ``paper`` preset (no baseline, as the study) and the ``default`` preset (state baseline)
@@ -433,7 +433,7 @@ def reproduce_paper(
     text = (
         _header("GT-MOAC on robot paths: the paper's study", command, budget, mode)
         + "GT-MOAC with κ = 1, in the `paper` preset (no baseline, as the study) and the "
-        "`default` preset (state baseline, DESIGN 2.4), against exact central MGDA (the central "
+        "`default` preset (with the state baseline), against exact central MGDA (the central "
         "optimum) and, on 5-5-5-3, MOAC (one centralized learner).\n\n"
         + _COLUMNS_NOTE
         + "\n"

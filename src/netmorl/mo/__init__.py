@@ -1,5 +1,5 @@
 """Multi-objective tools: min-norm (MGDA) weights, Pareto-stationarity, Pareto filtering,
-hypervolume, IGD and preference weights (DESIGN.md section 2.5).
+hypervolume, IGD and preference weights (docs/method.md eq. (G.12)).
 
 Convention: objectives are maximised unless a function takes ``maximize=False``.
 """

@@ -1,11 +1,11 @@
-"""Min-norm (MGDA) weights and Pareto-stationarity (DESIGN.md sections 1 and 2.5).
+"""Min-norm (MGDA) weights and Pareto-stationarity (docs/method.md eqs. (M.7), (G.12)).
 
 Given per-objective gradients ``g^1..g^M`` and their Gram matrix
 ``G_{mm'} = <g^m, g^{m'}>``, the min-norm weights solve
 
-    (2.5)   λ̂ = argmin_{λ ∈ Δ_M} λᵀ G λ,    Δ_M = {λ ≥ 0, Σ_m λ_m = 1},
+    (G.12)  λ̂ = argmin_{λ ∈ Δ_M} λᵀ G λ,    Δ_M = {λ ≥ 0, Σ_m λ_m = 1},
 
-and the Pareto-stationarity measure of section 1 is the optimal value,
+and the Pareto-stationarity measure (M.7) is the optimal value,
 ``PS = min_{λ ∈ Δ_M} || Σ_m λ_m g^m ||² = λ̂ᵀ G λ̂``.
 
 The JAX solver is exact (no iterations, no step sizes): closed form for M = 2 and
@@ -37,7 +37,7 @@ def _check_gram_shape(shape: tuple[int, ...]) -> int:
 
 
 def _two_objective_weights(gram: jax.Array) -> jax.Array:
-    """Exact min-norm weights for M = 2 (closed form of eq. 2.5).
+    """Exact min-norm weights for M = 2 (closed form of eq. (G.12)).
 
     ``λ_1 = clip((G22 - G12) / (G11 + G22 - 2 G12), 0, 1)``; the denominator is
     ``||g^1 - g^2||²``. When it is zero the two gradients are equal and every λ is
@@ -186,7 +186,7 @@ def _min_norm_weights_jit(gram: jax.Array, ridge: float) -> jax.Array:
 
 
 def min_norm_weights(gram: ArrayLike, ridge: float = 1e-12) -> jax.Array:
-    """Min-norm weights ``λ̂ = argmin_{λ ∈ Δ_M} λᵀ G λ`` (DESIGN.md eq. 2.5), exactly.
+    """Min-norm weights ``λ̂ = argmin_{λ ∈ Δ_M} λᵀ G λ`` (docs/method.md eq. (G.12)), exactly.
 
     Args:
         gram: [M, M] symmetric positive semi-definite Gram matrix,
@@ -236,14 +236,14 @@ def _flatten_objective_gradients(grads: Any) -> jax.Array:
 
 
 def pareto_stationarity(grads: Any) -> tuple[jax.Array, jax.Array]:
-    """Pareto-stationarity ``PS = min_{λ ∈ Δ_M} || Σ_m λ_m g^m ||²`` (DESIGN.md section 1).
+    """Pareto-stationarity ``PS = min_{λ ∈ Δ_M} || Σ_m λ_m g^m ||²`` (docs/method.md eq. (M.7)).
 
     Args:
         grads: [M, ...] per-objective gradients (any trailing shape), or a pytree whose
             leaves all have leading axis M (e.g. one leaf per agent).
 
     Returns:
-        (ps, λ): ps is a scalar ≥ 0, λ: [M] the min-norm weights of eq. 2.5.
+        (ps, λ): ps is a scalar ≥ 0, λ: [M] the min-norm weights of eq. (G.12).
 
     λ comes from the Gram matrix ``G = g gᵀ``; ps is the squared norm of the combined
     gradient ``Σ_m λ_m g^m`` itself, which cannot come out negative by rounding the way
@@ -260,7 +260,7 @@ def pareto_stationarity(grads: Any) -> tuple[jax.Array, jax.Array]:
 def min_norm_weights_np(gram: ArrayLike) -> np.ndarray:
     """Reference min-norm weights in NumPy/float64, by the QP solver DAQP.
 
-    Solves eq. 2.5, ``min ½ λᵀ(2G)λ  s.t.  0 ≤ λ ≤ 1, 1ᵀλ = 1``, with ``daqp.solve``
+    Solves eq. (G.12), ``min ½ λᵀ(2G)λ  s.t.  0 ≤ λ ≤ 1, 1ᵀλ = 1``, with ``daqp.solve``
     (its automatic proximal regularisation handles singular G). Slow next to
     :func:`min_norm_weights`; meant as the independent reference in tests.
 

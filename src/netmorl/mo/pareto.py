@@ -1,6 +1,6 @@
-"""Pareto filtering, hypervolume, IGD and preference weights (NumPy; DESIGN.md section 2.5).
+"""Pareto filtering, hypervolume, IGD and preference weights (NumPy).
 
-Convention: objectives are **maximised** by default (the J^m of DESIGN.md section 1 are
+Convention: objectives are **maximised** by default (the J^m of docs/method.md eq. (M.4) are
 returns), ``maximize=False`` switches to minimisation. Point ``p`` dominates ``q`` under
 maximisation when ``p ≥ q`` in every coordinate and ``p > q`` in at least one.
 Hypervolume and dominance tests run in moocore, which minimises; maximisation is
