@@ -1,4 +1,5 @@
-"""The documentation site builds without a warning, and its getting-started example runs."""
+"""The documentation site builds without a warning, its getting-started example runs, and the
+code cites the method page's equations (which exist) and nothing outside the repository."""
 
 from __future__ import annotations
 
@@ -35,6 +36,8 @@ def test_mkdocs_build_strict(tmp_path: Path) -> None:
     assert "exact central MGDA" in study and "paper/plots/3_3_2_objectives.png" in study
     assert (site / "study" / "paper" / "plots" / "3_3_2_objectives.png").is_file()
     assert "preset" in (site / "gtmoac" / "index.html").read_text()
+    method = (site / "method" / "index.html").read_text()
+    assert "Pareto-stationary" in method and "(G.15)" in method
 
 
 def test_getting_started_example_runs() -> None:
@@ -47,3 +50,67 @@ def test_getting_started_example_runs() -> None:
     state = namespace["state"]
     env = namespace["env"]
     assert state.theta.shape == (env.spec.n, env.spec.num_states, env.spec.num_actions)
+
+
+# ---- citations ----------------------------------------------------------------------------
+#: Where the code, its docs and its benchmarks live (generated study runs are data, not text).
+CITING = ["src", "docs", "benchmarks", "tests", "README.md"]
+TEXT_SUFFIXES = {".py", ".md", ".sh", ".js", ".yml", ".toml", ".txt"}
+#: An equation label of docs/method.md: M (model), G (GT-MOAC), B (baselines), E (exact).
+LABEL = re.compile(r"(?<![A-Za-z0-9_.])([MGBE])\.(\d+)\b")
+#: The page defines a label where it tags a displayed equation, ``\text{(G.1)}``.
+DEFINED = re.compile(r"\\text\{\(([MGBE])\.(\d+)\)\}")
+
+
+def _text_files() -> list[Path]:
+    files: list[Path] = []
+    for name in CITING:
+        path = ROOT / name
+        candidates = [path] if path.is_file() else sorted(path.rglob("*"))
+        files += [
+            f for f in candidates
+            if f.is_file() and f.suffix in TEXT_SUFFIXES
+            and not any(part.endswith(".egg-info") or part in ("runs", "__pycache__")
+                        for part in f.relative_to(ROOT).parts)
+        ]
+    return files
+
+
+def _defined_labels() -> list[tuple[str, int]]:
+    text = (ROOT / "docs" / "method.md").read_text(encoding="utf-8")
+    return [(letter, int(number)) for letter, number in DEFINED.findall(text)]
+
+
+def test_method_page_numbers_each_label_once_and_in_order() -> None:
+    labels = _defined_labels()
+    assert len(labels) == len(set(labels)), "a label is defined twice in docs/method.md"
+    for letter in "MGBE":
+        numbers = [number for first, number in labels if first == letter]
+        assert numbers == list(range(1, len(numbers) + 1)), (letter, numbers)
+
+
+def test_every_cited_equation_exists_on_the_method_page() -> None:
+    defined = set(_defined_labels())
+    assert len(defined) > 20
+    missing = []
+    for path in _text_files():
+        for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            for letter, number in LABEL.findall(line):
+                if (letter, int(number)) not in defined:
+                    missing.append(f"{path.relative_to(ROOT)}:{lineno}: {letter}.{number}")
+    assert not missing, "labels cited but not defined in docs/method.md:\n" + "\n".join(missing)
+    # The docstrings cite the page by name somewhere in every algorithm and evaluator module.
+    for module in ("algos/gtmoac.py", "algos/moac.py", "algos/central.py", "exact.py"):
+        assert "docs/method.md" in (ROOT / "src" / "netmorl" / module).read_text(encoding="utf-8")
+
+
+def test_nothing_cites_the_external_spec_or_tracker_items() -> None:
+    # Spelt so that this file does not match itself.
+    spec = re.compile(r"\bDESIG[N]\b")
+    tracker = re.compile(r"\b[Ii]ssues? #?\d|[(][Ii]ssue\b")
+    hits = []
+    for path in _text_files():
+        for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if spec.search(line) or tracker.search(line):
+                hits.append(f"{path.relative_to(ROOT)}:{lineno}: {line.strip()}")
+    assert not hits, "\n".join(hits)
