@@ -35,7 +35,10 @@ import numpy as np
 from gymnasium.spaces import Box, Discrete
 from pettingzoo import ParallelEnv
 
-from netmorl.envs.base import EnvState, NetworkedEnv
+# Not imported from netmorl.envs.base, which builds this view (NetworkedEnv.parallel_env): the
+# two modules would import each other. Here ``env`` is a NetworkedEnv and a state an EnvState.
+NetworkedEnv = Any
+EnvState = Any
 
 __all__ = ["NetworkedParallelEnv", "agent_name"]
 

@@ -22,7 +22,6 @@ import numpy as np
 
 if TYPE_CHECKING:
     from netmorl.envs.base import NetworkedEnv
-    from netmorl.envs.robot_paths import RobotPaths
 
 __all__ = ["render_graph_states", "render_robot_paths", "robot_offsets", "save_png"]
 
@@ -92,7 +91,7 @@ def _edge_lines(pos: np.ndarray, edges: np.ndarray, colour: str) -> Any:
 
 
 def render_robot_paths(
-    env: RobotPaths, states: Sequence[int] | np.ndarray | None = None, *, dpi: int = 80
+    env: Any, states: Sequence[int] | np.ndarray | None = None, *, dpi: int = 80
 ) -> np.ndarray:
     """Picture of the road network with the robots at their nodes.
 
@@ -101,7 +100,7 @@ def render_robot_paths(
     around their node; a node with more than one robot also shows the count.
 
     Args:
-        env: a :class:`~netmorl.envs.robot_paths.RobotPaths`.
+        env: a :class:`~netmorl.envs.robot_paths.RobotPaths` (typed Any: that module imports this).
         states: ``[n]`` local states (the functional core's, not node ids); ``None`` draws the
             start.
         dpi: resolution; the figure grows with the network's depth and width.
