@@ -40,6 +40,7 @@ def test_mkdocs_build_strict(tmp_path: Path) -> None:
     assert "Pareto-stationary" in method and "(G.15)" in method
 
 
+@pytest.mark.slow
 def test_getting_started_example_runs() -> None:
     """The first custom environment of docs/index.md, executed as written."""
     text = (ROOT / "docs" / "index.md").read_text(encoding="utf-8")

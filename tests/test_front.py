@@ -85,6 +85,7 @@ def tiny_front(tmp_path_factory: pytest.TempPathFactory) -> front.FrontResult:
                              out_dir=out)
 
 
+@pytest.mark.slow
 def test_front_is_mutually_non_dominated(tiny_front: front.FrontResult) -> None:
     r = tiny_front
     assert r.points.shape == (2 * 2 * 2, 2) and r.exact
@@ -97,6 +98,7 @@ def test_front_is_mutually_non_dominated(tiny_front: front.FrontResult) -> None:
         assert any(np.all(q >= p) for q in r.nondominated)
 
 
+@pytest.mark.slow
 def test_front_hypervolume_matches_mo_and_brute_force(tiny_front: front.FrontResult) -> None:
     r = tiny_front
     assert r.hypervolume == pytest.approx(hypervolume(r.nondominated, r.reference_point))
@@ -106,6 +108,7 @@ def test_front_hypervolume_matches_mo_and_brute_force(tiny_front: front.FrontRes
     assert np.all(r.points > r.reference_point) and r.hypervolume > 0
 
 
+@pytest.mark.slow
 def test_front_points_are_exact_objectives_of_the_runs(tiny_front: front.FrontResult) -> None:
     from netmorl import exact
 
@@ -123,6 +126,7 @@ def test_front_points_are_exact_objectives_of_the_runs(tiny_front: front.FrontRe
     )
 
 
+@pytest.mark.slow
 def test_front_files(tiny_front: front.FrontResult) -> None:
     out = tiny_front.out_dir
     data = json.loads((out / "front.json").read_text())

@@ -512,6 +512,7 @@ def test_update_metrics(line4, consensus_runs):
     assert all(r["J_sample"][0] <= 0 and r["J_sample"][1] <= 0 for r in rows[1:])
 
 
+@pytest.mark.slow
 def test_make_train_scans_the_same_updates_and_vmaps_over_seeds(line4, consensus_runs):
     cfg, runs = consensus_runs
     train = jax.jit(jax.vmap(gtmoac.make_train(line4, cfg, 6)))
@@ -538,6 +539,7 @@ def test_presets_reduce_exact_pareto_stationarity_on_robot_paths(name, factor, a
         assert all(e > s for e, s in zip(end["J_exact"], start["J_exact"], strict=True))
 
 
+@pytest.mark.slow
 def test_train_seeds_split_over_host_devices_gives_each_seed_its_own_numbers(tmp_path):
     """With two host devices (a fresh process: the XLA flag must precede JAX),
     make_train_seeds pmaps the seeds and every seed gets the parameters of a one-device run."""
@@ -595,6 +597,7 @@ def test_compile_first_traces_once_and_gives_the_numbers_of_jit():
     assert runner.release_freed_heap() is (platform.libc_ver()[0] == "glibc")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ["robot-paths-v0", "epidemic-v0"])
 def test_make_update_matches_the_pure_update_and_donates(env_id):
     """make_update(donate=True) (compiled ahead, tables as arguments) gives the numbers of

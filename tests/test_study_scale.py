@@ -24,6 +24,7 @@ def _table_rows(report: str, heading: str) -> dict[str, list[str]]:
     return rows
 
 
+@pytest.mark.slow
 def test_reproduce_scale_tiny(tmp_path: Path) -> None:
     report = study.reproduce_scale(tmp_path, budget=TINY, progress=False, echo=False).read_text()
     assert "## n = 2 robots, `1-1-1-1`" in report and "## n = 4 robots, `2-2-2-1`" in report

@@ -180,12 +180,14 @@ def moac_serial(tmp_path_factory):
     return specs, rows
 
 
+@pytest.mark.slow
 def test_process_backend_equals_serial(moac_serial, tmp_path):
     specs, reference = moac_serial
     rows = sweep(specs, tmp_path, backend="process", workers=2, progress=False)
     assert comparable(rows) == comparable(reference)
 
 
+@pytest.mark.slow
 def test_ray_backend_equals_serial_and_records_failures(moac_serial, tmp_path):
     pytest.importorskip("ray")
     specs, reference = moac_serial
