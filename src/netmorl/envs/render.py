@@ -1,7 +1,7 @@
 """Pictures of environments (the ``plot`` extra: matplotlib, drawn off-screen with Agg).
 
 * :func:`render_robot_paths`: the layered road network of ``robot-paths-v0`` at the positions
-  of DESIGN section 5, goal layer marked, robots drawn at their nodes;
+  of its docstring, goal layer marked, robots drawn at their nodes;
 * :func:`render_graph_states`: any environment's interaction graph (networkx spring layout,
   seeded) with agents coloured by local state, used by ``epidemic-v0``;
 * :func:`save_png`: ``env.render_rgb(states)`` written to a PNG file atomically.
@@ -22,7 +22,6 @@ import numpy as np
 
 if TYPE_CHECKING:
     from netmorl.envs.base import NetworkedEnv
-    from netmorl.envs.robot_paths import RobotPaths
 
 __all__ = ["render_graph_states", "render_robot_paths", "robot_offsets", "save_png"]
 
@@ -92,16 +91,16 @@ def _edge_lines(pos: np.ndarray, edges: np.ndarray, colour: str) -> Any:
 
 
 def render_robot_paths(
-    env: RobotPaths, states: Sequence[int] | np.ndarray | None = None, *, dpi: int = 80
+    env: Any, states: Sequence[int] | np.ndarray | None = None, *, dpi: int = 80
 ) -> np.ndarray:
     """Picture of the road network with the robots at their nodes.
 
-    Nodes sit at their DESIGN section 5 positions ``(x, y) = (k, p − (l_k − 1)/2)``, edges are
+    Nodes sit at their documented positions ``(x, y) = (k, p − (l_k − 1)/2)``, edges are
     drawn as lines, the last (goal) layer is green. Robots are red dots spread on a small ring
     around their node; a node with more than one robot also shows the count.
 
     Args:
-        env: a :class:`~netmorl.envs.robot_paths.RobotPaths`.
+        env: a :class:`~netmorl.envs.robot_paths.RobotPaths` (typed Any: that module imports this).
         states: ``[n]`` local states (the functional core's, not node ids); ``None`` draws the
             start.
         dpi: resolution; the figure grows with the network's depth and width.
