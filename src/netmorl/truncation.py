@@ -378,7 +378,8 @@ def projected_gradients(
     """``[M, n, S, A]`` the policy gradient with critic ``values`` ``[H, n, M, G, A]`` in
     place of the action-averaged Q, with no sampling:
 
-        g_i^m[s_i, a] = Σ_t γ_m^t Σ_{s ∋ s_i} d_t(s) π_i(a|s_i) (Q̂(s, a, t) − Σ_{a'} π_i(a'|s_i) Q̂(s, a', t)).
+        g_i^m[s_i, a] = Σ_t γ_m^t Σ_{s ∋ s_i} d_t(s) π_i(a|s_i) (Q̂(s, a, t) − V̂(s, t)),
+        V̂(s, t) = Σ_{a'} π_i(a'|s_i) Q̂(s, a', t).
 
     With :func:`action_averaged_q` (team reward) it is :func:`netmorl.exact.gradients`; with
     :func:`critic_fixed_point` it is the bias of a fully fitted GT-MOAC critic.
@@ -395,5 +396,6 @@ def projected_gradients(
         q = values[:, i]  # [H, M, G, A]
         advantage = q - np.einsum("ga,tmga->tmg", probs, q)[..., None]
         per_state = np.einsum("tm,tg,ga,tmga->mga", discount, pol.dist, probs, advantage)
-        np.add.at(grads[:, i], (slice(None), model.states[:, i]), per_state)
+        onehot = (model.states[:, i][:, None] == np.arange(num_states)).astype(np.float64)
+        grads[:, i] = np.einsum("mga,gs->msa", per_state, onehot)  # sum over s ∋ s_i
     return grads

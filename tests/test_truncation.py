@@ -1,0 +1,171 @@
+"""The exact truncation analysis (netmorl.truncation) against the exact evaluator, finite
+differences and its own identities; GT-MOAC's sampled gradient estimate against both."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+import netmorl
+from netmorl import exact
+from netmorl import truncation as tr
+from netmorl.algos import features, gtmoac
+
+
+@pytest.fixture(scope="module")
+def tiny_robots():
+    """3 robots on 3-3-2 (one per start): small enough to enumerate (|S|·|A|·|S| ≈ 1.4e6)."""
+    return netmorl.make("robot-paths-v0", network="3-3-2", robots_per_start=1)
+
+
+@pytest.fixture(scope="module")
+def line_epidemic():
+    """A sparse epidemic: 5 agents on a line (diameter 4), coupled transitions."""
+    return netmorl.make("epidemic-v0", topology="line", n=5)
+
+
+def _theta(env, seed):
+    spec = env.spec
+    if seed is None:
+        return np.zeros((spec.n, spec.num_states, spec.num_actions))
+    return np.random.default_rng(seed).normal(size=(spec.n, spec.num_states, spec.num_actions))
+
+
+@pytest.mark.parametrize("name", ["robots", "epidemic"])
+def test_agent_returns_average_to_the_exact_objectives(name, tiny_robots, line_epidemic):
+    env = tiny_robots if name == "robots" else line_epidemic
+    theta = _theta(env, 3)
+    per_agent = tr.agent_objectives(env, theta)
+    assert per_agent.shape == (env.spec.n, env.spec.num_objectives)
+    np.testing.assert_allclose(per_agent.mean(axis=0), exact.objectives(env, theta), atol=1e-12)
+
+
+def test_agent_jacobian_matches_finite_differences(line_epidemic):
+    env = line_epidemic
+    theta = _theta(env, 4)
+    jac = tr.agent_jacobian(env, theta)  # [j, M, i, S, A]
+    eps = 1e-6
+    for i, s, a in [(0, 0, 1), (2, 1, 0), (4, 1, 1)]:
+        up, down = theta.copy(), theta.copy()
+        up[i, s, a] += eps
+        down[i, s, a] -= eps
+        fd = (tr.agent_objectives(env, up) - tr.agent_objectives(env, down)) / (2 * eps)
+        np.testing.assert_allclose(jac[:, :, i, s, a], fd, atol=1e-7)
+
+
+@pytest.mark.parametrize(("network", "seed"),
+                         [("3-3-2", None), ("3-3-2", 0), ("4-3-1", 0), ("5-5-5-3", 0)])
+def test_reward_truncation_error_falls_with_kappa_to_zero(network, seed):
+    """The gradient of a critic exact for its truncated reward (the bias of the `-t` maps on
+    robot paths): its error never grows with κ_r and vanishes at the diameter."""
+    env = netmorl.make("robot-paths-v0", network=network)
+    theta = _theta(env, seed)
+    reference = exact.gradients(env, theta)
+    diameter = env.spec.graph.diameter()
+    errors = [tr.relative_error(tr.truncated_gradients(env, theta, k), reference).max()
+              for k in range(diameter + 1)]
+    assert errors[0] > 0.1  # independent learners miss the congestion they cause
+    assert all(b <= a + 1e-12 for a, b in zip(errors, errors[1:], strict=False))
+    assert errors[-1] < 1e-10
+
+
+def test_action_averaged_q_gives_the_exact_gradient(line_epidemic):
+    env = line_epidemic
+    theta = _theta(env, 5)
+    model = tr.enumerate_model(env)
+    q = tr.action_averaged_q(env, theta, model=model)
+    assert q.shape == (env.spec.horizon, env.spec.n, env.spec.num_objectives, 2**5, 2)
+    grads = tr.projected_gradients(env, theta, q, model=model)
+    np.testing.assert_allclose(grads, exact.gradients(env, theta), atol=1e-12)
+    # At the last step Q̄ is the expected immediate team reward: check one entry by hand.
+    pol = tr._policy(model, theta)
+    g, a_i, i = 7, 1, 2
+    rows = model.actions[:, i] == a_i
+    team = model.rewards[g][rows].mean(axis=1)  # [GA', M]
+    weights = pol.joint[g][rows] / pol.joint[g][rows].sum()
+    np.testing.assert_allclose(q[-1, i, :, g, a_i], weights @ team, atol=1e-12)
+
+
+@pytest.mark.parametrize("kappa", [0, 1, 2])
+def test_pairwise_t_fixed_point_is_the_reward_truncated_gradient(tiny_robots, kappa):
+    """Robots move independently, so the time-crossed pairwise critic's exact TD fixed point
+    gives exactly the reward-truncated gradient (docs/truncation.md), at every κ."""
+    env = tiny_robots
+    theta = _theta(env, 1)
+    values = tr.critic_fixed_point(env, theta, kappa, "pairwise-t")
+    projected = tr.projected_gradients(env, theta, values)
+    truncated = tr.truncated_gradients(env, theta, kappa)
+    np.testing.assert_allclose(projected, truncated, atol=1e-9)
+
+
+def test_feature_class_error_plateaus_but_joint_t_vanishes(line_epidemic):
+    """On a coupled network the `local` map keeps a feature-class error at every κ, while the
+    tabular `joint-t` critic's error falls with κ and is zero at the diameter."""
+    env = line_epidemic
+    theta = _theta(env, None)
+    reference = exact.gradients(env, theta)
+    model = tr.enumerate_model(env)
+
+    def error(kappa, name):
+        values = tr.critic_fixed_point(env, theta, kappa, name, model=model)
+        return tr.relative_error(tr.projected_gradients(env, theta, values, model=model),
+                                 reference).max()
+
+    joint = [error(k, "joint-t") for k in range(5)]
+    assert all(b < a for a, b in zip(joint, joint[1:], strict=False))
+    assert joint[-1] < 1e-10
+    assert error(4, "local") > 0.02
+    # The feature-class part: at κ = 1 every map sees the same ball, joint-t is the best.
+    assert joint[1] <= min(error(1, "local"), error(1, "pairwise")) + 1e-12
+
+
+def test_crossed_maps_index_one_block_per_step():
+    env = netmorl.make("robot-paths-v0", network="3-3-2")
+    spec = env.spec
+    base = features.make_feature_map(spec, 1, "pairwise", False)
+    crossed = features.make_feature_map(spec, 1, "pairwise-t", True)
+    assert crossed.num_features == base.num_features * spec.horizon
+    states = np.zeros((2, spec.n), np.int32)
+    actions = np.ones((2, spec.n), np.int32)
+    for t in (0, 3):
+        idx_b = np.asarray(features.feature_indices(base, states, t, actions))
+        idx_c = np.asarray(features.feature_indices(crossed, states, t, actions))
+        # The own block (s_i, a_i) of the crossed map lies past H copies of the slot block.
+        slot_width = base.num_features - spec.num_states * spec.num_actions
+        shift = np.where(np.arange(base.num_slots) < base.num_slots - 1,
+                         t * slot_width, slot_width * (spec.horizon - 1)
+                         + t * spec.num_states * spec.num_actions)
+        np.testing.assert_array_equal(idx_c, idx_b + shift)
+
+
+def test_estimate_gradients_is_noise_around_the_fixed_point(tiny_robots):
+    """With the exact-at-the-diameter map, the sampled estimate's error falls with episodes
+    (it is noise, not bias) and is small with enough of them."""
+    env = tiny_robots
+    theta = _theta(env, None)
+    reference = exact.gradients(env, theta)
+    cfg = gtmoac.preset("default", kappa=2, features="pairwise-t")
+    few = tr.relative_error(
+        gtmoac.estimate_gradients(jax.random.key(0), env, cfg, theta, 256), reference).max()
+    many = tr.relative_error(
+        gtmoac.estimate_gradients(jax.random.key(0), env, cfg, theta, 8192), reference).max()
+    assert many < 0.6 * few
+    assert many < 0.15
+    again = gtmoac.estimate_gradients(jax.random.key(0), env, cfg, theta, 256)
+    np.testing.assert_array_equal(
+        again, gtmoac.estimate_gradients(jax.random.key(0), env, cfg, theta, 256))
+
+
+def test_estimate_gradients_rejects_bad_input(tiny_robots):
+    cfg = gtmoac.preset("default")
+    with pytest.raises(ValueError, match="episodes"):
+        gtmoac.estimate_gradients(jax.random.key(0), tiny_robots, cfg, _theta(tiny_robots, 0), 0)
+    with pytest.raises(ValueError, match="shape"):
+        gtmoac.estimate_gradients(jax.random.key(0), tiny_robots, cfg, np.zeros((2, 2, 2)), 8)
+
+
+def test_exact_module_exposes_the_truncation_analysis():
+    assert exact.truncated_gradients is tr.truncated_gradients
+    with pytest.raises(AttributeError):
+        _ = exact.no_such_function  # type: ignore[attr-defined]
