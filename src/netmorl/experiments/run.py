@@ -10,11 +10,22 @@
   exact values exist on evaluated rows only);
 * ``checkpoint.npz``: the algorithm state's arrays, the next iteration, the loop key, the spec
   and every metrics row so far, written every ``checkpoint_every`` iterations and at the end;
-* ``summary.json``: written last, so its presence means the run finished (fields below).
+* ``summary.json``: written last (fields below);
+* ``run.lock``: the claim of the process training into the directory (its PID and host),
+  there while it trains.
+
+A run is **finished** when its files agree (:func:`unfinished_reason`): the summary is valid
+and of this spec, the checkpoint holds every iteration, ``metrics.csv`` holds exactly the
+checkpoint's rows and the summary's results are those of the rows. A second run into a
+directory that a live process trains into is refused, naming that process; the claim of a
+killed run is taken over only by ``resume=True``. Resuming a finished run repairs a damaged
+``metrics.csv`` or summary from the checkpoint.
 
 Every write is atomic (:mod:`netmorl.experiments.store`). Everything is built and validated
 (environment, config, initial state, update) before the directory is created, so a bad spec
-leaves nothing behind. The key of iteration ``t`` is ``fold_in(key, t)``
+leaves nothing behind. A write that fails (a full disk) stops the run with a
+:class:`RunDirectoryError`; the directory keeps its last complete checkpoint, from which
+``resume=True`` continues. The key of iteration ``t`` is ``fold_in(key, t)``
 (:func:`netmorl.algos.runner.train_loop`), so ``resume=True`` continues from the checkpoint
 with exactly the numbers of an uninterrupted run; only ``wall_time_s`` differs.
 
@@ -26,6 +37,7 @@ give the same θ.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import math
 from collections.abc import Callable, Sequence
@@ -42,10 +54,12 @@ from netmorl.experiments.spec import RunSpec
 __all__ = [
     "CHECKPOINT_FILE",
     "CONFIG_FILE",
+    "CLAIM_FILE",
     "METRICS_FILE",
     "SUMMARY_FIELDS",
     "SUMMARY_FILE",
     "Checkpoint",
+    "RunDirectoryError",
     "RunResult",
     "flatten_row",
     "is_finished",
@@ -56,12 +70,14 @@ __all__ = [
     "run",
     "run_keys",
     "summarize",
+    "unfinished_reason",
 ]
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 SUMMARY_FILE = "summary.json"
 CHECKPOINT_FILE = "checkpoint.npz"
+CLAIM_FILE = "run.lock"
 _CHECKPOINT_FORMAT = "netmorl-checkpoint-v1"
 
 #: The fields every ``summary.json`` holds (DESIGN section 7).
@@ -98,6 +114,10 @@ _LEADING = (
 )
 
 Progress = Callable[[int, dict[str, Any]], None]
+
+
+class RunDirectoryError(ValueError):
+    """The run directory cannot be written (unwritable, or the disk is full)."""
 
 
 # ---- results -----------------------------------------------------------------------------
@@ -174,8 +194,10 @@ def run(
     Args:
         spec: what to run.
         out_dir: the run directory (created, parents too).
-        resume: continue from ``out_dir/checkpoint.npz``. A finished run returns its summary
-            without training.
+        resume: continue from ``out_dir/checkpoint.npz`` (from the start when a run was
+            killed before its first checkpoint), taking over the claim of a killed run. A
+            finished run returns its summary without training, after rebuilding a damaged
+            ``metrics.csv`` or summary from the checkpoint.
         progress: ``True`` for a rich progress bar on stderr (iteration, objectives, PS),
             ``False`` for none, or a callable ``progress(iteration, row)``.
         checkpoint_every: write the checkpoint and ``metrics.csv`` every this many
@@ -187,11 +209,12 @@ def run(
     Raises:
         ValueError: a bad spec, a directory that already holds a run (without ``resume``),
             a corrupt checkpoint or one of another spec, a diverged run (non-finite
-            objectives).
-        FileNotFoundError: ``resume`` and no checkpoint in ``out_dir``.
+            objectives); :class:`~netmorl.experiments.store.ClaimError` when another
+            process trains into ``out_dir`` (or a killed one did, without ``resume``);
+            :class:`RunDirectoryError` when a write fails (a full disk).
+        FileNotFoundError: ``resume`` and no checkpoint (nor config) in ``out_dir``.
     """
     from netmorl import algos
-    from netmorl.algos import runner
 
     if (
         isinstance(checkpoint_every, bool)
@@ -205,21 +228,69 @@ def run(
     init_key, loop_key = run_keys(spec.seed)
     initial = module.init(init_key, env, cfg)
     update = _cached_update(spec.algo, env, cfg)
-    objectives = tuple(env.spec.objectives)
 
-    if resume:
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{path} exists and is not a directory")
+    if resume and not path.is_dir():
+        raise FileNotFoundError(f"run directory {path} does not exist")
+    if resume and not any((path / name).is_file() for name in (CHECKPOINT_FILE, CONFIG_FILE)):
+        raise FileNotFoundError(f"no checkpoint to resume in {path} (no {CHECKPOINT_FILE})")
+    # Everything that can be checked has been: only now does anything touch the disk.
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RunDirectoryError(
+            f"cannot create the run directory {path} ({err.strerror or err})"
+        ) from None
+    try:
+        with store.claim(path, CLAIM_FILE, take_over_stale=resume, what="run directory"):
+            return _run_claimed(
+                spec, path, env, cfg, initial, update, loop_key, resume, progress,
+                checkpoint_every,
+            )  # fmt: skip
+    except OSError as err:
+        raise _write_error(path, err) from None
+
+
+def _write_error(path: Path, err: OSError) -> RunDirectoryError:
+    """The one-line error of a write that failed: a full disk says how to go on."""
+    reason = err.strerror or str(err)
+    if err.errno in (errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC), errno.EFBIG):
+        kept = "its last complete checkpoint" if (path / CHECKPOINT_FILE).is_file() else "nothing"
+        return RunDirectoryError(
+            f"no space left on the disk of {path} ({reason}); the run directory keeps {kept}: "
+            "free space, then resume the run (--resume)"
+        )
+    return RunDirectoryError(f"cannot write the run directory {path} ({reason})")
+
+
+def _run_claimed(
+    spec: RunSpec,
+    path: Path,
+    env: Any,
+    cfg: Any,
+    initial: Any,
+    update: Any,
+    loop_key: jax.Array,
+    resume: bool,
+    progress: bool | Progress,
+    checkpoint_every: int,
+) -> dict[str, Any]:
+    """The body of :func:`run`, with ``path`` claimed by this process."""
+    from netmorl.algos import runner
+
+    objectives = tuple(env.spec.objectives)
+    if resume and (path / CHECKPOINT_FILE).is_file():
         ckpt = load_checkpoint(path, spec, template=initial)
-        if not np.array_equal(ckpt.key, np.asarray(loop_key)):
+        if not np.array_equal(ckpt.key, _key_array(loop_key)):
             raise ValueError(f"{path / CHECKPOINT_FILE} holds another key than seed {spec.seed}")
         state, prior_rows, start = ckpt.state, ckpt.rows, ckpt.iteration
-        if start >= spec.iterations and (path / SUMMARY_FILE).is_file():
-            try:
-                return load_summary(path)
-            except ValueError:
-                pass  # rewrite it below from the checkpoint's rows
+        if start >= spec.iterations:
+            return _repair_finished(path, spec, env, prior_rows)
+    elif resume:  # killed before its first checkpoint: nothing to keep, start again
+        _check_config_spec(path, spec)
+        state, prior_rows, start = initial, [], 0
     else:
-        if path.exists() and not path.is_dir():
-            raise ValueError(f"{path} exists and is not a directory")
         held = [name for name in (SUMMARY_FILE, CHECKPOINT_FILE) if (path / name).exists()]
         if held:
             raise ValueError(
@@ -228,8 +299,6 @@ def run(
             )
         state, prior_rows, start = initial, [], 0
 
-    # Everything that can be checked has been: only now does anything touch the disk.
-    path.mkdir(parents=True, exist_ok=True)
     store.atomic_write_json(path / CONFIG_FILE, _config_record(spec, env, cfg, checkpoint_every))
 
     new_rows: list[dict[str, Any]] = []
@@ -337,10 +406,8 @@ def summarize(spec: RunSpec, env: Any, rows: Sequence[dict[str, Any]]) -> dict[s
     from netmorl import __version__
 
     steps = [r for r in rows if r["iteration"] >= 0]
-    last = steps[-1] if steps else {}
     first = next((r for r in rows if r["iteration"] == -1), {})
-    exact = "J_exact" in last
-    ps_exact = "ps_exact" in last
+    results = _results_of_rows(rows)
     return {
         "run_name": spec.run_name(),
         "algo": spec.algo,
@@ -352,20 +419,113 @@ def summarize(spec: RunSpec, env: Any, rows: Sequence[dict[str, Any]]) -> dict[s
         "iterations": spec.iterations,
         "n_agents": env.spec.n,
         "objectives": list(env.spec.objectives),
-        "J": last.get("J_exact") if exact else last.get("J_sample"),
-        "J_exact": exact,
-        "pareto_stationarity": last.get("ps_exact") if ps_exact else last.get("ps_sample"),
-        "pareto_stationarity_exact": ps_exact,
-        "lambda": last.get("lambda", last.get("lambda_exact")),
+        **{name: results[name] for name in ("J", "J_exact", "pareto_stationarity")},
+        "pareto_stationarity_exact": results["pareto_stationarity_exact"],
+        "lambda": results["lambda"],
         "J_initial": first.get("J_exact"),
         "pareto_stationarity_initial": first.get("ps_exact"),
         "wall_time_s": float(sum(r.get("wall_time_s", 0.0) for r in steps)),
         # Iteration 0 includes compiling the update and the exact evaluator.
         "wall_time_first_s": float(steps[0].get("wall_time_s", 0.0)) if steps else 0.0,
-        "agent_steps": int(sum(r.get("agent_steps", 0) for r in steps)),
+        "agent_steps": results["agent_steps"],
         "status": "ok",
         "netmorl_version": __version__,
     }
+
+
+def _results_of_rows(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The summary's results that follow from the metrics rows alone (exact where the last
+    row has exact values), as JSON gives them back: what a summary must agree with."""
+    steps = [r for r in rows if r["iteration"] >= 0]
+    last = steps[-1] if steps else {}
+    exact = "J_exact" in last
+    ps_exact = "ps_exact" in last
+    results = {
+        "iterations_recorded": len(steps),
+        "J": last.get("J_exact") if exact else last.get("J_sample"),
+        "J_exact": exact,
+        "pareto_stationarity": last.get("ps_exact") if ps_exact else last.get("ps_sample"),
+        "pareto_stationarity_exact": ps_exact,
+        "lambda": last.get("lambda", last.get("lambda_exact")),
+        "agent_steps": int(sum(r.get("agent_steps", 0) for r in steps)),
+    }
+    return dict(json.loads(json.dumps(store.json_safe(results))))
+
+
+def _repair_finished(
+    path: Path, spec: RunSpec, env: Any, rows: Sequence[dict[str, Any]]
+) -> dict[str, Any]:
+    """A finished run resumed: ``metrics.csv`` and the summary rebuilt from the checkpoint's
+    ``rows`` where they do not hold exactly what the rows say; the summary returned."""
+    objectives = tuple(env.spec.objectives)
+    if _metrics_text_on_disk(path) != _metrics_text(rows, objectives):
+        _write_metrics(path, rows, objectives)
+    try:
+        summary = load_summary(path)
+        if _summary_disagrees(summary, rows) is None and summary["seed"] == spec.seed:
+            return summary
+    except (FileNotFoundError, ValueError):
+        pass
+    summary = summarize(spec, env, rows)
+    store.atomic_write_json(path / SUMMARY_FILE, summary)
+    return summary
+
+
+def _summary_disagrees(summary: dict[str, Any], rows: Sequence[dict[str, Any]]) -> str | None:
+    """The first summary field that the rows contradict, or ``None``."""
+    results = _results_of_rows(rows)
+    for name, value in results.items():
+        if name != "iterations_recorded" and summary.get(name) != value:
+            return name
+    return None
+
+
+def _check_config_spec(path: Path, spec: RunSpec) -> None:
+    """``path/config.json`` is of ``spec`` (a ``ValueError`` naming the file otherwise)."""
+    config = store.read_json(path / CONFIG_FILE)
+    saved = config.get("spec") if isinstance(config, dict) else None
+    if saved != spec.to_dict():
+        name = RunSpec.from_dict(saved).run_name() if isinstance(saved, dict) else "unreadable"
+        raise ValueError(
+            f"{path / CONFIG_FILE} belongs to another run ({name}), not {spec.run_name()}"
+        )
+
+
+def unfinished_reason(out_dir: str | Path, spec: RunSpec | None = None) -> str | None:
+    """``None`` when ``out_dir`` holds a finished run (of ``spec``, when given), else what is
+    missing or damaged, in a few words.
+
+    Finished means the files agree: a valid ``summary.json``, a ``config.json`` of the spec,
+    a checkpoint of every iteration, a ``metrics.csv`` with exactly the checkpoint's rows,
+    and a summary whose results are those of the rows.
+    """
+    path = Path(out_dir)
+    try:
+        summary = load_summary(path)
+        config = store.read_json(path / CONFIG_FILE)
+        if not isinstance(config, dict) or not isinstance(config.get("spec"), dict):
+            return f"{CONFIG_FILE} is not a run config"
+        saved = RunSpec.from_dict(config["spec"])
+        objectives = tuple(config["env"]["objectives"])
+    except (FileNotFoundError, ValueError, KeyError, TypeError) as err:
+        return str(err) or type(err).__name__
+    if spec is not None and saved != spec:
+        return f"{CONFIG_FILE} is of another run ({saved.run_name()})"
+    try:
+        iteration, rows = _checkpoint_rows(path / CHECKPOINT_FILE, saved)
+    except (FileNotFoundError, ValueError) as err:
+        return str(err)
+    if iteration != saved.iterations or summary.get("iterations") != saved.iterations:
+        return f"the checkpoint holds {iteration} of {saved.iterations} iterations"
+    recorded = _results_of_rows(rows)["iterations_recorded"]
+    if recorded != saved.iterations:
+        return f"the checkpoint records {recorded} rows for {saved.iterations} iterations"
+    if _metrics_text_on_disk(path) != _metrics_text(rows, objectives):
+        return f"{METRICS_FILE} does not hold the checkpoint's {recorded} rows (damaged)"
+    field = _summary_disagrees(summary, rows)
+    if field is not None:
+        return f"{SUMMARY_FILE} disagrees with the checkpoint on {field}"
+    return None
 
 
 # ---- metrics.csv -------------------------------------------------------------------------
@@ -402,17 +562,35 @@ def metrics_columns(flat_rows: Sequence[dict[str, Any]], objectives: Sequence[st
 
 
 def _write_metrics(path: Path, rows: Sequence[dict[str, Any]], objectives: Sequence[str]) -> None:
+    store.atomic_write_text(path / METRICS_FILE, _metrics_text(rows, objectives))
+
+
+def _metrics_text(rows: Sequence[dict[str, Any]], objectives: Sequence[str]) -> str:
+    """The text of ``metrics.csv`` for these rows."""
     flat = [flatten_row(r, objectives) for r in rows]
-    store.atomic_write_csv(path / METRICS_FILE, flat, metrics_columns(flat, objectives))
+    return store.csv_text(flat, metrics_columns(flat, objectives))
 
 
-def _parse_cell(text: str) -> int | float | None:
+def _metrics_text_on_disk(path: Path) -> str | None:
+    try:
+        return (path / METRICS_FILE).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
+
+
+def _parse_cell(text: str | None) -> int | float | None:
+    if text is None:
+        raise ValueError("the row is cut short")
     if text == "":
         return None
     try:
         return int(text)
     except ValueError:
+        pass
+    try:
         return float(text)
+    except ValueError:
+        raise ValueError(f"{text!r} is not a number") from None
 
 
 # ---- checkpoint --------------------------------------------------------------------------
@@ -424,15 +602,47 @@ def _save_checkpoint(
         "format": np.array(_CHECKPOINT_FORMAT),
         "spec": np.array(spec.to_json()),
         "iteration": np.array(iteration, dtype=np.int64),
-        "key": np.asarray(key),
+        "key": _key_array(key),
         "rows": np.array(json.dumps(list(rows))),
         "state_paths": np.array(
             json.dumps([jax.tree_util.keystr(p) for p, _ in leaves_with_paths])
         ),
     }
     for k, (_, leaf) in enumerate(leaves_with_paths):
-        arrays[f"state_{k}"] = np.asarray(leaf)
+        arrays[f"state_{k}"] = _key_array(leaf)
     store.atomic_save_npz(path / CHECKPOINT_FILE, arrays)
+
+
+def _is_typed_key(value: Any) -> bool:
+    dtype = getattr(value, "dtype", None)
+    return dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key)
+
+
+def _key_array(value: Any) -> np.ndarray:
+    """``value`` as a NumPy array; a typed JAX key (``jax.random.key``) as its raw data
+    (``jax.random.key_data``), which :func:`_like` wraps back."""
+    if _is_typed_key(value):
+        return np.asarray(jax.random.key_data(value))
+    return np.asarray(value)
+
+
+def _checkpoint_rows(file: Path, spec: RunSpec) -> tuple[int, list[dict[str, Any]]]:
+    """``(iteration, rows)`` of a checkpoint of ``spec``, without loading its state arrays."""
+    if not file.is_file():
+        raise FileNotFoundError(f"no {CHECKPOINT_FILE}")
+    try:
+        with np.load(file, allow_pickle=False) as data:
+            if str(data["format"]) != _CHECKPOINT_FORMAT or str(data["spec"]) != spec.to_json():
+                raise ValueError("of another format or run")
+            iteration = int(data["iteration"])
+            rows = json.loads(str(data["rows"]))
+    except Exception as err:  # zipfile, OSError, KeyError, ...: all mean damaged
+        raise ValueError(f"{CHECKPOINT_FILE} is corrupt ({type(err).__name__}: {err})") from None
+    if not isinstance(rows, list) or not all(
+        isinstance(r, dict) and isinstance(r.get("iteration"), int) for r in rows
+    ):
+        raise ValueError(f"{CHECKPOINT_FILE} is corrupt (its rows are not metrics rows)")
+    return iteration, rows
 
 
 def load_checkpoint(out_dir: str | Path, spec: RunSpec, *, template: Any) -> Checkpoint:
@@ -476,7 +686,7 @@ def load_checkpoint(out_dir: str | Path, spec: RunSpec, *, template: Any) -> Che
     if len(leaves) != len(loaded):
         raise ValueError(f"{file} holds {len(loaded)} state arrays, the algorithm {len(leaves)}")
     for name, want, got in zip(paths, leaves, loaded, strict=True):
-        want = np.asarray(want)
+        want = _key_array(want)
         if want.shape != got.shape or want.dtype != got.dtype:
             raise ValueError(
                 f"{file}: state{name} is {got.dtype}{list(got.shape)}, the algorithm expects "
@@ -490,7 +700,10 @@ def load_checkpoint(out_dir: str | Path, spec: RunSpec, *, template: Any) -> Che
 def _like(template: Any, saved: np.ndarray) -> Any:
     """A saved leaf as the kind of value the algorithm keeps there: NumPy stays NumPy (and
     float64 stays float64, which ``jnp.asarray`` would narrow), JAX arrays become JAX arrays,
-    Python scalars Python scalars."""
+    Python scalars Python scalars, typed keys typed keys of the same implementation."""
+    if _is_typed_key(template):
+        impl = jax.random.key_impl(template)
+        return jax.random.wrap_key_data(jax.numpy.asarray(saved), impl=impl)
     if isinstance(template, np.ndarray):
         return saved
     if isinstance(template, np.generic):
@@ -519,20 +732,9 @@ def load_summary(out_dir: str | Path) -> dict[str, Any]:
 
 
 def is_finished(out_dir: str | Path, spec: RunSpec | None = None) -> bool:
-    """``out_dir`` holds a valid summary (of ``spec``, when given, as ``config.json`` says)."""
-    path = Path(out_dir)
-    try:
-        summary = load_summary(path)
-        if spec is None:
-            return True
-        config = store.read_json(path / CONFIG_FILE)
-        return (
-            isinstance(config, dict)
-            and config.get("spec") == spec.to_dict()
-            and summary["iterations"] == spec.iterations
-        )
-    except (FileNotFoundError, ValueError):
-        return False
+    """``out_dir`` holds a finished run (of ``spec``, when given) whose files agree
+    (:func:`unfinished_reason`)."""
+    return unfinished_reason(out_dir, spec) is None
 
 
 def load_run(out_dir: str | Path) -> RunResult:
@@ -555,13 +757,19 @@ def load_run(out_dir: str | Path) -> RunResult:
         raise ValueError(f"{path / CONFIG_FILE} is not a run config (missing {err})") from None
     rows: list[dict[str, Any]] = []
     if (path / METRICS_FILE).is_file():
-        try:
-            rows = [
-                {name: _parse_cell(text) for name, text in row.items()}
-                for row in store.read_csv(path / METRICS_FILE)
-            ]
-        except (ValueError, TypeError) as err:
-            raise ValueError(f"{path / METRICS_FILE} is not a metrics table ({err})") from None
+        table = store.read_csv(path / METRICS_FILE)
+        for line, row in enumerate(table, start=2):
+            try:
+                if None in row:
+                    raise ValueError("the row has more cells than the header")
+                rows.append({name: _parse_cell(text) for name, text in row.items()})
+                if not isinstance(rows[-1].get("iteration"), int):
+                    raise ValueError("no iteration number")
+            except (ValueError, TypeError) as err:
+                raise ValueError(
+                    f"{path / METRICS_FILE} is damaged at line {line} ({err}); resuming the run "
+                    "(--resume) rebuilds it from the checkpoint"
+                ) from None
     summary = load_summary(path) if (path / SUMMARY_FILE).exists() else None
     return RunResult(spec=spec, rows=rows, summary=summary, path=path, objectives=objectives)
 

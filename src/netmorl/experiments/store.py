@@ -5,7 +5,13 @@ the target's own directory (same filesystem), are flushed and fsynced, and the t
 then replaces the target with :func:`os.replace`, which POSIX and Windows both make atomic.
 A reader (or a crash) therefore sees either the old file or the new one, never half of one;
 an interrupted write leaves at most a hidden ``.<name>.*.tmp`` file, which is removed when
-the writer sees the error.
+the writer sees the error. Files get the permissions any other tool would give them: ``0666``
+less the user's umask.
+
+A directory is **claimed** by one writer at a time (:func:`claim`): a lock file, created
+atomically (``O_CREAT | O_EXCL``), holds the owner's PID and host. A second writer is refused
+with the owner's name; a claim whose process is gone (a killed run) is *stale* and is taken
+over only when the caller says so (``resume``).
 
 Reads fail with one clear line: :class:`FileNotFoundError` naming a missing file,
 :class:`ValueError` naming a file that is not what it should be.
@@ -19,19 +25,24 @@ import io
 import json
 import math
 import os
+import socket
 import tempfile
-from collections.abc import Iterable, Mapping, Sequence
+import time
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 __all__ = [
+    "ClaimError",
     "atomic_save_npz",
     "atomic_write_bytes",
     "atomic_write_csv",
     "atomic_write_json",
     "atomic_write_text",
+    "claim",
+    "csv_text",
     "json_safe",
     "read_csv",
     "read_json",
@@ -45,7 +56,9 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
+            if hasattr(os, "fchmod"):
+                os.fchmod(handle.fileno(), 0o666 & ~_umask())  # mkstemp's own mode is 0600
+            _write_all(handle, data)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, target)
@@ -55,6 +68,25 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
         raise
     _fsync_directory(target.parent)
     return target
+
+
+def _write_all(handle: Any, data: bytes) -> None:
+    """The one place the bytes of a store file are written (a full disk raises here)."""
+    handle.write(data)
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where the platform tells (Linux)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)  # elsewhere: read it by setting it, and put it straight back
+    os.umask(mask)
+    return mask
 
 
 def _fsync_directory(directory: Path) -> None:
@@ -105,12 +137,18 @@ def atomic_write_csv(
 ) -> Path:
     """Write ``rows`` as CSV with a header of ``columns``, atomically. A missing value (or
     ``None``) is an empty cell; floats are written with ``repr``, which reads back exactly."""
+    return atomic_write_text(path, csv_text(rows, columns))
+
+
+def csv_text(rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> str:
+    """The text :func:`atomic_write_csv` writes for ``rows`` (so a reader can tell whether a
+    file on disk still holds exactly these rows)."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(columns)
     for row in rows:
         writer.writerow(["" if row.get(c) is None else row[c] for c in columns])
-    return atomic_write_text(path, buffer.getvalue())
+    return buffer.getvalue()
 
 
 def atomic_save_npz(path: str | os.PathLike[str], arrays: Mapping[str, Any]) -> Path:
@@ -171,3 +209,104 @@ def read_npz(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
         raise ValueError(
             f"{target} is corrupt or not an .npz file ({type(err).__name__}: {err})"
         ) from None
+
+
+# ---- claims ------------------------------------------------------------------------------
+class ClaimError(ValueError):
+    """A directory is claimed by another writer (a live process, or a stale claim that the
+    caller did not ask to take over)."""
+
+
+def _owner_alive(owner: Mapping[str, Any]) -> bool | None:
+    """Whether the claim's process still runs: ``None`` when it cannot be told (another host,
+    or an unreadable claim)."""
+    if owner.get("host") != socket.gethostname() or not isinstance(owner.get("pid"), int):
+        return None
+    try:
+        os.kill(owner["pid"], 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, under another user
+        return True
+    except OSError:
+        return None
+    return True
+
+
+def _read_claim(lock: Path) -> dict[str, Any]:
+    try:
+        owner = json.loads(lock.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return {}
+    return owner if isinstance(owner, dict) else {}
+
+
+def _describe_owner(owner: Mapping[str, Any]) -> str:
+    return f"PID {owner.get('pid', '?')} on {owner.get('host', '?')}"
+
+
+@contextlib.contextmanager
+def claim(
+    directory: str | os.PathLike[str], lock_name: str, *, take_over_stale: bool, what: str
+) -> Iterator[Path]:
+    """Hold ``directory/lock_name`` for the duration of the ``with`` block.
+
+    Args:
+        directory: an existing directory.
+        lock_name: the lock file's name in it.
+        take_over_stale: take over a claim whose process is gone on this host (else refuse).
+        what: what the directory is, for the messages (``run directory``).
+
+    Raises:
+        ClaimError: the directory is claimed by a live process, by one that cannot be checked
+            (another host), or by a stale claim and ``take_over_stale`` is false; the message
+            names the owner.
+        OSError: the lock file cannot be created (an unwritable directory).
+    """
+    lock = Path(directory) / lock_name
+    record = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}
+    for _ in range(3):  # a stale claim removed by us, or by a concurrent taker, then retried
+        try:
+            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            owner = _read_claim(lock)
+            alive = _owner_alive(owner)
+            if alive is False and take_over_stale:
+                with contextlib.suppress(FileNotFoundError):
+                    lock.unlink()
+                continue
+            if alive is False:
+                raise ClaimError(
+                    f"{what} {directory} holds a stale claim of {_describe_owner(owner)} (that "
+                    "process is gone); resume it (--resume) to take it over"
+                ) from None
+            if alive is None and owner:
+                raise ClaimError(
+                    f"{what} {directory} is claimed by {_describe_owner(owner)}, which cannot be "
+                    f"checked from here; if that process is gone, delete {lock}"
+                ) from None
+            if not owner:  # being written this instant, or garbage: look once more
+                time.sleep(0.05)
+                if not _read_claim(lock):
+                    raise ClaimError(
+                        f"{what} {directory} holds an unreadable claim {lock}; if no run uses "
+                        "the directory, delete it"
+                    ) from None
+                continue
+            raise ClaimError(
+                f"{what} {directory} is in use by {_describe_owner(owner)}; wait for it to "
+                "finish or choose another directory"
+            ) from None
+        try:
+            os.write(fd, json.dumps(record).encode("utf-8"))
+        finally:
+            os.close(fd)
+        break
+    else:
+        raise ClaimError(f"{what} {directory}: could not claim {lock} (claimed concurrently)")
+    try:
+        yield lock
+    finally:
+        if _read_claim(lock).get("pid") == os.getpid():
+            with contextlib.suppress(FileNotFoundError):
+                lock.unlink()
