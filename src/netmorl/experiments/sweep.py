@@ -4,37 +4,53 @@ A sweep directory holds::
 
     out_dir/sweep.json            the specs of the sweep (and the backend)
     out_dir/runs/<run_name>/      one run directory per spec (netmorl.experiments.run)
+    out_dir/sweep.lock            the claim of the driver running the sweep (PID, host)
     out_dir/results.csv           one row per run: run_name, algo, preset, seed, env.<arg>,
-                                  the overrides, status (ok|failed), error, attempts,
-                                  J_<objective>, J_exact, pareto_stationarity,
+                                  the overrides, status (ok|failed|unfinished), error,
+                                  attempts, J_<objective>, J_exact, pareto_stationarity,
                                   lambda_<objective>, wall_time_s, agent_steps
 
 ``results.csv`` is rewritten (atomically) after every finished run, so a killed sweep leaves
-a valid table of what it finished. Re-running the sweep **skips finished runs** (a valid
-``summary.json`` of the same spec; their ``attempts`` is 0), resumes unfinished ones from
-their checkpoints and runs the rest. A run that raises is tried once more (``retries``), from
-its checkpoint when it has one, and then recorded as ``failed`` with its error: never
-silently dropped.
+a valid table of what it finished. Re-running the sweep **skips finished runs** (their files
+agree, :func:`~netmorl.experiments.run.unfinished_reason`; their ``attempts`` is 0), resumes
+unfinished ones from their checkpoints and runs the rest. A run that raises is tried once
+more (``retries``), from its checkpoint when it has one, and then recorded as ``failed`` with
+its error: never silently dropped.
+
+A second sweep into the same directory **merges**: ``sweep.json`` and ``results.csv`` list
+the runs of both, one row per run directory, rebuilt from the run directories (a run of the
+earlier sweep that did not finish keeps its ``failed`` row, or is ``unfinished``). Two sweeps
+at once into one directory are refused (the claim), and a run directory that a live process
+trains into is never written by another (the run's own claim): such a run is recorded as
+failed, naming the owner.
 
 Backends:
 
 * ``serial``: in this process, one after another;
 * ``process``: a :class:`~concurrent.futures.ProcessPoolExecutor` with the ``spawn`` start
-  method (JAX is not fork-safe), ``workers`` processes;
+  method (JAX is not fork-safe), ``workers`` processes, which end when the driver ends, even
+  when it is killed (``PR_SET_PDEATHSIG`` on Linux, a watch on the parent elsewhere);
 * ``ray`` (the ``ray`` extra): each run a Ray task with one CPU (``max_retries=1`` covers a
   crashed worker; exceptions are retried by the task itself). ``address`` joins an existing
   cluster (``ray.init(address=...)``, the run directories should then be on a filesystem the
   nodes share; a task also ships its files back and the driver writes those that did not
   arrive); without it a local Ray with ``workers`` CPUs is started and shut down at the end.
+  Ray is started before anything is written: when it cannot start, the sweep raises one
+  ``ValueError`` saying why and leaves the directory as it was.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import itertools
 import multiprocessing
 import os
 import re
+import signal
+import sys
+import threading
+import time
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -48,9 +64,9 @@ from netmorl.experiments.run import (
     METRICS_FILE,
     SUMMARY_FILE,
     describe_row,
-    is_finished,
     load_summary,
     run,
+    unfinished_reason,
 )
 from netmorl.experiments.spec import RunSpec
 
@@ -70,6 +86,7 @@ BACKENDS: tuple[str, ...] = ("serial", "process", "ray")
 RESULTS_FILE = "results.csv"
 SWEEP_FILE = "sweep.json"
 RUNS_DIR = "runs"
+CLAIM_FILE = "sweep.lock"
 
 Outcome = dict[str, Any]
 
@@ -187,8 +204,9 @@ def _execute(
     error = ""
     for attempt in range(1, retries + 2):
         try:
-            _clear_stale(path)
-            resume = (path / CHECKPOINT_FILE).is_file()
+            # A directory a run was started in is resumed: from its checkpoint, or from the
+            # start when it was killed before one (its stale claim is taken over).
+            resume = (path / CHECKPOINT_FILE).is_file() or (path / CONFIG_FILE).is_file()
             summary = run(
                 spec, path, resume=resume, progress=False, checkpoint_every=checkpoint_every
             )
@@ -215,14 +233,6 @@ def _execute(
         "summary": None,
         "files": {},
     }
-
-
-def _clear_stale(path: Path) -> None:
-    """A summary.json that :func:`is_finished` rejected (unreadable, or of another spec) would
-    block a fresh run; it is removed, the checkpoint is kept (it is checked on resume)."""
-    summary = path / SUMMARY_FILE
-    if summary.exists():
-        summary.unlink()
 
 
 # ---- the sweep ---------------------------------------------------------------------------
@@ -284,19 +294,55 @@ def sweep(
     root = Path(out_dir)
     if root.exists() and not root.is_dir():
         raise ValueError(f"{root} exists and is not a directory")
-    (root / RUNS_DIR).mkdir(parents=True, exist_ok=True)
+    created = [d for d in (root, root / RUNS_DIR) if not d.exists()]
+    try:
+        (root / RUNS_DIR).mkdir(parents=True, exist_ok=True)
+        with store.claim(root, CLAIM_FILE, take_over_stale=True, what="sweep directory"):
+            return _sweep_claimed(
+                specs, objectives, root, backend, workers, address, progress, retries,
+                checkpoint_every,
+            )  # fmt: skip
+    except _NoRay:
+        for directory in reversed(created):  # leave the directory as it was
+            with contextlib.suppress(OSError):
+                directory.rmdir()
+        raise
+    except OSError as err:
+        raise ValueError(
+            f"cannot write the sweep directory {root} ({err.strerror or err}); free space "
+            "or choose another directory, then run the sweep again (finished runs are kept)"
+        ) from None
+
+
+def _sweep_claimed(
+    specs: list[RunSpec],
+    objectives: dict[str, tuple[str, ...]],
+    root: Path,
+    backend: str,
+    workers: int | None,
+    address: str | None,
+    progress: bool | Callable[[Outcome], None],
+    retries: int,
+    checkpoint_every: int,
+) -> list[dict[str, Any]]:
+    """The body of :func:`sweep`, with ``root`` claimed by this process."""
     from netmorl import __version__
 
-    store.atomic_write_json(
-        root / SWEEP_FILE,
-        {"specs": [s.to_dict() for s in specs], "backend": backend, "netmorl_version": __version__},
-    )
+    earlier = _earlier_specs(root)
+    names = {s.run_name() for s in specs}
+    everything = [s for s in earlier if s.run_name() not in names] + specs
+    for spec in everything:
+        if spec.run_name() not in objectives:
+            env, _ = spec.validate()
+            objectives[spec.run_name()] = tuple(env.spec.objectives)
+    earlier_rows = _earlier_rows(root)
 
     outcomes: dict[str, Outcome] = {}
     pending: list[RunSpec] = []
-    for spec in specs:
+    for spec in everything:
         run_dir = root / RUNS_DIR / spec.run_name()
-        if is_finished(run_dir, spec):
+        reason = unfinished_reason(run_dir, spec)
+        if reason is None:
             outcomes[spec.run_name()] = {
                 "run_name": spec.run_name(),
                 "status": "ok",
@@ -304,29 +350,72 @@ def sweep(
                 "attempts": 0,
                 "summary": load_summary(run_dir),
             }
-        else:
+        elif spec.run_name() in names:
             pending.append(spec)
+        else:  # a run of an earlier sweep into this directory, not asked for now
+            old = earlier_rows.get(spec.run_name(), {})
+            failed = old.get("status") == "failed"
+            outcomes[spec.run_name()] = {
+                "run_name": spec.run_name(),
+                "status": "failed" if failed else "unfinished",
+                "error": old.get("error", "") if failed else reason,
+                "attempts": _number(old.get("attempts", "")) or 0,
+                "summary": None,
+            }
 
-    columns = results_columns(specs, objectives)
+    started_ray = _start_ray(workers, address) if backend == "ray" and pending else False
+    try:
+        store.atomic_write_json(
+            root / SWEEP_FILE,
+            {
+                "specs": [s.to_dict() for s in everything],
+                "backend": backend,
+                "netmorl_version": __version__,
+            },
+        )
+        columns = results_columns(everything, objectives)
 
-    def write_results() -> list[dict[str, Any]]:
-        rows = [
-            _result_row(s, outcomes[s.run_name()], objectives[s.run_name()])
-            for s in specs
-            if s.run_name() in outcomes
-        ]
-        store.atomic_write_csv(root / RESULTS_FILE, rows, columns)
-        return rows
+        def write_results() -> None:
+            rows = [
+                _result_row(s, outcomes[s.run_name()], objectives[s.run_name()])
+                for s in everything
+                if s.run_name() in outcomes
+            ]
+            store.atomic_write_csv(root / RESULTS_FILE, rows, columns)
 
-    with _sweep_progress(progress, len(specs), len(outcomes)) as notify:
-        write_results()
-        for outcome in _dispatch(
-            backend, pending, root, workers, address, retries, checkpoint_every
-        ):
-            outcomes[outcome["run_name"]] = outcome
+        with _sweep_progress(progress, len(specs), len(specs) - len(pending)) as notify:
             write_results()
-            notify(outcome)
+            for outcome in _dispatch(
+                backend, pending, root, workers, address, retries, checkpoint_every
+            ):
+                outcomes[outcome["run_name"]] = outcome
+                write_results()
+                notify(outcome)
+    finally:
+        if started_ray:
+            _import_ray().shutdown()
     return [_result_row(s, outcomes[s.run_name()], objectives[s.run_name()]) for s in specs]
+
+
+def _earlier_specs(root: Path) -> list[RunSpec]:
+    """The specs of an earlier sweep into ``root`` (its ``sweep.json``), in its order."""
+    if not (root / SWEEP_FILE).is_file():
+        return []
+    data = store.read_json(root / SWEEP_FILE)
+    try:
+        return [RunSpec.from_dict(d) for d in data["specs"]]
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(
+            f"{root / SWEEP_FILE} is not a sweep's record ({err}); choose another directory"
+        ) from None
+
+
+def _earlier_rows(root: Path) -> dict[str, dict[str, str]]:
+    """The rows of an earlier ``results.csv`` by run name (none where it is unreadable)."""
+    try:
+        return {row.get("run_name") or "": row for row in store.read_csv(root / RESULTS_FILE)}
+    except (FileNotFoundError, ValueError):
+        return {}
 
 
 def _dispatch(
@@ -359,7 +448,12 @@ def _dispatch_processes(
 ) -> Iterator[Outcome]:
     context = multiprocessing.get_context("spawn")  # JAX's threads do not survive a fork
     count = min(workers or os.cpu_count() or 1, len(jobs))
-    with ProcessPoolExecutor(max_workers=count, mp_context=context) as pool:
+    with ProcessPoolExecutor(
+        max_workers=count,
+        mp_context=context,
+        initializer=_end_with_driver,
+        initargs=(os.getpid(),),
+    ) as pool:
         futures = {
             pool.submit(_execute, data, run_dir, retries, checkpoint_every): data
             for data, run_dir in jobs
@@ -369,6 +463,26 @@ def _dispatch_processes(
                 yield future.result()
             except Exception as err:  # the worker process died (BrokenProcessPool, ...)
                 yield _crashed(futures[future], err)
+
+
+def _end_with_driver(driver_pid: int) -> None:
+    """Initializer of a worker process: end it when the driver ends, even by ``SIGKILL``, so
+    that no orphan goes on writing into the run directories that a rerun uses."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            pr_set_pdeathsig = 1
+            ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+            if os.getppid() != driver_pid:  # the driver died before the prctl
+                os._exit(1)
+            return
+    threading.Thread(target=_watch_driver, args=(driver_pid,), daemon=True).start()
+
+
+def _watch_driver(driver_pid: int) -> None:
+    """Where there is no parent-death signal: end this process once its parent is gone."""
+    while os.getppid() == driver_pid:
+        time.sleep(0.5)
+    os._exit(1)
 
 
 def _import_ray() -> Any:
@@ -386,13 +500,45 @@ def _dispatch_ray(
     retries: int,
     checkpoint_every: int,
 ) -> Iterator[Outcome]:
+    ray = _import_ray()  # sweep() has started it
+    # max_retries: a crashed worker process; exceptions are retried inside _execute.
+    task = ray.remote(num_cpus=1, max_retries=1)(_execute)
+    refs = {
+        task.remote(data, run_dir, retries, checkpoint_every, True): (data, run_dir)
+        for data, run_dir in jobs
+    }
+    waiting = list(refs)
+    while waiting:
+        done, waiting = ray.wait(waiting, num_returns=1)
+        for ref in done:
+            data, run_dir = refs[ref]
+            try:
+                outcome = ray.get(ref)
+            except Exception as err:  # the task's worker died twice, or Ray failed
+                yield _crashed(data, err)
+                continue
+            _receive_files(Path(run_dir), outcome.pop("files", {}))
+            yield outcome
+
+
+class _NoRay(ValueError):
+    """Ray could not start: nothing of the sweep has been written."""
+
+
+def _start_ray(workers: int | None, address: str | None) -> bool:
+    """Start (or join, with ``address``) Ray unless it runs already; whether it was started.
+
+    Raises:
+        ValueError: Ray cannot start or the cluster cannot be joined (one line saying why).
+    """
     ray = _import_ray()
-    started = False
-    if not ray.is_initialized():
-        with warnings.catch_warnings():
-            # Ray starts its daemons with subprocess (fork and exec at once), which JAX's
-            # fork warning cannot tell from a bare fork.
-            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
+    if ray.is_initialized():
+        return False
+    with warnings.catch_warnings():
+        # Ray starts its daemons with subprocess (fork and exec at once), which JAX's
+        # fork warning cannot tell from a bare fork.
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
+        try:
             if address is not None:
                 ray.init(address=address, log_to_driver=False)
             else:
@@ -401,29 +547,13 @@ def _dispatch_ray(
                     include_dashboard=False,
                     log_to_driver=False,
                 )
-        started = True
-    try:
-        # max_retries: a crashed worker process; exceptions are retried inside _execute.
-        task = ray.remote(num_cpus=1, max_retries=1)(_execute)
-        refs = {
-            task.remote(data, run_dir, retries, checkpoint_every, True): (data, run_dir)
-            for data, run_dir in jobs
-        }
-        waiting = list(refs)
-        while waiting:
-            done, waiting = ray.wait(waiting, num_returns=1)
-            for ref in done:
-                data, run_dir = refs[ref]
-                try:
-                    outcome = ray.get(ref)
-                except Exception as err:  # the task's worker died twice, or Ray failed
-                    yield _crashed(data, err)
-                    continue
-                _receive_files(Path(run_dir), outcome.pop("files", {}))
-                yield outcome
-    finally:
-        if started:
-            ray.shutdown()
+        except Exception as err:  # Ray raises many kinds; all mean "no cluster"
+            with contextlib.suppress(Exception):
+                ray.shutdown()
+            where = f"join the Ray cluster at {address}" if address else "start a local Ray"
+            reason = " ".join(f"{type(err).__name__}: {err}".split())[:300]
+            raise _NoRay(f"could not {where} ({reason}); nothing was written") from None
+    return True
 
 
 def _receive_files(run_dir: Path, files: Mapping[str, bytes]) -> None:
