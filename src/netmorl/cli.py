@@ -421,7 +421,11 @@ def train(
     ] = None,
     preference: Annotated[
         str | None,
-        typer.Option("--preference", help="Fixed weights, one per objective: 1,0,0 (gtmoac)."),
+        typer.Option(
+            "--preference",
+            help="Fixed weights, one per objective: 1,0,0 (gtmoac); implies --lambda-mode "
+            "fixed (another --lambda-mode with it is an error).",
+        ),
     ] = None,
     baseline: Annotated[
         bool | None,
@@ -448,7 +452,7 @@ def train(
     --resume --out DIR continues DIR from its checkpoint with the spec saved in
     DIR/config.json (options repeated from the first command must agree).
     """
-    from netmorl.experiments.run import CONFIG_FILE, run
+    from netmorl.experiments.run import CONFIG_FILE, RunDirectoryError, run
     from netmorl.experiments.spec import RunSpec
     from netmorl.experiments.store import read_json
 
@@ -481,6 +485,12 @@ def train(
                 data[key] = value
         data["env_kwargs"] = {**data.get("env_kwargs", {}), **_env_kwargs(network, env_arg)}
         data["overrides"] = {**data.get("overrides", {}), **_overrides(explicit, set_)}
+        if preference is not None and "lambda_mode" not in data["overrides"]:
+            preset_cfg = RunSpec(env_id=data["env_id"], algo=data["algo"],
+                                 preset=data["preset"]).config()  # fmt: skip
+            preset_mode = getattr(preset_cfg, "lambda_mode", "fixed")
+            if preset_mode != "fixed":  # --preference means fixed weights
+                data["overrides"]["lambda_mode"] = "fixed"
         return RunSpec.from_dict(data)
 
     if resume and out is not None:
@@ -499,7 +509,12 @@ def train(
     else:
         spec = spec_from_options(None)
     target = out if out is not None else Path("runs") / spec.run_name()
-    summary = run(spec, target, resume=resume, progress=progress, checkpoint_every=checkpoint_every)
+    try:
+        summary = run(
+            spec, target, resume=resume, progress=progress, checkpoint_every=checkpoint_every
+        )
+    except RunDirectoryError as err:
+        raise ValueError(f"--out: {err}") from None
     _print_summary(summary, target)
 
 
@@ -678,10 +693,10 @@ def front(
             f"preference {list(chosen[0])} has {len(chosen[0])} entries but {env} has "
             f"{count} objectives"
         )
-    if starts < 1 or iterations < 1 or seed < 0:
+    if starts < 1 or iterations < 1 or not 0 <= seed < 2**32:
         raise ValueError(
-            f"need --starts >= 1, --iterations >= 1, --seed >= 0; got {starts}, {iterations}, "
-            f"{seed}"
+            f"need --starts >= 1, --iterations >= 1, 0 <= --seed < 2**32; got {starts}, "
+            f"{iterations}, {seed}"
         )
     result = fronts.trace_front(
         env,

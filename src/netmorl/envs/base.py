@@ -24,13 +24,30 @@ sampling. Deterministic environments (robot paths) override :meth:`step` with a 
 direct form, and the tests check that both agree. A subclass that keeps large tables names
 their attributes in :attr:`NetworkedEnv.array_names` (without, they are embedded in each
 compiled program: correct, only heavier to compile).
+
+**Inputs of** :meth:`~NetworkedEnv.step`, for every environment (the base class checks them
+around any subclass's ``step``). Actions and states must be integer arrays (booleans are
+refused) whose last axis has the ``n`` agents. On concrete arrays (outside ``jit``) an action
+outside ``0..A-1`` or a local state outside ``0..state_counts[i]-1`` raises a ``ValueError``
+naming the value and its index. Inside ``jit`` a value cannot raise: an out-of-range action
+means the environment's :attr:`~NetworkedEnv.idle_action` (``stay`` for robot paths, ``do
+nothing`` for the epidemic, action 0 for a :class:`~netmorl.envs.LocalEnv`) and a state is
+clamped into ``0..S-1``, so no agent ever reads another agent's table row. For a checked run
+inside ``jit``, step :meth:`~NetworkedEnv.checked` ``()`` under
+``jax.experimental.checkify.checkify``; the error it returns names the first bad index::
+
+    from jax.experimental import checkify
+    step = checkify.checkify(jax.jit(env.checked().step))
+    err, out = step(key, state, actions)
+    err.throw()          # JaxRuntimeError: step: action 7 of agent 3 (batch row 0) ...
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -103,7 +120,15 @@ class EnvSpec:
 
 def broadcast_gamma(gamma: float | Any, num_objectives: int) -> np.ndarray:
     """A scalar or length-M discount as an ``[M]`` float64 array (clear error otherwise)."""
-    arr = np.asarray(gamma, dtype=np.float64)
+    try:
+        if isinstance(gamma, (bool, str, bytes)):
+            raise TypeError(gamma)
+        arr = np.asarray(gamma, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"gamma must be a number in (0, 1] or one per objective ({num_objectives}), "
+            f"got {gamma!r}"
+        ) from None
     if arr.ndim == 0:
         arr = np.full(num_objectives, float(arr))
     if arr.shape != (num_objectives,):
@@ -114,12 +139,49 @@ def broadcast_gamma(gamma: float | Any, num_objectives: int) -> np.ndarray:
     return arr
 
 
+_StepFn = Callable[..., tuple[EnvState, jax.Array, jax.Array]]
+
+
+def _checking_inputs(step: _StepFn) -> _StepFn:
+    """``step`` with its state and actions checked first (:meth:`NetworkedEnv.step_inputs`)."""
+    if getattr(step, "_checks_inputs", False):
+        return step
+
+    @functools.wraps(step)
+    def checked_step(
+        self: NetworkedEnv, key: jax.Array, state: EnvState, actions: Any
+    ) -> tuple[EnvState, jax.Array, jax.Array]:
+        states, actions = self.step_inputs(state.states, actions)
+        return step(self, key, EnvState(states, state.t), actions)
+
+    checked_step._checks_inputs = True  # type: ignore[attr-defined]
+    return checked_step
+
+
+def _is_traced(value: Any) -> bool:
+    return isinstance(value, jax.core.Tracer)
+
+
+def _first_bad(bad: np.ndarray) -> tuple[int, ...]:
+    return tuple(int(i) for i in np.argwhere(bad)[0])
+
+
 class NetworkedEnv(ABC):
     """Base class of networked multi-objective environments (see the module docstring)."""
 
     #: registry id, e.g. ``"robot-paths-v0"``; set by subclasses.
     env_id: str = ""
     spec: EnvSpec
+    #: The action that an out-of-range action means inside ``jit`` (module docstring): the
+    #: environment's "do nothing" / "stay". Subclasses whose action 0 is not that set it.
+    idle_action: int = 0
+    #: Whether :meth:`step` adds ``checkify`` checks of its inputs (:meth:`checked`).
+    checkify_inputs: bool = False
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "step" in cls.__dict__:  # every environment's step gets the same input checks
+            cls.step = _checking_inputs(cls.__dict__["step"])  # type: ignore[method-assign]
 
     def __init__(self, spec: EnvSpec, **kwargs: Any) -> None:
         self.spec = spec
@@ -167,6 +229,79 @@ class NetworkedEnv(ABC):
         return self.spec.num_states
 
     # ---- functional core -----------------------------------------------------------------
+    def checked(self) -> NetworkedEnv:
+        """A shallow copy whose :meth:`step` reports out-of-range inputs inside ``jit`` too,
+        through ``jax.experimental.checkify`` (call it under ``checkify.checkify``)."""
+        clone = copy.copy(self)
+        clone.checkify_inputs = True
+        return clone
+
+    def step_inputs(self, states: Any, actions: Any) -> tuple[Any, Any]:
+        """The states ``[..., n]`` and actions ``[..., n]`` that :meth:`step` acts on.
+
+        Concrete arrays are checked and returned as they are; traced ones (inside ``jit``)
+        have out-of-range actions replaced by :attr:`idle_action` and states clamped into
+        ``0..S-1`` (module docstring), with ``checkify`` checks when :attr:`checkify_inputs`.
+
+        Raises:
+            ValueError: non-integer (or boolean) inputs, a last axis that is not the ``n``
+                agents, or (concrete arrays) a value out of range, naming it and its index.
+        """
+        n, num_actions = self.spec.n, self.spec.num_actions
+        counts = np.asarray(self.spec.state_counts)
+        checked = []
+        for what, value, upper in (("state", states, counts), ("action", actions, num_actions)):
+            if not hasattr(value, "dtype"):
+                value = np.asarray(value)
+            dtype = np.dtype(value.dtype)
+            if dtype == np.bool_ or not np.issubdtype(dtype, np.integer):
+                raise ValueError(
+                    f"{self.env_id or type(self).__name__} step: {what}s must be integers, "
+                    f"got {dtype} {what}s"
+                )
+            if np.shape(value)[-1:] != (n,):
+                raise ValueError(
+                    f"{self.env_id or type(self).__name__} step: {what}s must have the {n} "
+                    f"agents on their last axis, got shape {tuple(np.shape(value))}"
+                )
+            if not _is_traced(value):
+                concrete = np.asarray(value)
+                bad = (concrete < 0) | (concrete >= upper)
+                if bad.any():
+                    index = _first_bad(bad)
+                    limit = np.broadcast_to(upper, concrete.shape)[index]
+                    raise ValueError(
+                        f"{self.env_id or type(self).__name__} step: {what} "
+                        f"{concrete[index]} of agent {index[-1]} (index {index}) is out of "
+                        f"range 0..{int(limit) - 1}"
+                    )
+            checked.append(value)
+        states, actions = checked
+        if _is_traced(actions):
+            bad = (actions < 0) | (actions >= num_actions)
+            if self.checkify_inputs:
+                self._checkify_report("action", actions, bad)
+            actions = jnp.where(bad, jnp.asarray(self.idle_action, actions.dtype), actions)
+        if _is_traced(states):
+            if self.checkify_inputs:
+                self._checkify_report("state", states, (states < 0) | (states >= counts))
+            states = jnp.clip(states, 0, self.spec.num_states - 1)
+        return states, actions
+
+    def _checkify_report(self, what: str, values: jax.Array, bad: jax.Array) -> None:
+        from jax.experimental import checkify
+
+        flat = bad.reshape(-1)
+        first = jnp.argmax(flat)
+        checkify.check(
+            ~jnp.any(flat),
+            f"{self.env_id or type(self).__name__} step: {what} {{value}} at flat index "
+            f"{{index}} (agent {{agent}}) is out of range",
+            value=values.reshape(-1)[first],
+            index=first,
+            agent=first % self.spec.n,
+        )
+
     def reset(self, key: jax.Array, batch_size: int) -> EnvState:
         """Sample ``batch_size`` initial global states from ρ."""
         states = jax.random.categorical(key, self.initial_logits(), shape=(batch_size, self.spec.n))
@@ -180,7 +315,7 @@ class NetworkedEnv(ABC):
         Args:
             key: PRNG key for the transition noise.
             state: current :class:`EnvState`, states ``[B, n]``.
-            actions: ``[B, n]`` int actions.
+            actions: ``[B, n]`` int actions (out-of-range inputs: the module docstring).
 
         Returns:
             ``(next_state, rewards [B, n, M], done [B, n])``; ``done`` marks agents whose next
@@ -191,6 +326,8 @@ class NetworkedEnv(ABC):
         nxt = jax.random.categorical(key, logits, axis=-1).astype(jnp.int32)
         rewards = self.reward(state.states, actions, nxt)
         return EnvState(states=nxt, t=state.t + 1), rewards, self.terminal(nxt)
+
+    step = _checking_inputs(step)  # type: ignore[assignment]
 
     # ---- tables as arguments ---------------------------------------------------------------
     #: attribute names of the device arrays that the functional core reads (subclasses).

@@ -144,6 +144,8 @@ class NetworkedParallelEnv(ParallelEnv):  # type: ignore[misc]
         if seed is not None:
             if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool):
                 raise ValueError(f"seed must be an integer or None, got {seed!r}")
+            if not 0 <= seed < 2**32:  # JAX keys take 32-bit seeds; larger ones would wrap
+                raise ValueError(f"seed must lie in [0, 2**32 - 1], got {seed!r}")
             self._key = jax.random.key(int(seed))
         elif self._key is None:
             fresh = np.random.SeedSequence().generate_state(1)[0]  # OS entropy, as Gymnasium

@@ -19,7 +19,9 @@ sorted list of nodes it can reach from its start (``node_of``), so per-robot tab
 on wide networks; the PettingZoo view observes the node id itself (``Discrete(num_nodes)``).
 
 **Actions.** ``0..D−1`` take out-edge ``d`` (``D`` = largest out-degree); ``D`` stays. An
-action with no such edge also stays. Moves are deterministic.
+action with no such edge also stays. Moves are deterministic. ``step`` refuses an action
+outside ``0..D`` on concrete arrays; inside ``jit`` such an action stays too
+(``idle_action = D``).
 
 **Termination.** A robot in the last layer is done; that state is absorbing.
 
@@ -31,8 +33,9 @@ order (a subset may be chosen with ``objectives``):
    when that node is not in the last layer;
 3. ``energy``: −(length of the edge taken), or −``hover_cost`` when the robot stays.
 
-**Arguments.** ``network`` (layer string, default ``"3-3-2"``), ``robots_per_start`` (default
-2), ``objectives`` (subset of ``("time", "congestion", "energy")``, default all three),
+**Arguments.** ``network`` (layer string of digits and dashes, default ``"3-3-2"``),
+``robots_per_start`` (an integer, default 2), ``objectives`` (subset of
+``("time", "congestion", "energy")``, or one of those names, default all three),
 ``hover_cost`` (default 0.5), ``horizon`` (default ``5·(K−1)``), ``gamma`` (scalar or one per
 objective, default 0.9).
 
@@ -41,6 +44,7 @@ objective, default 0.9).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -65,14 +69,13 @@ def parse_layers(network: str) -> tuple[int, ...]:
     integers joined by ``-``."""
     if not isinstance(network, str) or not network.strip():
         raise ValueError(f"network must be a layer string such as '3-3-2', got {network!r}")
-    parts = network.strip().split("-")
-    try:
-        layers = tuple(int(p) for p in parts)
-    except ValueError:
+    # Digits and dashes only: int() alone would also take '3_3' (as 33), '+3' or '٣'.
+    if not re.fullmatch(r"[0-9]+(?:-[0-9]+)*", network.strip()):
         raise ValueError(
             f"network {network!r} is not a layer string: expected positive integers joined "
             "by '-', such as '3-3-2'"
-        ) from None
+        )
+    layers = tuple(int(p) for p in network.strip().split("-"))
     if any(size < 1 for size in layers):
         raise ValueError(f"network {network!r} has a layer of size < 1; every layer needs a node")
     if len(layers) < 2:
@@ -188,10 +191,12 @@ class RobotPaths(NetworkedEnv):
         gamma: float | Sequence[float] = 0.9,
     ) -> None:
         layers = parse_layers(network)
-        if not isinstance(robots_per_start, (int, np.integer)) or robots_per_start < 1:
+        if not _is_integer(robots_per_start) or robots_per_start < 1:
             raise ValueError(
                 f"robots_per_start must be a positive integer, got {robots_per_start!r}"
             )
+        if isinstance(objectives, str):  # one objective by name, not its letters
+            objectives = [objectives]
         objectives = tuple(OBJECTIVES if objectives is None else objectives)
         unknown = [o for o in objectives if o not in OBJECTIVES]
         if unknown or not objectives:
@@ -203,13 +208,20 @@ class RobotPaths(NetworkedEnv):
             raise ValueError(f"objectives {list(objectives)!r} name one objective twice")
         # Keep the documented order whatever order the user gave.
         objectives = tuple(o for o in OBJECTIVES if o in objectives)
-        if not np.isfinite(hover_cost) or hover_cost < 0:
+        if (
+            isinstance(hover_cost, bool)
+            or not isinstance(hover_cost, (int, float, np.integer, np.floating))
+            or not np.isfinite(hover_cost)
+            or hover_cost < 0
+        ):
             raise ValueError(f"hover_cost must be a finite number >= 0, got {hover_cost!r}")
         horizon = 5 * (len(layers) - 1) if horizon is None else horizon
-        if not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        if not _is_integer(horizon) or horizon < 1:
             raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
 
         self.road = road = RoadNetwork(layers)
+        #: The stay action ``D``: what an out-of-range action means inside ``jit``.
+        self.idle_action = road.max_out_degree
         num_starts = layers[0]
         n = num_starts * int(robots_per_start)
         self.robots_per_start = int(robots_per_start)
@@ -401,6 +413,11 @@ class RobotPaths(NetworkedEnv):
             "local_states": self.spec.num_states,
             "actions": self.spec.num_actions,
         }
+
+
+def _is_integer(value: Any) -> bool:
+    """An integer, and not a bool (which Python counts as one)."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 def _congestion_window(env: RobotPaths) -> int | None:

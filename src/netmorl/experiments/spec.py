@@ -280,7 +280,7 @@ class RunSpec:
         overrides: ``Config`` field → value, applied on top of the preset. Text values are
             parsed with the field's type; values are stored as JSON gives them back.
         iterations: updates in the run (≥ 1).
-        seed: the run's seed (≥ 0); the key of iteration t is ``fold_in(key, t)``.
+        seed: the run's seed (0 ≤ seed < 2³²); the key of iteration t is ``fold_in(key, t)``.
         eval_every: exact J and Pareto-stationarity every this many iterations (and at the
             start and the end); 0 evaluates only at the start and the end.
     """
@@ -303,8 +303,9 @@ class RunSpec:
                 raise ValueError(f"{name} must be an integer, got {value!r}")
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
-        if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if not 0 <= self.seed < 2**32:
+            # JAX keys take 32-bit seeds: a larger one would silently equal seed mod 2**32.
+            raise ValueError(f"seed must lie in [0, 2**32 - 1], got {self.seed}")
         if self.eval_every < 0:
             raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
         if not isinstance(self.env_kwargs, dict):
@@ -367,12 +368,19 @@ class RunSpec:
             ``(env, config)``.
 
         Raises:
-            ValueError: e.g. a preference whose length is not the number of objectives.
+            ValueError: e.g. a preference whose length is not the number of objectives, or
+                a preference with a ``lambda_mode`` that ignores it (not ``fixed``).
         """
         env = cached_env(self.env_id, json.dumps(self.env_kwargs, sort_keys=True))
         cfg = self.config()
         num_objectives = env.spec.num_objectives
         preference = getattr(cfg, "preference", None)
+        mode = getattr(cfg, "lambda_mode", "fixed")
+        if preference is not None and mode != "fixed":
+            raise ValueError(
+                f"preference {list(preference)} is used only with lambda_mode fixed, and "
+                f"lambda_mode is {mode!r}: set lambda_mode=fixed or drop the preference"
+            )
         if preference is not None and len(preference) != num_objectives:
             raise ValueError(
                 f"preference {list(preference)} has {len(preference)} entries but "
@@ -450,7 +458,11 @@ def cached_env(env_id: str, env_kwargs_json: str) -> Any:
     """
     from netmorl.envs import make
 
-    return make(env_id, **json.loads(env_kwargs_json))
+    kwargs = json.loads(env_kwargs_json)
+    try:
+        return make(env_id, **kwargs)
+    except TypeError as err:  # a value of the wrong kind that the constructor trips over
+        raise ValueError(f"bad arguments {kwargs} for {env_id} ({err})") from None
 
 
 def _short(value: Any) -> str:
