@@ -296,8 +296,9 @@ def sweep(
         raise ValueError(f"{root} exists and is not a directory")
     created = [d for d in (root, root / RUNS_DIR) if not d.exists()]
     try:
-        (root / RUNS_DIR).mkdir(parents=True, exist_ok=True)
+        root.mkdir(parents=True, exist_ok=True)
         with store.claim(root, CLAIM_FILE, take_over_stale=True, what="sweep directory"):
+            (root / RUNS_DIR).mkdir(exist_ok=True)
             return _sweep_claimed(
                 specs, objectives, root, backend, workers, address, progress, retries,
                 checkpoint_every,
