@@ -33,13 +33,13 @@ naming the value and its index. Inside ``jit`` a value cannot raise: an out-of-r
 means the environment's :attr:`~NetworkedEnv.idle_action` (``stay`` for robot paths, ``do
 nothing`` for the epidemic, action 0 for a :class:`~netmorl.envs.LocalEnv`) and a state is
 clamped into ``0..S-1``, so no agent ever reads another agent's table row. For a checked run
-inside ``jit``, step :meth:`~NetworkedEnv.checked` ``()`` under
-``jax.experimental.checkify.checkify``; the error it returns names the first bad index::
+inside ``jit``, step ``env.checked()`` under ``jax.experimental.checkify.checkify``; the error
+it returns names the first bad index::
 
     from jax.experimental import checkify
     step = checkify.checkify(jax.jit(env.checked().step))
     err, out = step(key, state, actions)
-    err.throw()          # JaxRuntimeError: step: action 7 of agent 3 (batch row 0) ...
+    err.throw()   # JaxRuntimeError: robot-paths-v0 step: action 9 at flat index 9 (agent 3) ...
 """
 
 from __future__ import annotations
