@@ -254,6 +254,22 @@ def test_a_second_sweep_merges_into_results_csv(finished, tmp_path):
     assert [table[0]["J_health"], table[0]["J_cost"]] == summary["J"]
 
 
+def test_a_sweep_rerun_never_writes_into_a_run_a_live_worker_holds(finished, tmp_path):
+    spec, full, files = finished
+    run_dir = copy_run(full, tmp_path / "runs" / spec.run_name())
+    (run_dir / SUMMARY_FILE).unlink()  # unfinished, and an orphaned worker still trains it
+    owner = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        write_claim(run_dir, runs.CLAIM_FILE, owner.pid)
+        rows = sweep([spec], tmp_path, progress=False)
+    finally:
+        owner.kill()
+        owner.wait()
+    assert rows[0]["status"] == "failed" and f"in use by PID {owner.pid}" in rows[0]["error"]
+    assert not (run_dir / SUMMARY_FILE).exists()
+    assert (run_dir / METRICS_FILE).read_bytes() == files[METRICS_FILE]
+
+
 def test_a_sweep_into_a_directory_another_sweep_runs_in_is_refused(tmp_path):
     owner = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
@@ -288,14 +304,20 @@ def test_out_of_range_actions_mean_the_idle_action_inside_jit(env_id, kwargs):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_robot_paths_idle_action_is_stay():
+@pytest.mark.parametrize("scaled", [False, True], ids=["plain", "scaled-rewards"])
+def test_robot_paths_idle_action_is_stay(scaled):
+    from netmorl.experiments.front import ScaledRewards
+
     env = netmorl.make("robot-paths-v0", network="3-3-2")
+    if scaled:  # the wrapper the front tracer trains on: the same meaning of actions
+        env = ScaledRewards(env, [1.0, 1.0, 1.0])
     state = env.reset(jax.random.key(0), 1)
     actions = jnp.full((1, env.spec.n), env.spec.num_actions, jnp.int32)  # one past the last
     nxt, rewards, _ = jax.jit(env.step)(jax.random.key(1), state, actions)
     np.testing.assert_array_equal(np.asarray(nxt.states), np.asarray(state.states))
     energy = env.spec.objectives.index("energy")
-    np.testing.assert_allclose(np.asarray(rewards[..., energy]), -env.hover_cost)
+    hover_cost = env.inner.hover_cost if scaled else env.hover_cost
+    np.testing.assert_allclose(np.asarray(rewards[..., energy]), -hover_cost)
 
 
 @pytest.mark.parametrize(("env_id", "kwargs"), ENVS, ids=[e for e, _ in ENVS])

@@ -93,6 +93,7 @@ class ScaledRewards(NetworkedEnv):
         super().__init__(env.spec, **env.kwargs)
         self.inner = env
         self.env_id = env.env_id
+        self.idle_action = env.idle_action  # an out-of-range action means what it means there
         self.scale = factors
         self._scale = jnp.asarray(factors, jnp.float32)
 

@@ -233,7 +233,9 @@ def run(
         raise ValueError(f"{path} exists and is not a directory")
     if resume and not path.is_dir():
         raise FileNotFoundError(f"run directory {path} does not exist")
-    if resume and not any((path / name).is_file() for name in (CHECKPOINT_FILE, CONFIG_FILE)):
+    if resume and not any(
+        (path / name).is_file() for name in (CHECKPOINT_FILE, CONFIG_FILE, CLAIM_FILE)
+    ):
         raise FileNotFoundError(f"no checkpoint to resume in {path} (no {CHECKPOINT_FILE})")
     # Everything that can be checked has been: only now does anything touch the disk.
     try:
@@ -288,7 +290,8 @@ def _run_claimed(
         if start >= spec.iterations:
             return _repair_finished(path, spec, env, prior_rows)
     elif resume:  # killed before its first checkpoint: nothing to keep, start again
-        _check_config_spec(path, spec)
+        if (path / CONFIG_FILE).is_file():
+            _check_config_spec(path, spec)
         state, prior_rows, start = initial, [], 0
     else:
         held = [name for name in (SUMMARY_FILE, CHECKPOINT_FILE) if (path / name).exists()]

@@ -68,6 +68,7 @@ from netmorl.experiments.run import (
     run,
     unfinished_reason,
 )
+from netmorl.experiments.run import CLAIM_FILE as RUN_CLAIM_FILE
 from netmorl.experiments.spec import RunSpec
 
 __all__ = [
@@ -206,7 +207,8 @@ def _execute(
         try:
             # A directory a run was started in is resumed: from its checkpoint, or from the
             # start when it was killed before one (its stale claim is taken over).
-            resume = (path / CHECKPOINT_FILE).is_file() or (path / CONFIG_FILE).is_file()
+            resume = any((path / name).is_file() for name in (CHECKPOINT_FILE, CONFIG_FILE))
+            resume = resume or (path / RUN_CLAIM_FILE).is_file()
             summary = run(
                 spec, path, resume=resume, progress=False, checkpoint_every=checkpoint_every
             )
