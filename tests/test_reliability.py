@@ -228,13 +228,20 @@ def test_a_sweep_rerun_repairs_a_run_whose_metrics_were_truncated(finished, tmp_
     assert (tmp_path / "runs" / spec.run_name() / METRICS_FILE).read_bytes() == files[METRICS_FILE]
 
 
-def test_plot_of_a_truncated_metrics_csv_exits_2_saying_what_is_damaged(finished, tmp_path):
+CUTS = {
+    "inside a cell": lambda text: text[: text.rindex(",") - 3],
+    "at the end of the last row": lambda text: text[:-7],
+    "at a row boundary": lambda text: text[: text.rindex("\n", 0, len(text) - 1) + 1],
+}
+
+
+@pytest.mark.parametrize("cut", list(CUTS), ids=list(CUTS))
+def test_plot_of_a_truncated_metrics_csv_exits_2_saying_what_is_damaged(cut, finished, tmp_path):
     _, full, files = finished
     out = copy_run(full, tmp_path / "plotted")
-    text = files[METRICS_FILE].decode()
-    (out / METRICS_FILE).write_text(text[: text.rindex(",") - 3])
+    (out / METRICS_FILE).write_text(CUTS[cut](files[METRICS_FILE].decode()))
     line = one_line_exit_2(invoke("plot", out))
-    assert "metrics.csv is damaged at line" in line and "--resume" in line
+    assert "metrics.csv is damaged" in line and "--resume" in line
     assert "int()" not in line and "float" not in line
 
 

@@ -761,8 +761,11 @@ def load_run(out_dir: str | Path) -> RunResult:
     rows: list[dict[str, Any]] = []
     if (path / METRICS_FILE).is_file():
         table = store.read_csv(path / METRICS_FILE)
+        text = _metrics_text_on_disk(path) or ""
         for line, row in enumerate(table, start=2):
             try:
+                if line == len(table) + 1 and not text.endswith("\n"):
+                    raise ValueError("the file ends inside this row: it is cut short")
                 if None in row:
                     raise ValueError("the row has more cells than the header")
                 rows.append({name: _parse_cell(text) for name, text in row.items()})
@@ -774,6 +777,13 @@ def load_run(out_dir: str | Path) -> RunResult:
                     "(--resume) rebuilds it from the checkpoint"
                 ) from None
     summary = load_summary(path) if (path / SUMMARY_FILE).exists() else None
+    recorded = sum(1 for r in rows if r["iteration"] >= 0)
+    if summary is not None and recorded != summary["iterations"]:
+        raise ValueError(
+            f"{path / METRICS_FILE} is damaged: {recorded} rows for the "
+            f"{summary['iterations']} iterations of the finished run; resuming the run "
+            "(--resume) rebuilds it from the checkpoint"
+        )
     return RunResult(spec=spec, rows=rows, summary=summary, path=path, objectives=objectives)
 
 

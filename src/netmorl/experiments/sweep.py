@@ -474,10 +474,10 @@ def _end_with_driver(driver_pid: int) -> None:
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
             pr_set_pdeathsig = 1
-            ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
-            if os.getppid() != driver_pid:  # the driver died before the prctl
-                os._exit(1)
-            return
+            if ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL) == 0:
+                if os.getppid() != driver_pid:  # the driver died before the prctl
+                    os._exit(1)
+                return
     threading.Thread(target=_watch_driver, args=(driver_pid,), daemon=True).start()
 
 
