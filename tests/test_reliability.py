@@ -456,9 +456,10 @@ def test_parallel_env_reset_with_a_seed_too_large_is_a_clear_error():
     par.reset(seed=2**32 - 1)
 
 
-def test_an_unwritable_out_names_out_not_a_temporary_file(tmp_path):
-    line = one_line_exit_2(invoke(*TRAIN, "--out", "/proc/netmorl-no/run"))
-    assert "--out" in line and "/proc/netmorl-no/run" in line and ".tmp" not in line
+@pytest.mark.parametrize("out", ["/proc", "/proc/netmorl-no/run"])
+def test_an_unwritable_out_names_out_not_a_temporary_file(out):
+    line = one_line_exit_2(invoke(*TRAIN, "--out", out))
+    assert "--out: cannot " in line and f" {out} (" in line and ".tmp" not in line
 
 
 def test_a_full_disk_stops_the_run_with_one_line_and_keeps_the_store(finished, tmp_path,
