@@ -139,6 +139,28 @@ def test_a_stale_claim_is_taken_over_only_with_resume(tmp_path):
     assert not (out / runs.CLAIM_FILE).exists()  # released at the end
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_claim_whose_pid_was_reused_is_stale(tmp_path):
+    import socket
+
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        before = {"pid": other.pid, "host": socket.gethostname(), "started": time.time() - 3600}
+        (tmp_path / "lock").write_text(json.dumps(before))  # claimed an hour before it began
+        with pytest.raises(store.ClaimError, match="stale claim"):
+            with store.claim(tmp_path, "lock", take_over_stale=False, what="dir"):
+                pass
+        with store.claim(tmp_path, "lock", take_over_stale=True, what="dir") as lock:
+            assert json.loads(lock.read_text())["pid"] == os.getpid()
+        (tmp_path / "lock").write_text(json.dumps({**before, "started": time.time()}))
+        with pytest.raises(store.ClaimError, match=f"in use by PID {other.pid}"):
+            with store.claim(tmp_path, "lock", take_over_stale=True, what="dir"):
+                pass
+    finally:
+        other.kill()
+        other.wait()
+
+
 # ---- 2. a killed sweep driver takes its workers with it ---------------------------------
 def children_of(pid: int) -> set[int]:
     found = set()
@@ -246,7 +268,7 @@ def test_plot_of_a_truncated_metrics_csv_exits_2_saying_what_is_damaged(cut, fin
 
 
 # ---- 4. two sweeps into one directory ----------------------------------------------------
-def test_a_second_sweep_merges_into_results_csv(finished, tmp_path):
+def test_a_second_sweep_merges_into_results_csv(tmp_path):
     first = RunSpec(**{**MOAC, "seed": 1})
     second = RunSpec(**{**MOAC, "seed": 3, "overrides": {**MOAC["overrides"], "batch_size": 2}})
     sweep([first], tmp_path, progress=False)

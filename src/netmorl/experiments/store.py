@@ -230,7 +230,22 @@ def _owner_alive(owner: Mapping[str, Any]) -> bool | None:
         return True
     except OSError:
         return None
+    started = _process_start_time(owner["pid"])
+    claimed = owner.get("started")
+    if started is not None and isinstance(claimed, (int, float)) and started > claimed + 1.0:
+        return False  # the PID was reused by a process that began after the claim
     return True
+
+
+def _process_start_time(pid: int) -> float | None:
+    """When process ``pid`` began (seconds since the epoch), where ``/proc`` tells (Linux)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        with open("/proc/stat", encoding="ascii") as status:
+            boot = next(float(line.split()[1]) for line in status if line.startswith("btime"))
+        return boot + int(fields[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return None
 
 
 def _read_claim(lock: Path) -> dict[str, Any]:
