@@ -58,6 +58,7 @@ __all__ = [
     "fit_critic",
     "init",
     "local_grams",
+    "make_gradient_estimator",
     "make_tables",
     "make_train",
     "make_train_seeds",
@@ -829,11 +830,12 @@ def estimate_gradients(
     """GT-MOAC's per-objective gradient estimate at a frozen policy θ, critic at its fixed point.
 
     Samples ``episodes`` episodes under π_θ (``key`` drives them), forms the truncated rewards
-    (2.1), runs the critic's batch TD(0) steps (2.3) from zero weights on all episodes until
-    the largest weight change of a pass is below ``tol`` times the largest weight (at most
-    ``max_passes`` passes), and returns the actor gradient (2.4) under that critic: the number
-    to compare with :func:`netmorl.exact.gradients` (its error mixes sampling noise, which
-    falls with ``episodes``, and the bias of the critic's class, which does not).
+    (docs/method.md eq. (G.1)), runs the critic's batch TD(0) steps (G.8) from zero weights
+    on all episodes until ten passes change no weight by more than ``tol`` times the largest
+    weight (at most ``max_passes`` passes), and returns the actor gradient (G.9) under that
+    critic: the number to compare with :func:`netmorl.exact.gradients`. Its error mixes
+    sampling noise, which falls with ``episodes``, and the bias of the critic's feature class,
+    which does not (:mod:`netmorl.truncation` computes the bias exactly).
 
     Args:
         key: PRNG key; env: the environment; cfg: the GT-MOAC config (``kappa``,
@@ -846,45 +848,58 @@ def estimate_gradients(
     Returns:
         ``[M, n, S, A]`` float64 gradient estimates.
     """
+    return make_gradient_estimator(env, cfg, episodes, max_passes=max_passes, tol=tol)(
+        key, theta)
+
+
+def make_gradient_estimator(
+    env: NetworkedEnv, cfg: Config, episodes: int, *, max_passes: int = 2000, tol: float = 1e-5
+) -> Callable[[jax.Array, Any], np.ndarray]:
+    """:func:`estimate_gradients` compiled once for ``(env, cfg, episodes)``: a function
+    ``(key, theta) -> [M, n, S, A]`` to call at many θ."""
     _check(env, cfg)
     _check_int("episodes", episodes, minimum=1)
     _check_int("max_passes", max_passes, minimum=1)
     spec = env.spec
-    theta = jnp.asarray(theta, jnp.float32)
-    if theta.shape != (spec.n, spec.num_states, spec.num_actions):
-        raise ValueError(
-            f"theta must have shape [n, S, A] = {[spec.n, spec.num_states, spec.num_actions]}, "
-            f"got {list(theta.shape)}"
-        )
+    shape = (spec.n, spec.num_states, spec.num_actions)
     tables = make_tables(env, cfg)
-    fmap = tables.fmap
     gamma = jnp.asarray(spec.gamma, jnp.float32)
-
-    @jax.jit
-    def sample(k: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-        traj = rollout(env, theta, k, episodes, lambda r: truncated_rewards(
-            r, tables.reward_index, tables.reward_mask))
-        states, actions = traj.states[:-1], traj.actions
-        return states, actions, traj.rewards, features.batch_indices(fmap, states, actions)
-
-    states, actions, rewards_bar, idx = sample(key)
     passes = 10
 
-    @jax.jit
-    def fit(critic: jax.Array) -> tuple[jax.Array, jax.Array]:
-        new, _ = features.td_update(critic, fmap, states, actions, rewards_bar, gamma,
-                                    cfg.critic_lr, passes, idx=idx)
-        change = jnp.max(jnp.abs(new - critic)) / jnp.maximum(jnp.max(jnp.abs(new)), 1e-30)
-        return new, change
+    def estimate(tab: Tables, key: jax.Array, theta: jax.Array) -> jax.Array:
+        fmap = tab.fmap
+        live_env = env.with_arrays(tab.env_arrays)
+        traj = rollout(live_env, theta, key, episodes,
+                       lambda r: truncated_rewards(r, tab.reward_index, tab.reward_mask))
+        states, actions, rewards_bar = traj.states[:-1], traj.actions, traj.rewards
+        idx = features.batch_indices(fmap, states, actions)
 
-    critic = jnp.zeros((fmap.num_features, spec.n, spec.num_objectives), jnp.float32)
-    for _ in range(0, max_passes, passes):
-        critic, change = fit(critic)
-        if float(change) <= tol:
-            break
-    grads = jax.jit(actor_gradients, static_argnums=(6,))(
-        theta, critic, fmap, states, actions, gamma, cfg.baseline, idx)
-    return np.asarray(grads, np.float64)
+        def fit(carry: tuple[jax.Array, jax.Array, jax.Array]) -> tuple[Any, ...]:
+            critic, _, done = carry
+            new, _ = features.td_update(critic, fmap, states, actions, rewards_bar, gamma,
+                                        cfg.critic_lr, passes, idx=idx)
+            scale = jnp.maximum(jnp.max(jnp.abs(new)), 1e-30)
+            return new, jnp.max(jnp.abs(new - critic)) / scale, done + passes
+
+        def unfinished(carry: tuple[jax.Array, jax.Array, jax.Array]) -> jax.Array:
+            _, change, done = carry
+            return (change > tol) & (done < max_passes)
+
+        zero = jnp.zeros((fmap.num_features, spec.n, spec.num_objectives), jnp.float32)
+        critic, _, _ = jax.lax.while_loop(
+            unfinished, fit, (zero, jnp.asarray(jnp.inf, jnp.float32), jnp.asarray(0)))
+        return actor_gradients(theta, critic, fmap, states, actions, gamma, cfg.baseline, idx)
+
+    compiled = jax.jit(estimate)
+
+    def call(key: jax.Array, theta: Any) -> np.ndarray:
+        theta = jnp.asarray(theta, jnp.float32)
+        if theta.shape != shape:
+            raise ValueError(
+                f"theta must have shape [n, S, A] = {list(shape)}, got {list(theta.shape)}")
+        return np.asarray(compiled(tables, key, theta), np.float64)
+
+    return call
 
 
 # ---- train -----------------------------------------------------------------------------------
