@@ -26,6 +26,7 @@ nav:
   - Environments:
       - robot-paths-v0: envs/robot-paths.md
       - epidemic-v0: envs/epidemic.md
+      - wireless-access-v0: envs/wireless.md
       - Your own (LocalEnv): envs/local.md
   - Reproduced study: study.md
   - CLI reference: cli.md

@@ -15,6 +15,7 @@ from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv
 from netmorl.envs.epidemic import Epidemic
 from netmorl.envs.local import LocalEnv
 from netmorl.envs.robot_paths import RobotPaths
+from netmorl.envs.wireless import WirelessAccess
 
 __all__ = [
     "EnvSpec",
@@ -23,6 +24,7 @@ __all__ = [
     "LocalEnv",
     "NetworkedEnv",
     "RobotPaths",
+    "WirelessAccess",
     "make",
     "register",
     "registry",
@@ -72,3 +74,4 @@ def _lookup(env_id: str) -> Callable[..., NetworkedEnv]:
 
 register(RobotPaths.env_id, RobotPaths)
 register(Epidemic.env_id, Epidemic)
+register(WirelessAccess.env_id, WirelessAccess)
