@@ -77,7 +77,7 @@ def test_run_writes_the_files_of_design_section_7(moac_run):
     assert set(SUMMARY_FIELDS) <= set(summary)
     assert summary["algo"] == "moac" and summary["env"] == "epidemic-v0"
     assert summary["seed"] == 1 and summary["iterations"] == 10
-    assert summary["objectives"] == ["health", "cost"]
+    assert summary["objectives"] == ["health", "economy"]
     assert summary["J_exact"] is False  # epidemic n=8 has no exact evaluator: sampled J
     assert len(summary["J"]) == 2 and len(summary["lambda"]) == 2
     assert sum(summary["lambda"]) == pytest.approx(1.0, abs=1e-5)
@@ -88,12 +88,12 @@ def test_run_writes_the_files_of_design_section_7(moac_run):
     assert [int(r["iteration"]) for r in rows] == list(range(-1, 10))
     header = list(rows[0])
     assert header[:2] == ["iteration", "wall_time_s"]
-    for column in ("J_sample_health", "J_sample_cost", "ps_sample", "lambda_health",
-                   "lambda_cost", "agent_steps", "comm_total"):  # fmt: skip
+    for column in ("J_sample_health", "J_sample_economy", "ps_sample", "lambda_health",
+                   "lambda_economy", "agent_steps", "comm_total"):  # fmt: skip
         assert column in header
     assert any(c.startswith("td_error") for c in header)
     # summary J is the last row's sampled J, exactly
-    assert summary["J"] == [float(rows[-1]["J_sample_health"]), float(rows[-1]["J_sample_cost"])]
+    assert summary["J"] == [float(rows[-1]["J_sample_health"]), float(rows[-1]["J_sample_economy"])]
     config = json.loads((out / "config.json").read_text())
     assert RunSpec.from_dict(config["spec"]) == spec
     assert config["config"]["batch_size"] == 4
