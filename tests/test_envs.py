@@ -350,8 +350,8 @@ def test_invalid_actions_are_rejected_with_a_clear_error() -> None:
 
 
 def test_unknown_render_mode() -> None:
-    with pytest.raises(ValueError, match="'human'"):
-        make("robot-paths-v0").parallel_env(render_mode="human")
+    with pytest.raises(ValueError, match="'ansi'"):
+        make("robot-paths-v0").parallel_env(render_mode="ansi")
     with pytest.raises(ValueError, match="seed"):
         make("robot-paths-v0").parallel_env().reset(seed=1.5)  # type: ignore[arg-type]
 

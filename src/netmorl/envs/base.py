@@ -225,12 +225,13 @@ class NetworkedEnv(ABC):
         return clone
 
     # ---- views ---------------------------------------------------------------------------
-    def parallel_env(self, render_mode: str | None = None) -> Any:
+    def parallel_env(self, render_mode: str | None = None, **options: Any) -> Any:
         """A PettingZoo / MOMAland ``ParallelEnv`` view of this environment (one episode at a
-        time, NumPy in and out)."""
+        time, NumPy in and out); ``options`` are the view's (observation kind, time step,
+        black death: :class:`~netmorl.envs.pettingzoo.NetworkedParallelEnv`)."""
         from netmorl.envs.pettingzoo import NetworkedParallelEnv
 
-        return NetworkedParallelEnv(self, render_mode=render_mode)
+        return NetworkedParallelEnv(self, render_mode=render_mode, **options)
 
     def render_rgb(self, states: np.ndarray | None = None) -> np.ndarray:
         """``[H, W, 3]`` uint8 picture of one global state ``states: [n]`` (needs the

@@ -1,0 +1,282 @@
+"""The PettingZoo / MOMAland view's options (one-hot and timed observations, black death,
+state, reward bounds, metadata), PettingZoo's seed / render / state tests, the batched
+VectorView against the functional core, and making views by id."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import io
+import warnings
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from gymnasium.spaces import Box, Discrete, MultiDiscrete
+
+import netmorl
+from netmorl.envs.pettingzoo import (
+    NetworkedParallelEnv,
+    VectorView,
+    ViewModule,
+    all_environments,
+    register_with_momaland,
+    reward_bounds,
+)
+
+OPTIONS = [
+    {},
+    {"observation": "one_hot"},
+    {"observation": "one_hot", "include_time": True, "black_death": True},
+    {"include_time": True, "black_death": True},
+]
+
+
+@functools.cache
+def _env(env_id: str = "robot-paths-v0") -> netmorl.envs.NetworkedEnv:
+    return netmorl.make(env_id)
+
+
+def _episode(view: NetworkedParallelEnv, seed: int, actions_seed: int = 1) -> list[Any]:
+    """Every (observations, rewards, terminations, truncations, infos) of one seeded episode
+    under seeded uniform actions (finished agents under black death act too)."""
+    rng = np.random.default_rng(actions_seed)
+    obs, infos = view.reset(seed=seed)
+    seen = [(obs, infos)]
+    while view.agents:
+        act = {a: int(rng.integers(view.env.spec.num_actions)) for a in view.possible_agents}
+        act = {a: v for a, v in act.items() if a in view.agents}
+        seen.append(view.step(act))
+    return seen
+
+
+# ---- observations ----------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", ["robot-paths-v0", "epidemic-v0"])
+def test_one_hot_and_timed_observations_code_the_discrete_ones(env_id):
+    env = _env(env_id)
+    size, horizon = env.num_observations, env.spec.horizon
+    plain = _episode(env.parallel_env(), seed=3)
+    one_hot = _episode(env.parallel_env(observation="one_hot"), seed=3)
+    timed = _episode(env.parallel_env(observation="one_hot", include_time=True), seed=3)
+    indexed = _episode(env.parallel_env(include_time=True), seed=3)
+    assert len(plain) == len(one_hot) == len(timed) == len(indexed)
+    for t, (a, b, c, d) in enumerate(zip(plain, one_hot, timed, indexed, strict=True)):
+        for agent, o in a[0].items():
+            np.testing.assert_array_equal(b[0][agent], np.eye(size)[o])
+            np.testing.assert_array_equal(c[0][agent][:size], np.eye(size)[o])
+            np.testing.assert_array_equal(c[0][agent][size:], np.eye(horizon + 1)[t])
+            assert d[0][agent] == t * size + o
+            assert b[0][agent].dtype == np.float32
+    view = env.parallel_env(observation="one_hot", include_time=True)
+    assert view.observation_space("agent_0") == Box(0, 1, (size + horizon + 1,), np.float32)
+    assert env.parallel_env(include_time=True).observation_space("agent_1") == Discrete(
+        size * (horizon + 1))
+
+
+# ---- black death -----------------------------------------------------------------------------
+def test_black_death_keeps_finished_agents_with_zero_rewards():
+    env = _env()  # 3-3-2: robots finish after two moves
+    removal = env.parallel_env()
+    kept = env.parallel_env(black_death=True)
+    r_obs, _ = removal.reset(seed=0)
+    k_obs, _ = kept.reset(seed=0)
+    stay = env.spec.num_actions - 1
+    finished: set[str] = set()
+    steps = 0
+    while kept.agents:
+        assert kept.agents == kept.possible_agents  # nobody leaves before the end
+        # robot i waits i % 3 steps, then takes out-edge 0: they finish at steps 2, 3 and 4
+        act = {a: 0 if steps >= i % 3 else stay for i, a in enumerate(kept.agents)}
+        for agent in finished:
+            act[agent] = 99 if steps % 2 else act[agent]  # ignored, even out of range
+        k_obs2, k_rew, k_term, k_trunc, k_info = kept.step(act)
+        r_act = {a: act[a] for a in removal.agents}
+        r_obs2, r_rew, r_term, r_trunc, _ = removal.step(r_act)
+        for agent in kept.possible_agents:
+            if agent in finished:
+                assert k_obs2[agent] == k_obs[agent]  # the last observation stays
+                assert k_rew[agent].tolist() == [0.0] * env.spec.num_objectives
+                assert k_info[agent] == {"finished": True}
+            else:
+                assert k_obs2[agent] == r_obs2[agent]
+                np.testing.assert_array_equal(k_rew[agent], r_rew[agent])
+                if r_term[agent]:
+                    finished.add(agent)
+        k_obs = k_obs2
+        steps += 1
+    assert finished == set(kept.possible_agents) and steps == 4
+    assert all(k_term.values()) and not any(k_trunc.values())
+    # omitting a finished agent's action is allowed too
+    kept.reset(seed=0)
+    for _ in range(2):
+        kept.step({a: 0 if i < 4 else stay for i, a in enumerate(kept.agents)})
+    _, _, _, _, info = kept.step({"agent_4": 0, "agent_5": 0})
+    assert [a for a in info if info[a]] == ["agent_0", "agent_1", "agent_2", "agent_3"]
+    with pytest.raises(ValueError, match="no action for live agent"):
+        kept.step({"agent_5": 0})
+
+
+def test_black_death_truncates_everyone_at_the_horizon():
+    env = netmorl.make("wireless-access-v0", horizon=3)
+    view = env.parallel_env(black_death=True)
+    seen = _episode(view, seed=1)
+    assert len(seen) == 4
+    _, _, term, trunc, _ = seen[-1]
+    assert not any(term.values()) and all(trunc.values())
+
+
+# ---- state, bounds, metadata -------------------------------------------------------------------
+@pytest.mark.parametrize("options", OPTIONS)
+def test_state_is_in_state_space_and_stacks_the_observations(options):
+    env = _env()
+    view = env.parallel_env(**options)
+    obs, _ = view.reset(seed=2)
+    state = view.state()
+    assert view.state_space.contains(state)
+    stacked = np.stack([obs[a] for a in view.possible_agents])
+    np.testing.assert_array_equal(state, stacked.reshape(-1))
+    kind = MultiDiscrete if options.get("observation", "discrete") == "discrete" else Box
+    assert isinstance(view.state_space, kind)
+
+
+@pytest.mark.parametrize("env_id", ["robot-paths-v0", "epidemic-v0", "wireless-access-v0"])
+def test_reward_bounds_are_finite_and_hold(env_id):
+    env = _env(env_id)
+    low, high = reward_bounds(env)
+    assert np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low <= high)
+    view = env.parallel_env()
+    for seed in range(3):
+        for step in _episode(view, seed=seed, actions_seed=seed)[1:]:
+            for reward in step[1].values():
+                assert view.reward_space("agent_0").contains(reward)
+    if env_id == "robot-paths-v0":  # 6 robots: at most 5 others at a node; hover 0.5, √2
+        np.testing.assert_allclose(low, [-1.0, -5.0, -np.sqrt(2.0)], rtol=1e-6)
+
+
+def test_metadata_carries_gamma_and_horizon():
+    env = netmorl.make("robot-paths-v0", gamma=[0.5, 0.9, 1.0], horizon=7)
+    meta = env.parallel_env().metadata
+    assert meta["gamma"] == [0.5, 0.9, 1.0] and meta["horizon"] == 7
+    assert meta["objectives"] == ["time", "congestion", "energy"]
+    assert VectorView(env).metadata["gamma"] == [0.5, 0.9, 1.0]
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [({"observation": "image"}, "unknown observation 'image'"),
+     ({"include_time": 1}, "include_time must be True or False, got 1"),
+     ({"black_death": "yes"}, "black_death must be True or False")],
+)
+def test_bad_view_options_are_named(options, message):
+    with pytest.raises(ValueError, match=message):
+        _env().parallel_env(**options)
+
+
+# ---- PettingZoo's and MOMAland's own tests -----------------------------------------------------
+@pytest.mark.parametrize("options", OPTIONS[1:])
+def test_pettingzoo_and_momaland_tests_pass_with_options(options):
+    from momaland.test.api_test import api_test
+    from momaland.utils.conversions import mo_parallel_to_aec
+    from pettingzoo.test import parallel_api_test, parallel_seed_test, state_test
+
+    env = _env()
+
+    def fresh(seed: int = 0) -> NetworkedParallelEnv:
+        view = env.parallel_env(**options)
+        for i, agent in enumerate(view.possible_agents):
+            view.action_space(agent).seed(seed + i)
+        return view
+
+    with contextlib.redirect_stdout(io.StringIO()) as out, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        parallel_api_test(fresh(), num_cycles=20)
+        api_test(mo_parallel_to_aec(fresh(5)), num_cycles=20)
+        parallel_seed_test(fresh, num_cycles=20)
+        state_test(mo_parallel_to_aec(fresh()), fresh(), num_cycles=5)
+    assert "Passed Parallel API test" in out.getvalue() and "Passed API test" in out.getvalue()
+
+
+def test_pettingzoo_render_test_passes():
+    pytest.importorskip("matplotlib")
+    from momaland.utils.conversions import mo_parallel_to_aec
+    from pettingzoo.test import render_test
+
+    env = netmorl.make("robot-paths-v0", network="2-2")
+
+    def make_aec(render_mode: str | None = None) -> Any:
+        return mo_parallel_to_aec(env.parallel_env(render_mode=render_mode))
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Agg cannot show a window
+        render_test(make_aec)
+
+
+# ---- the batched view --------------------------------------------------------------------------
+def test_vector_view_is_the_core_with_one_hot_observations():
+    env = _env()
+    view = VectorView(env, include_time=True)
+    size, horizon, n = env.num_observations, env.spec.horizon, env.spec.n
+    batch = 5
+    reset = jax.jit(view.reset, static_argnums=1)
+    step = jax.jit(view.step)
+    state, obs = reset(jax.random.key(0), batch)
+    core = env.reset(jax.random.key(0), batch)
+    rng = np.random.default_rng(0)
+    for t in range(horizon):
+        actions = jnp.asarray(rng.integers(0, env.spec.num_actions, (batch, n)), jnp.int32)
+        key = jax.random.key(t)
+        state, obs, rewards, terminated, truncated = step(key, state, actions)
+        core, core_rewards, core_done = env.step(key, core, actions)
+        nodes = np.asarray(env.observation(core.states))
+        for b in range(batch):  # slow: one episode and agent at a time
+            for i in range(n):
+                want = np.concatenate([np.eye(size)[nodes[b, i]], np.eye(horizon + 1)[t + 1]])
+                np.testing.assert_array_equal(np.asarray(obs[b, i]), want)
+                assert bool(truncated[b, i]) == (t + 1 == horizon and not core_done[b, i])
+        np.testing.assert_array_equal(rewards, core_rewards)
+        np.testing.assert_array_equal(terminated, core_done)
+    assert view.state(state).shape == (batch, n * (size + horizon + 1))
+    np.testing.assert_array_equal(view.state(state), np.asarray(obs).reshape(batch, -1))
+
+
+def test_vector_view_runs_in_scan_and_vmap():
+    env = netmorl.make("wireless-access-v0")
+    view = VectorView(env)
+
+    def episode(key: jax.Array) -> jax.Array:
+        state, _ = view.reset(key, 2)
+
+        def one(carry: Any, k: jax.Array) -> tuple[Any, jax.Array]:
+            actions = jax.random.randint(k, (2, env.spec.n), 0, env.spec.num_actions)
+            nxt, _, rewards, _, _ = view.step(k, carry, actions)
+            return nxt, rewards.sum()
+
+        return jax.lax.scan(one, state, jax.random.split(key, env.spec.horizon))[1]
+
+    totals = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.key(0), 3))
+    assert totals.shape == (3, env.spec.horizon) and bool(jnp.all(jnp.isfinite(totals)))
+    again = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.key(0), 3))
+    np.testing.assert_array_equal(totals, again)
+
+
+# ---- by id ---------------------------------------------------------------------------------------
+def test_views_are_made_by_id_the_momaland_way():
+    modules = all_environments()
+    assert {"netmorl_robot_paths_v0", "netmorl_epidemic_v0",
+            "netmorl_wireless_access_v0"} <= set(modules)
+    view = modules["netmorl_robot_paths_v0"].parallel_env(network="5-5-5-3",
+                                                         observation="one_hot")
+    assert view.env.spec.n == 10 and isinstance(view.observation_space("agent_0"), Box)
+    aec = ViewModule("epidemic-v0").env(n=4)
+    aec.reset(seed=0)
+    assert aec.num_agents == 4
+    from momaland.utils.all_modules import all_environments as momaland_registry
+
+    added = register_with_momaland()
+    assert "netmorl_wireless_access_v0" in added
+    made = momaland_registry["netmorl_wireless_access_v0"].parallel_env(height=1, width=1)
+    assert made.env.spec.n == 1
+    with pytest.raises(ValueError, match="unknown argument"):
+        ViewModule("robot-paths-v0").parallel_env(colour="red")
