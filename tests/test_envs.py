@@ -41,7 +41,7 @@ def shared(env_id: str, **kwargs: Any) -> NetworkedEnv:
 def test_registry_lists_the_versioned_ids() -> None:
     ids = registry()
     assert {"robot-paths-v0", "epidemic-v0"} <= set(ids)
-    assert all("-v" in env_id for env_id in ids)
+    assert all(re.search(r"[-_]v\d+$", env_id) for env_id in ids)  # momaland:mobeach_v0 too
     ids.clear()  # a copy: the registry itself is untouched
     assert "robot-paths-v0" in registry()
     env = netmorl.make("robot-paths-v0", network="5-5-5-3")

@@ -1,6 +1,7 @@
 """Networked multi-objective environments and their registry.
 
-``netmorl.make("robot-paths-v0", network="3-3-2")`` builds an environment by id;
+``netmorl.make("robot-paths-v0", network="3-3-2")`` builds an environment by id (MOMAland
+problems as ``"momaland:mobeach_v0"`` and ``"momaland:mogem_mining_v0"``);
 :func:`registry` lists the ids and their constructors. Register your own with
 :func:`register`.
 """
@@ -8,12 +9,14 @@
 from __future__ import annotations
 
 import inspect
+import re
 from collections.abc import Callable
 from typing import Any
 
 from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv
 from netmorl.envs.epidemic import Epidemic
 from netmorl.envs.local import LocalEnv
+from netmorl.envs.momaland import MOBeach, MOGemMining
 from netmorl.envs.robot_paths import RobotPaths
 from netmorl.envs.wireless import WirelessAccess
 
@@ -22,6 +25,8 @@ __all__ = [
     "EnvState",
     "Epidemic",
     "LocalEnv",
+    "MOBeach",
+    "MOGemMining",
     "NetworkedEnv",
     "RobotPaths",
     "WirelessAccess",
@@ -35,7 +40,7 @@ _REGISTRY: dict[str, Callable[..., NetworkedEnv]] = {}
 
 def register(env_id: str, constructor: Callable[..., NetworkedEnv]) -> None:
     """Register ``constructor(**kwargs) -> NetworkedEnv`` under a versioned id."""
-    if "-v" not in env_id:
+    if not re.search(r"[-_]v\d+$", env_id):
         raise ValueError(f"environment ids are versioned like 'name-v0', got {env_id!r}")
     _REGISTRY[env_id] = constructor
 
@@ -75,3 +80,5 @@ def _lookup(env_id: str) -> Callable[..., NetworkedEnv]:
 register(RobotPaths.env_id, RobotPaths)
 register(Epidemic.env_id, Epidemic)
 register(WirelessAccess.env_id, WirelessAccess)
+register(MOBeach.env_id, MOBeach)
+register(MOGemMining.env_id, MOGemMining)
