@@ -280,3 +280,19 @@ def test_views_are_made_by_id_the_momaland_way():
     assert made.env.spec.n == 1
     with pytest.raises(ValueError, match="unknown argument"):
         ViewModule("robot-paths-v0").parallel_env(colour="red")
+
+
+def test_check_env_catches_rewards_outside_the_stated_bounds():
+    from netmorl import graphs
+    from netmorl.envs import LocalEnv
+    from netmorl.testing import check_env
+
+    class Overpaid(LocalEnv):
+        def reward_bounds(self):
+            return np.array([0.0]), np.array([0.5])  # but the reward below reaches 1
+
+    env = Overpaid(graphs.ring(3), 2, 2, ("pay",), 3,
+                   transition=lambda nbr, mask, a: jnp.array([0.5, 0.5]),
+                   reward=lambda nbr, mask, a, nxt: jnp.atleast_1d(nxt == 1).astype(jnp.float32))
+    with pytest.raises(AssertionError, match="reward 1.0 of objective 'pay' lies outside"):
+        check_env(env, parallel=False)

@@ -15,7 +15,8 @@ and raises ``AssertionError`` naming the first broken contract:
 4. **determinism**: the same key gives the same trajectory; different keys give different
    ones unless the start and the visited transitions are all deterministic;
 5. **termination**: ``done`` equals ``terminal(next states)`` and is absorbing: once done, an
-   agent stays done, in the same state, with zero rewards; rewards are finite;
+   agent stays done, in the same state, with zero rewards; rewards are finite and inside the
+   bounds of :func:`netmorl.envs.pettingzoo.reward_bounds` (the view's ``reward_space``);
 6. **the model**: ``transition_probs`` rows are distributions that agree with what ``step``
    samples: probability 1 on deterministic rows, and for the most random visited (s, a),
    frequencies over ``2000`` draws within 5 standard errors; the batch entries of one key
@@ -347,6 +348,15 @@ def _check_termination(env: NetworkedEnv, rollout: Rollout, outputs: _Model, nam
     states, _, rewards, done, _ = rollout
     terminal = outputs.terminal
     _require(bool(np.all(np.isfinite(rewards))), f"{name}: step produced non-finite rewards")
+    from netmorl.envs.pettingzoo import reward_bounds
+
+    low, high = reward_bounds(env)
+    outside = (rewards < low - 1e-5) | (rewards > high + 1e-5)  # [2, T, B, n, M]
+    if outside.any():
+        where = np.argwhere(outside)[0]
+        _require(False, f"{name}: reward {float(rewards[tuple(where)])} of objective "
+                 f"{env.spec.objectives[where[-1]]!r} lies outside the reward bounds "
+                 f"[{low[where[-1]]}, {high[where[-1]]}]")
     _require(terminal.shape == states.shape and terminal.dtype == np.bool_,
              f"{name}: terminal() must give bool of the states' shape")
     _require(bool(np.array_equal(terminal[:, 1:], done)),
