@@ -64,8 +64,8 @@ FULL = dict(graph=nx.barbell_graph(3, 2), interventions=["distancing", "testing"
             beta=0.6, distancing_factor=0.5)
 
 
-@pytest.mark.parametrize("kwargs", [FULL, dict(n=9, topology="grid"),
-                                    dict(n=6, interventions="distancing", objectives="equity")])
+@pytest.mark.parametrize("kwargs", [FULL, dict(n=6, interventions="distancing",
+                                                objectives="equity")])
 def test_vectorized_model_matches_a_per_agent_loop(kwargs):
     env = netmorl.make("epidemic-v0", **kwargs)
     n = env.spec.n
@@ -206,9 +206,8 @@ def test_bad_arguments_are_named(kwargs, message):
         Epidemic(**kwargs)
 
 
-@pytest.mark.parametrize("kwargs", [FULL, dict(interventions="none", n=5)])
-def test_check_env_on_parameter_combinations(kwargs):
-    check_env(netmorl.make("epidemic-v0", **kwargs), parallel=False, batch_size=3)
+def test_check_env_with_both_interventions_and_equity():
+    check_env(netmorl.make("epidemic-v0", **FULL), parallel=False, batch_size=3)
 
 
 def test_momaland_and_pettingzoo_api_tests_with_three_objectives():

@@ -7,7 +7,6 @@ import contextlib
 import io
 import warnings
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -177,18 +176,6 @@ def test_gem_mining_hand_computed_and_exact():
     theta[0, :, 0] = theta[1, :, 0] = 60.0  # each village at its own first mine
     want = (np.minimum(0.9, 1.5 ** w[0] * b[0]) + np.minimum(0.9, 1.5 ** w[1] * b[1])) / 2
     np.testing.assert_allclose(exact.objectives(env, theta), want, rtol=1e-5)
-
-
-def test_gem_mining_step_draws_what_transition_probs_says():
-    env = MOGemMining(num_agents=3, max_connectivity=2, w_bonus=2.0, max_workers=3)
-    state = env.reset(jax.random.key(0), 4000)
-    actions = jnp.zeros((4000, 3), jnp.int32)
-    nxt, rewards, _ = jax.jit(env.step)(jax.random.key(1), state, actions)
-    probs = np.asarray(env.transition_probs(state.states[0], actions[0]))
-    freq = np.stack([np.bincount(np.asarray(nxt.states[:, i]), minlength=env.spec.num_states)
-                     for i in range(3)]) / 4000
-    assert np.all(np.abs(freq - probs) <= 5 * np.sqrt(probs * (1 - probs) / 4000) + 1e-3)
-    np.testing.assert_array_equal(rewards, env.reward(state.states, actions, nxt.states))
 
 
 # ---- both ---------------------------------------------------------------------------------

@@ -242,7 +242,7 @@ def test_vector_view_is_the_core_with_one_hot_observations():
 
 
 def test_vector_view_runs_in_scan_and_vmap():
-    env = netmorl.make("wireless-access-v0")
+    env = netmorl.make("epidemic-v0", n=4, horizon=4)
     view = VectorView(env)
 
     def episode(key: jax.Array) -> jax.Array:
@@ -255,9 +255,10 @@ def test_vector_view_runs_in_scan_and_vmap():
 
         return jax.lax.scan(one, state, jax.random.split(key, env.spec.horizon))[1]
 
-    totals = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.key(0), 3))
+    run = jax.jit(jax.vmap(episode))
+    totals = run(jax.random.split(jax.random.key(0), 3))
     assert totals.shape == (3, env.spec.horizon) and bool(jnp.all(jnp.isfinite(totals)))
-    again = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.key(0), 3))
+    again = run(jax.random.split(jax.random.key(0), 3))
     np.testing.assert_array_equal(totals, again)
 
 

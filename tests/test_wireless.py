@@ -134,14 +134,14 @@ def test_hand_computed_collision_and_delivery():
     np.testing.assert_allclose(probs[1, 0], 1.0)
 
 
-@pytest.mark.parametrize("action", [-3, 5, 99])
-def test_out_of_range_actions_idle(action):
+def test_out_of_range_actions_idle():
     env = netmorl.make("wireless-access-v0", height=1, width=2)
     state = env.reset(jax.random.key(0), 3)
     state = state._replace(states=jnp.full_like(state.states, 0b11))
     key = jax.random.key(4)
-    bad = env.step(key, state, jnp.full((3, env.spec.n), action))
-    idle = env.step(key, state, jnp.zeros((3, env.spec.n), jnp.int32))
+    step = jax.jit(env.step)
+    bad = step(key, state, jnp.array([[-3, 5], [99, -1], [6, 2**20]], jnp.int32))
+    idle = step(key, state, jnp.zeros((3, env.spec.n), jnp.int32))
     for x, y in zip(jax.tree.leaves(bad), jax.tree.leaves(idle), strict=True):
         np.testing.assert_array_equal(x, y)
 
@@ -208,9 +208,9 @@ def test_exact_objectives_match_monte_carlo():
 
 
 # ---- conformance ------------------------------------------------------------------------------
-@pytest.mark.parametrize("kwargs", CASES[:2])
-def test_check_env_on_parameter_combinations(kwargs):
-    check_env(netmorl.make("wireless-access-v0", **kwargs), parallel=False, batch_size=3)
+def test_check_env_on_a_crowded_grid():
+    # the defaults are checked with every registered env; here collisions are frequent
+    check_env(netmorl.make("wireless-access-v0", **CASES[1]), parallel=False, batch_size=3)
 
 
 def test_momaland_and_pettingzoo_api_tests():
