@@ -126,7 +126,10 @@ def _user_graph(graph: Any, n: int) -> graphs.InteractionGraph:
 
 # ---- the beach problem -------------------------------------------------------------------------
 class MOBeach(NetworkedEnv):
-    """``momaland:mobeach_v0`` (module docstring)."""
+    """MOMAland's beach problem as a networked environment: ``momaland:mobeach_v0``.
+
+    Local states, actions, graph, rewards and what the mapping loses: the module docstring.
+    """
 
     env_id = "momaland:mobeach_v0"
     array_names = ("_nbr_index", "_nbr_mask", "_logits")
@@ -314,7 +317,10 @@ def gem_mining_instance(
 
 
 class MOGemMining(NetworkedEnv):
-    """``momaland:mogem_mining_v0`` (module docstring)."""
+    """MOMAland's gem mining as a networked environment: ``momaland:mogem_mining_v0``.
+
+    Mines, local states, graph, rewards and what the mapping loses: the module docstring.
+    """
 
     env_id = "momaland:mogem_mining_v0"
     array_names = ("_mine_prob_table", "_attributed", "_workers")
