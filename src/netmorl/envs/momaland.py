@@ -38,6 +38,8 @@ its neighbours in a section: an approximation of MOMAland's model, exact for the
 **Termination.** None (episodes run ``H = num_timesteps`` steps; MOMAland terminates them
 there). ``gamma`` default 1.0.
 
+**Exact evaluation** by enumeration for two agents (e.g. ``sections=3``, one step).
+
 **What the mapping loses.** MOMAland observes the 5-vector (type, section, capacity,
 section consumption, fraction of own type); the local state keeps type and section (the
 capacity is a constant) and adds the time step, but not the consumption and type fraction of
@@ -74,6 +76,9 @@ mean over villages (netmorl's J) is MOMAland's team reward (every village gets t
 divided by ``num_agents``: the same objective up to a constant factor.
 
 **Termination.** None; ``horizon`` (default 1: MOMAland's one-step bandit) repeated steps.
+``gamma`` default 1.0.
+
+**Exact evaluation** by enumeration for two villages (``max_connectivity ≤ 3``).
 
 **What the mapping loses, and two MOMAland bugs it does not copy.** MOMAland observes a
 constant 0; here the local state is the gems found, so a policy may condition on the last

@@ -39,7 +39,7 @@ PettingZoo ``ParallelEnv`` that follows MOMAland's ``MOParallelEnv`` contract:
 
 :class:`VectorView` is the same interface on batches for jitted learners: pure functions of
 JAX arrays, many episodes per call, observations ``[B, n, D]`` as one-hot vectors. MOMAland-
-style code makes a view by id: :data:`all_environments` maps ``netmorl_<id>`` (dashes as
+style code makes a view by id: :func:`all_environments` maps ``netmorl_<id>`` (dashes as
 underscores, e.g. ``netmorl_robot_paths_v0``) to an object with ``parallel_env(**kwargs)``
 and ``env(**kwargs)``; :func:`register_with_momaland` adds them to MOMAland's own registry.
 

@@ -52,7 +52,7 @@ The AP success probabilities ``p_k`` are drawn uniformly from ``[0, 1]`` by
 (default 10), ``gamma`` (scalar or one per objective, default 0.9).
 
 **Exact evaluation.** ``netmorl.exact`` enumerates the global MDP when ``S^{2n}·5^n`` is at
-most ``2^22``: two users with ``deadline ≤ 2``, three with ``deadline = 1``.
+most ``2^22``: two users with ``deadline ≤ 3``, three with ``deadline = 1``.
 
 **Version.** ``v0``: first release.
 """
