@@ -269,3 +269,43 @@ def test_picture_shows_the_state():
     assert empty.shape == full.shape and not np.array_equal(empty, full)
     with pytest.raises(ValueError, match="out of range"):
         env.render_rgb(np.array([8, 0, 0, 0]))
+
+
+# ---- the command line ------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("env_id", "arg", "message"),
+    [("wireless-access-v0", "deadline=0", "deadline must be a positive integer, got 0"),
+     ("epidemic-v0", "interventions=masks", "bad interventions 'masks'"),
+     ("momaland:mobeach_v0", "reward_mode=solo", "reward_mode must be 'individual' or 'team'"),
+     ("momaland:mogem_mining_v0", "min_workers=9", "min_workers 9 exceeds max_workers 5")],
+)
+def test_cli_names_a_bad_environment_argument(env_id, arg, message, tmp_path):
+    from typer.testing import CliRunner
+
+    from netmorl.cli import app
+
+    out = tmp_path / "picture.png"
+    result = CliRunner().invoke(app, ["show", env_id, "--env-arg", arg, "--out", str(out)])
+    assert result.exit_code == 2
+    assert message in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+@pytest.mark.slow
+def test_cli_trains_gtmoac_on_a_tiny_instance_with_exact_objectives(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from netmorl.cli import app
+
+    out = tmp_path / "run"
+    result = CliRunner().invoke(app, [
+        "train", "--env", "wireless-access-v0", "--env-arg", "height=1", "--env-arg", "width=1",
+        "--env-arg", "users_per_cell=2", "--env-arg", "deadline=1", "--iterations", "3",
+        "--no-progress", "--out", str(out)])
+    assert result.exit_code == 0, (result.stdout, result.stderr)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["J_exact"] is True
+    assert summary["objectives"] == ["throughput", "energy", "latency"]
+    assert len(summary["J"]) == 3 and all(np.isfinite(summary["J"]))
