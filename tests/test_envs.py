@@ -41,7 +41,7 @@ def shared(env_id: str, **kwargs: Any) -> NetworkedEnv:
 def test_registry_lists_the_versioned_ids() -> None:
     ids = registry()
     assert {"robot-paths-v0", "epidemic-v0"} <= set(ids)
-    assert all("-v" in env_id for env_id in ids)
+    assert all(re.search(r"[-_]v\d+$", env_id) for env_id in ids)  # momaland:mobeach_v0 too
     ids.clear()  # a copy: the registry itself is untouched
     assert "robot-paths-v0" in registry()
     env = netmorl.make("robot-paths-v0", network="5-5-5-3")
@@ -350,8 +350,8 @@ def test_invalid_actions_are_rejected_with_a_clear_error() -> None:
 
 
 def test_unknown_render_mode() -> None:
-    with pytest.raises(ValueError, match="'human'"):
-        make("robot-paths-v0").parallel_env(render_mode="human")
+    with pytest.raises(ValueError, match="'ansi'"):
+        make("robot-paths-v0").parallel_env(render_mode="ansi")
     with pytest.raises(ValueError, match="seed"):
         make("robot-paths-v0").parallel_env().reset(seed=1.5)  # type: ignore[arg-type]
 
