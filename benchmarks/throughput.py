@@ -48,12 +48,18 @@ import statistics
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_AGENTS: tuple[int, ...] = (100, 1_000, 10_000, 100_000)
+#: The sizes of ``--quick`` (a few minutes on 2 cores).
+QUICK_AGENTS: tuple[int, ...] = (100, 1_000)
+AGENTS_HELP = "100,1000,10000,100000; 100,1000 with --quick"
+QUICK_HELP = ("under 3 minutes on 2 cores: n = 100,1000 unless --agents says "
+              "otherwise, fewer and shorter repeats, MOAC up to 10^4, vmap at 10^3 only, no "
+              "per-stage timing")
 BATCH_SIZE = 8
 #: The range of n over which the scaling exponent is fitted.
 FIT_RANGE: tuple[float, float] = (1e3, 1e5)
@@ -68,7 +74,8 @@ TARGETS = {
     "pareto_share_of_iteration": ("<", 0.01),
 }
 
-__all__ = ["DEFAULT_AGENTS", "Settings", "fit_exponent", "machine_info", "main", "run_size"]
+__all__ = ["DEFAULT_AGENTS", "QUICK_AGENTS", "Settings", "build_report", "fit_exponent",
+           "machine_info", "main", "parse_agents", "run_benchmark", "run_size", "settings_for"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -650,33 +657,69 @@ def _log(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def _parse_agents(text: str) -> list[int]:
+def parse_agents(text: str) -> list[int]:
+    """``"100,1000"`` → ``[100, 1000]``; a bad size is a ``ValueError`` naming it."""
     try:
         agents = [int(float(part)) for part in text.split(",") if part.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(
+        raise ValueError(
             f"--agents must be comma-separated integers such as 100,1000, got {text!r}"
         ) from None
     if not agents:
-        raise argparse.ArgumentTypeError(f"--agents names no size: {text!r}")
+        raise ValueError(f"--agents names no size: {text!r}")
     for n in agents:
-        try:
-            robot_network(n)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
+        robot_network(n)
     return agents
 
 
-def _settings(args: argparse.Namespace) -> Settings:
-    base = QUICK if args.quick else Settings()
-    if args.repeats is not None:
-        base = dataclasses.replace(base, repeats=args.repeats)
-    return base
+def _parse_agents(text: str) -> list[int]:
+    try:
+        return parse_agents(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _run_worker(n: int, settings: Settings, cores: bool = False) -> dict[str, Any]:
+def settings_for(quick: bool, repeats: int | None = None, ring: bool = True) -> Settings:
+    """:data:`QUICK` or the full :class:`Settings`, with ``repeats`` and ``ring`` applied."""
+    if repeats is not None and (isinstance(repeats, bool) or repeats < 1):
+        raise ValueError(f"--repeats must be >= 1, got {repeats}")
+    base = QUICK if quick else Settings()
+    if repeats is not None:
+        base = dataclasses.replace(base, repeats=repeats)
+    return dataclasses.replace(base, ring=ring)
+
+
+#: First and last lines of a slow-operation alarm of XLA's C++ log.
+_ALARM_START = ("Constant folding an instruction is taking", "slow_operation_alarm",
+                "Very slow compile?")
+_ALARM_END = ("If you'd like to file a bug", "The operation took")
+
+
+def drop_xla_alarms(lines: Iterable[str]) -> Iterator[str]:
+    """``lines`` without XLA's slow-operation alarms ("Constant folding an instruction is
+    taking > 1s", "Very slow compile?"): each is a block of lines from its first line to the
+    one that says how to file a bug (or to the benchmark's next own line, which starts with
+    ``"  n="``). They fire when XLA folds a large constant at compile time (at n ≥ 10^3 in
+    the vmap measurement) and tell a benchmark's reader nothing."""
+    in_alarm = False
+    for line in lines:
+        if any(mark in line for mark in _ALARM_START):
+            in_alarm = not any(mark in line for mark in _ALARM_END)
+            continue
+        if in_alarm and not line.startswith("  n="):
+            in_alarm = not any(mark in line for mark in _ALARM_END)
+            continue
+        in_alarm = False
+        yield line
+
+
+def _run_worker(n: int, settings: Settings, cores: bool = False,
+                note: Callable[[str], None] = print) -> dict[str, Any]:
     """Run :func:`run_size` (or, with ``cores``, :func:`seeds_across_cores`) in a fresh
-    Python process and read its result."""
+    Python process and read its result; its stage lines go to ``note`` (XLA's noise
+    dropped)."""
+    import tempfile
+
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     flag = "--worker"
@@ -687,12 +730,119 @@ def _run_worker(n: int, settings: Settings, cores: bool = False) -> dict[str, An
             env.get("XLA_FLAGS"), f"--xla_force_host_platform_device_count={count}"]))
     cmd = [sys.executable, "-m", "benchmarks.throughput", flag, str(n),
            "--settings", json.dumps(dataclasses.asdict(settings))]
-    proc = subprocess.run(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True, check=False)
-    for line in reversed(proc.stdout.splitlines()):
+    with tempfile.TemporaryFile("w+") as stdout:
+        proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=stdout,
+                                stderr=subprocess.PIPE, text=True)
+        assert proc.stderr is not None
+        for line in drop_xla_alarms(proc.stderr):
+            if line.strip():
+                note(line.rstrip("\n"))
+        returncode = proc.wait()
+        stdout.seek(0)
+        lines = stdout.read().splitlines()
+    for line in reversed(lines):
         if line.startswith(RESULT_MARK):
             return json.loads(line[len(RESULT_MARK):])  # type: ignore[no-any-return]
-    raise RuntimeError(f"the benchmark worker for n={n} exited with status {proc.returncode} "
+    raise RuntimeError(f"the benchmark worker for n={n} exited with status {returncode} "
                        "without a result")
+
+
+def _measure(n: int, settings: Settings, note: Callable[[str], None]) -> dict[str, Any]:
+    """Every number at one n (fresh processes), seeds over the cores included."""
+    import jax
+
+    row = _run_worker(n, settings, note=note)
+    cores = os.cpu_count() or 1
+    if (cores > 1 and jax.default_backend() == "cpu" and n <= settings.vmap_max_agents
+            and settings.vmap_seeds % cores == 0):
+        note(f"  n={n}: {settings.vmap_seeds} seeds over {cores} host devices (one per core)")
+        try:
+            split = _run_worker(n, settings, cores=True, note=note)
+            one = row.get("train_agent_steps_per_s")
+            split["speedup_vs_one_seed"] = (split["agent_steps_per_s"] / one) if one else None
+            row["vmap_cores"] = split
+        except RuntimeError as exc:
+            row.setdefault("errors", {})["vmap_cores"] = str(exc)
+    return row
+
+
+def build_report(results: list[dict[str, Any]], settings: Settings, agents: Sequence[int],
+                 command: str, checked: int, wall_time_s: float) -> dict[str, Any]:
+    """The JSON of the sizes measured so far: ``complete`` says whether every size of
+    ``agents`` is in ``results``."""
+    ns = [row["n"] for row in results]
+    exponent = fit_exponent(ns, [row.get("iteration_s") for row in results])
+    report: dict[str, Any] = {
+        "command": command,
+        "complete": len(results) == len(agents),
+        "agents": list(agents),
+        "machine": machine_info(),
+        "settings": dataclasses.asdict(settings),
+        "batch_size": BATCH_SIZE,
+        "loop_check": {"networks": ["5-5-5-3", "20-20-20-10"], "agent_steps": checked,
+                       "identical": True},
+        "scaling_exponent": exponent,
+        "scaling_exponent_env": fit_exponent(ns, [_inverse(r.get("env_agent_steps_per_s"), r)
+                                                  for r in results]),
+        "scaling_exponent_ring": fit_exponent(ns, [(r.get("ring") or {}).get("iteration_s")
+                                                   for r in results]),
+        "fit_range": list(FIT_RANGE),
+        "wall_time_s": wall_time_s,
+        "results": results,
+    }
+    report["targets"] = evaluate_targets(results, exponent)
+    return report
+
+
+def _write_json(path: Path, report: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(report, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def describe_size(row: dict[str, Any]) -> str:
+    """One line of the numbers of one n: ``n=1,000: env 3.1e+07, GT-MOAC 2.2e+06 agent-steps/s,
+    iteration 0.054 s, compile 4.1 s``."""
+    def num(key: str, fmt: str) -> str:
+        value = row.get(key)
+        return "—" if value is None else format(value, fmt)
+
+    text = (f"n={row['n']:,}: env {num('env_agent_steps_per_s', '.2e')}, GT-MOAC "
+            f"{num('train_agent_steps_per_s', '.2e')} agent-steps/s, iteration "
+            f"{num('iteration_s', '.3g')} s, compile {num('compile_s', '.1f')} s")
+    if row.get("errors"):
+        text += f"; failed: {', '.join(row['errors'])}"
+    return text
+
+
+def run_benchmark(agents: Sequence[int], settings: Settings, *, json_path: Path | None = None,
+                  command: str = "netmorl bench", progress: bool = True) -> dict[str, Any]:
+    """Measure every n of ``agents`` in turn; after each, print its line and rewrite
+    ``json_path`` with the sizes done so far (``"complete": false`` until the last), so an
+    interrupted benchmark keeps what it measured. Returns the final report."""
+    from benchmarks.reference_loop import check_against_jax
+    from netmorl.envs import RobotPaths
+    from netmorl.experiments.progress import UnitProgress
+
+    checked = sum(check_against_jax(RobotPaths(network=net)) for net in ("5-5-5-3", "20-20-20-10"))
+    _log(f"reference loop = JAX step on {checked} agent-steps (5-5-5-3, 20-20-20-10)")
+    started = time.perf_counter()
+    results: list[dict[str, Any]] = []
+    report = build_report(results, settings, agents, command, checked, 0.0)
+    bar = UnitProgress("sizes", len(agents), title="bench",
+                       terminal=None if progress else False)
+    with bar:
+        for n in agents:
+            bar.note(f"n = {n:,} ({robot_network(n)})")
+            row = _measure(n, settings, bar.note if progress else (lambda text: None))
+            results.append(row)
+            report = build_report(results, settings, agents, command, checked,
+                                  time.perf_counter() - started)
+            if json_path is not None:
+                _write_json(json_path, report)
+            bar.advance(describe_size(row) + (f"; wrote {json_path}" if json_path else ""))
+    return report
 
 
 def format_table(report: dict[str, Any]) -> str:
@@ -718,16 +868,26 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def print_report(report: dict[str, Any]) -> None:
+    """The table and each target with its measured value, on stdout."""
+    print(format_table(report))
+    for name, target in report["targets"].items():
+        value = target["value"]
+        shown = "not measured" if value is None else f"{value:.4g}"
+        print(f"{name}: {shown} (target {target['target']}, met: {target['met']})")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``netmorl bench``: measure every n, print a table, optionally write the JSON."""
+    """``python benchmarks/throughput.py``: as ``netmorl bench`` (and the workers' entry)."""
     parser = argparse.ArgumentParser(
-        prog="netmorl bench", description=__doc__.split("\n\n")[0] if __doc__ else None
+        prog="python benchmarks/throughput.py",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
-    parser.add_argument("--agents", type=_parse_agents, default=list(DEFAULT_AGENTS),
-                        help="comma-separated numbers of agents (default 100,1000,10000,100000)")
-    parser.add_argument("--quick", action="store_true",
-                        help="fewer and shorter repeats, MOAC up to 10^4, vmap at 10^3 only")
-    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    parser.add_argument("--agents", type=_parse_agents, default=None,
+                        help=f"comma-separated numbers of agents (default {AGENTS_HELP})")
+    parser.add_argument("--quick", action="store_true", help=QUICK_HELP)
+    parser.add_argument("--json", type=Path, default=None,
+                        help="write the results here, after each n")
     parser.add_argument("--repeats", type=int, default=None,
                         help="repeats per measurement, the median is reported (default 5, 3 "
                         "with --quick)")
@@ -736,8 +896,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seeds-worker", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--settings", type=str, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.repeats is not None and args.repeats < 1:
-        parser.error(f"--repeats must be >= 1, got {args.repeats}")
 
     if args.worker is not None:  # inside the fresh process of one n
         settings = Settings(**json.loads(args.settings)) if args.settings else Settings()
@@ -749,63 +907,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(RESULT_MARK + json.dumps(seeds_across_cores(args.seeds_worker, settings)),
               flush=True)
         return 0
-
-    settings = _settings(args)
-    if args.no_ring:
-        settings = dataclasses.replace(settings, ring=False)
-    import jax
-
-    from benchmarks.reference_loop import check_against_jax
-    from netmorl.envs import RobotPaths
-
-    checked = sum(check_against_jax(RobotPaths(network=net)) for net in ("5-5-5-3", "20-20-20-10"))
-    _log(f"reference loop = JAX step on {checked} agent-steps (5-5-5-3, 20-20-20-10)")
-    started = time.perf_counter()
-    results = []
-    for n in args.agents:
-        _log(f"n = {n:,} ({robot_network(n)})")
-        row = _run_worker(n, settings)
-        cores = os.cpu_count() or 1
-        if (cores > 1 and jax.default_backend() == "cpu" and n <= settings.vmap_max_agents
-                and settings.vmap_seeds % cores == 0):
-            _log(f"  n={n}: {settings.vmap_seeds} seeds over {cores} host devices (one per core)")
-            try:
-                split = _run_worker(n, settings, cores=True)
-                one = row.get("train_agent_steps_per_s")
-                split["speedup_vs_one_seed"] = (split["agent_steps_per_s"] / one) if one else None
-                row["vmap_cores"] = split
-            except RuntimeError as exc:
-                row.setdefault("errors", {})["vmap_cores"] = str(exc)
-        results.append(row)
-    ns = [row["n"] for row in results]
-    exponent = fit_exponent(ns, [row.get("iteration_s") for row in results])
-    report: dict[str, Any] = {
-        "command": "netmorl bench " + " ".join(argv if argv is not None else sys.argv[1:]),
-        "machine": machine_info(),
-        "settings": dataclasses.asdict(settings),
-        "batch_size": BATCH_SIZE,
-        "loop_check": {"networks": ["5-5-5-3", "20-20-20-10"], "agent_steps": checked,
-                       "identical": True},
-        "scaling_exponent": exponent,
-        "scaling_exponent_env": fit_exponent(ns, [_inverse(r.get("env_agent_steps_per_s"), r)
-                                                  for r in results]),
-        "scaling_exponent_ring": fit_exponent(ns, [(r.get("ring") or {}).get("iteration_s")
-                                                   for r in results]),
-        "fit_range": list(FIT_RANGE),
-        "wall_time_s": time.perf_counter() - started,
-        "results": results,
-    }
-    report["targets"] = evaluate_targets(results, exponent)
-    print(format_table(report))
-    for name, target in report["targets"].items():
-        value = target["value"]
-        shown = "not measured" if value is None else f"{value:.4g}"
-        print(f"{name}: {shown} (target {target['target']}, met: {target['met']})")
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_name(args.json.name + ".tmp")
-        tmp.write_text(json.dumps(report, indent=2) + "\n")
-        tmp.replace(args.json)
+    try:
+        settings = settings_for(args.quick, args.repeats, ring=not args.no_ring)
+    except ValueError as exc:
+        parser.error(str(exc))
+    agents = args.agents or list(QUICK_AGENTS if args.quick else DEFAULT_AGENTS)
+    command = "python benchmarks/throughput.py " + " ".join(
+        argv if argv is not None else sys.argv[1:])
+    print_report(run_benchmark(agents, settings, json_path=args.json, command=command))
     return 0
 
 

@@ -4,6 +4,7 @@ loop it compares against agrees with the JAX step, by hand and along random epis
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -228,3 +229,93 @@ def test_memory_phases_are_recorded(tmp_path: Path) -> None:
     assert peaks == sorted(peaks)
     assert all(p["rss_mb"] <= p["peak_mb"] + 1e-9 for p in report["phases"])
     assert report["xla_update_mb"]["temp"] > 0
+
+
+def _fake_size(n: int, settings, note) -> dict:  # type: ignore[no-untyped-def]
+    """A stand-in for one n's measurements (the real ones take a minute)."""
+    note(f"  n={n}: measured")
+    return {"n": n, "horizon": 15, "iteration_s": 1e-5 * n, "env_agent_steps_per_s": 1e8,
+            "train_agent_steps_per_s": 1e6, "compile_s": 1.0, "errors": {}}
+
+
+def test_bench_writes_its_json_after_each_n_and_keeps_it_when_stopped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(reference_loop, "check_against_jax", lambda env: 1)
+    sizes = []
+
+    def measure(n, settings, note):  # type: ignore[no-untyped-def]
+        sizes.append(n)
+        if n == 10_000:  # the user stops the benchmark during the third size
+            raise KeyboardInterrupt
+        return _fake_size(n, settings, note)
+
+    monkeypatch.setattr(throughput, "_measure", measure)
+    out = tmp_path / "bench.json"
+    with pytest.raises(KeyboardInterrupt):
+        throughput.run_benchmark([100, 1_000, 10_000], throughput.QUICK, json_path=out)
+    report = json.loads(out.read_text())
+    assert report["complete"] is False and report["agents"] == [100, 1_000, 10_000]
+    assert [row["n"] for row in report["results"]] == [100, 1_000]
+    assert report["results"][1]["iteration_s"] == pytest.approx(1e-2)
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("bench [")]
+    assert [line.split("]")[0] for line in lines] == ["bench [1/3 sizes", "bench [2/3 sizes"]
+    assert "n=1,000: env 1.00e+08, GT-MOAC 1.00e+06 agent-steps/s" in lines[1]
+
+    monkeypatch.setattr(throughput, "_measure", _fake_size)
+    report = throughput.run_benchmark([1_000, 10_000], throughput.QUICK, json_path=out)
+    assert json.loads(out.read_text()) == json.loads(json.dumps(report))
+    assert report["complete"] is True
+    assert report["scaling_exponent"] == pytest.approx(1.0)  # iteration_s ∝ n
+
+
+def test_xla_alarms_are_dropped_and_stage_lines_kept() -> None:
+    log = [
+        "  n=1000: 2 seeds with vmap",
+        "Constant folding an instruction is taking > 1s:",
+        "  %reduce_window_sum.6 = f32[2,1000,16,4]{3,2,1,0} reduce-window(...)",
+        "This isn't necessarily a bug; constant-folding is inherently a trade-off ...",
+        "If you'd like to file a bug, run with envvar XLA_FLAGS=--xla_dump_to=/tmp/foo ...",
+        "E1215 slow_operation_alarm.cc:140] The operation took 2.5s",
+        "  n=1000: ring graph (epidemic-v0)",
+        "E1215 slow_operation_alarm.cc:73] Constant folding an instruction is taking > 2s:",
+        "  %broadcast.3 = ...",
+        "  n=1000: 2 seeds over 2 host devices (one per core)",
+        "W1215 some other warning",
+    ]
+    assert list(throughput.drop_xla_alarms(log)) == [
+        "  n=1000: 2 seeds with vmap",
+        "  n=1000: ring graph (epidemic-v0)",
+        "  n=1000: 2 seeds over 2 host devices (one per core)",
+        "W1215 some other warning",
+    ]
+
+
+def test_bench_command_options(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from netmorl.cli import app
+
+    calls = []
+
+    def run_benchmark(agents, settings, **kwargs):  # type: ignore[no-untyped-def]
+        calls.append((agents, settings, kwargs))
+        return throughput.build_report([], settings, agents, "x", 1, 0.0)
+
+    monkeypatch.setattr(throughput, "run_benchmark", run_benchmark)
+    runner = CliRunner()
+    result = runner.invoke(app, ["bench", "--quick", "--no-ring", "--json", str(tmp_path / "b")])
+    assert result.exit_code == 0, result.output
+    agents, settings, kwargs = calls[0]
+    assert agents == list(throughput.QUICK_AGENTS) and max(agents) < 10_000
+    assert settings == dataclasses.replace(throughput.QUICK, ring=False)
+    assert kwargs["json_path"] == tmp_path / "b"
+    result = runner.invoke(app, ["bench", "--agents", "100,4000", "--repeats", "2"])
+    assert result.exit_code == 0 and calls[1][0] == [100, 4000] and calls[1][1].repeats == 2
+    help_text = " ".join(runner.invoke(app, ["bench", "--help"]).output.replace("│", "").split())
+    assert "100,1000 with --quick" in help_text
+    for bad, needle in ((["--agents", "7"], "7"), (["--repeats", "0"], "0")):
+        result = runner.invoke(app, ["bench", *bad])
+        lines = result.stderr.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1 and needle in lines[0], result.stderr
+    assert len(calls) == 2

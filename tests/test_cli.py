@@ -92,6 +92,25 @@ def test_train_with_progress_bar(tmp_path):
     ok(result)
     assert (out / SUMMARY_FILE).is_file()
     assert "Pareto-stationarity (exact)" in result.stdout
+    # Off a terminal: plain lines, the last one for the last iteration, none cut short.
+    lines = result.stderr.strip().splitlines()
+    assert lines[-1].startswith("central/default s0 [3/3 iterations] ")
+    assert "J=[" in lines[-1] and "PS=" in lines[-1]
+    summary = json.loads((out / SUMMARY_FILE).read_text())
+    parts = [summary[k] for k in ("startup_s", "compile_s", "run_s", "total_s", "process_s")]
+    assert all(v >= 0 for v in parts)  # compile_s is 0 where JAX had compiled it already
+    assert summary["total_s"] == pytest.approx(sum(parts[:3]))
+    assert summary["process_s"] >= summary["total_s"]
+    (time_line,) = [line for line in result.stdout.splitlines() if line.startswith("time: ")]
+    assert "start-up +" in time_line and "since the process started" in time_line
+
+
+def test_version():
+    from netmorl import __version__
+
+    result = invoke("--version")
+    ok(result)
+    assert result.stdout.strip() == f"netmorl {__version__}"
 
 
 def test_sweep_then_plot(tmp_path):
@@ -168,7 +187,7 @@ def test_front_calls_trace_front(monkeypatch, tmp_path):
     args, kwargs = calls[0]
     assert args == ("epidemic-v0", {})
     assert kwargs == {"preferences": [(1.0, 0.0), (0.5, 0.5)], "starts": 3, "iterations": 7,
-                      "seed": 2, "out_dir": out}  # fmt: skip
+                      "seed": 2, "out_dir": out, "progress": True}  # fmt: skip
     ok(invoke("front", "--network", "3-3-2", "--preferences", "4", "--out", out))
     assert calls[1][1]["preferences"] == 4 and calls[1][0] == ("robot-paths-v0",
                                                               {"network": "3-3-2"})  # fmt: skip

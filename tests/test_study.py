@@ -90,9 +90,55 @@ def test_summary_table_numbers() -> None:
     # PS fall: geometric mean of 1e-2/1e-4 = 100 and 1e-2/1e-3 = 10.
     assert float(cells[5]) == pytest.approx(np.sqrt(1000.0), rel=1e-3)
     assert cells[6] == "(0.30, 0.70)"
-    assert cells[7] == "3 ± 1"
-    assert cells[8] == "—"  # no metrics rows in these fakes
-    assert cells[9] == "100"
+    assert cells[7] == "3 [2–4]"  # median [min–max] of the wall times
+    assert cells[8] == cells[9] == "—"  # no compile time, no metrics rows in these fakes
+    assert cells[10] == "100"
+    timed = [_fake((-1.0, -2.0), 1e-4, (0.2, 0.8), 2.0, 100) for _ in range(3)]
+    for run, (total, comp) in zip(timed, ((9.0, 6.0), (3.0, 1.0), (4.0, 0.5)), strict=True):
+        run.summary.update(total_s=total, compile_s=comp, run_s=total - comp - 0.5)
+    cells = study.summary_table({"m": timed}, ("time", "congestion")).splitlines()[3].split("|")
+    assert [c.strip() for c in cells[8:11]] == ["4 [3–9]", "1 [0.5–6]", "2.5 [1.5–3]"]
+
+
+def _curve_run(J_by_update: dict[int, tuple[float, float]], iterations: int, seed: int = 0,
+               J0=(-3.0, -2.0)):
+    """A fake run whose exact J is evaluated at the given update counts."""
+    updates = np.asarray(sorted(J_by_update))
+    values = np.asarray([J_by_update[u] for u in updates])
+    summary = {"J": list(values[-1]), "J_initial": list(J0), "iterations": iterations,
+               "seed": seed, "J_exact": True}
+    return SimpleNamespace(summary=summary,
+                           per_objective=lambda name: (updates - 1, values))
+
+
+def test_has_converged_by_the_stated_criterion() -> None:
+    its = np.asarray([0, 50, 90, 100])
+    settled = np.asarray([[-3.0, -2.0], [-2.0, -1.0], [-1.005, -2.0], [-1.0, -2.0]])
+    assert study.has_converged(its, settled, 100) is True  # moved 0.005 ≤ 1 % of 2
+    moving = settled.copy()
+    moving[-1] = [-0.9, -2.0]
+    assert study.has_converged(its, moving, 100) is False  # moved 0.105 > 0.02
+    assert study.has_converged(its[[0, 3]], settled[[0, 3]], 100) is None  # nothing near 90 %
+    assert study.has_converged(its[:3], settled[:3], 100) is None  # no final evaluation
+
+
+def test_interpret_says_what_the_numbers_show() -> None:
+    # A dominates B on the means; A and C trade off; seed 1 of A is not better than θ = 0
+    # on every objective; B has not converged.
+    a = [_curve_run({0: (-3.0, -2.0), 90: (-1.0, -1.0), 100: (-1.0, -1.0)}, 100, seed=0),
+         _curve_run({0: (-3.0, -2.0), 90: (-1.0, -2.5), 100: (-1.0, -2.5)}, 100, seed=1)]
+    b = [_curve_run({0: (-3.0, -2.0), 90: (-2.5, -2.2), 100: (-1.5, -2.0)}, 100, seed=0)]
+    c = [_curve_run({0: (-3.0, -2.0), 90: (-2.9, -0.5), 100: (-2.9, -0.5)}, 100, seed=0)]
+    text = study.interpret({"A": a, "B": b, "C": c}, ("time", "congestion"))
+    assert text[0] == ("A dominates B: its mean objectives are at least as good on every "
+                       "objective and better on at least one.")
+    assert len([t for t in text if t.endswith("better on at least one.")]) == 1  # none else
+    assert ("No method dominates the others among A, C: each is better on some objective "
+            "(A best on time; C best on congestion).") in text
+    assert "A: 1 of 2 run(s) (seed 0) better than θ = 0 on every objective." in text
+    assert "B: 0 of 1 run(s) better than θ = 0 on every objective." in text
+    assert text[-1].startswith("Converged (no objective moved by more than 1% of the largest")
+    assert text[-1].endswith(": 3 of 4 runs; not converged: B.")
 
 
 def _table_rows(report: str, heading: str) -> dict[str, list[str]]:

@@ -33,7 +33,7 @@ from typer.core import TyperCommand, TyperGroup
 
 __all__ = ["app", "main"]
 
-_OUT = Console()
+_OUT = Console(soft_wrap=True)  # a line in a log file is not cut at 80 columns
 
 
 # ---- one-line errors ---------------------------------------------------------------------
@@ -140,6 +140,26 @@ reproduce_app = typer.Typer(
 app.add_typer(reproduce_app, name="reproduce")
 
 
+def _show_version(value: bool) -> None:
+    if value:
+        from netmorl import __version__
+
+        typer.echo(f"netmorl {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", is_eager=True, callback=_show_version, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    pass
+
+
 # ---- help texts generated from the algorithms' Config dataclasses ------------------------
 def _algorithm_fields() -> dict[str, tuple[list[str], list[Any]] | None]:
     """``{algo: (preset names, ConfigField list)}``, ``None`` where it cannot be imported."""
@@ -229,7 +249,12 @@ CheckpointOption = Annotated[
     int, typer.Option("--checkpoint-every", help="Checkpoint every N iterations (0: at the end).")
 ]
 ProgressOption = Annotated[
-    bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
+    bool,
+    typer.Option(
+        "--progress/--no-progress",
+        help="Show progress on stderr: a bar with an ETA on a terminal, else one line per "
+        "finished unit.",
+    ),
 ]
 BackendOption = Annotated[str, typer.Option("--backend", help="serial, process or ray.")]
 WorkersOption = Annotated[
@@ -314,9 +339,27 @@ def _print_summary(summary: dict[str, Any], where: Path) -> None:
     _OUT.print(
         f"Pareto-stationarity ({ps_label}): {_num(summary.get('pareto_stationarity_initial'))}"
         f" → {_num(summary['pareto_stationarity'])}; {summary['iterations']} iterations, "
-        f"{summary['agent_steps']} agent-steps, {summary['wall_time_s']:.1f} s"
+        f"{summary['agent_steps']} agent-steps"
     )
+    _OUT.print(time_line(summary), markup=False)
     typer.echo(f"wrote {where}")
+
+
+def time_line(summary: dict[str, Any]) -> str:
+    """``time: 2.1 s start-up + 8.3 s compile + 5.2 s run = 15.6 s; 33.0 s since the process
+    started (Python, imports, JAX)``, from a summary's timing fields (wall time alone for a
+    summary written before they existed)."""
+    from netmorl.experiments.progress import format_seconds as sec
+
+    if "total_s" not in summary:
+        return f"time: {sec(summary['wall_time_s'])} in the iterations"
+    text = (
+        f"time: {sec(summary['startup_s'])} start-up + {sec(summary['compile_s'])} compile + "
+        f"{sec(summary['run_s'])} run = {sec(summary['total_s'])}"
+    )
+    if summary.get("process_s") is not None:
+        text += f"; {sec(summary['process_s'])} since the process started (Python, imports, JAX)"
+    return text
 
 
 # ---- envs, show --------------------------------------------------------------------------
@@ -664,9 +707,12 @@ def front(
     starts: Annotated[int, typer.Option("--starts", help="Random starts per preference.")] = 2,
     iterations: Annotated[int, typer.Option("--iterations", help="Updates per run.")] = 300,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the starts and the runs.")] = 0,
+    progress: ProgressOption = True,
 ) -> None:
-    """Trace a Pareto front with GT-MOAC over preferences and random starts; keep the
-    non-dominated points, report their hypervolume and plot them."""
+    """Trace a Pareto front with GT-MOAC over preferences and random starts.
+
+    Keeps the non-dominated points, reports their hypervolume and plots them.
+    """
     from netmorl.envs import make
     from netmorl.experiments import front as fronts  # type: ignore[attr-defined]
 
@@ -691,6 +737,7 @@ def front(
         iterations=iterations,
         seed=seed,
         out_dir=out,
+        progress=progress,
     )
     points = len(result.nondominated)
     _OUT.print(
@@ -727,16 +774,9 @@ def plot(
 
 
 # ---- bench -------------------------------------------------------------------------------
-@app.command(
-    context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
-    add_help_option=False,
-)
-def bench(ctx: typer.Context) -> None:
-    """Throughput and scaling benchmark (benchmarks/throughput.py in a source checkout); every
-    option is passed on: --agents 100,1000,10000,100000 --quick --json FILE --repeats N.
-    `netmorl bench --help` lists them."""
+def _throughput() -> Any:
+    """``benchmarks/throughput.py`` of the source checkout this netmorl runs from."""
     import importlib
-    import sys
 
     root = Path(__file__).resolve().parents[2]
     if not (root / "benchmarks" / "throughput.py").is_file():
@@ -745,8 +785,62 @@ def bench(ctx: typer.Context) -> None:
         )
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
-    throughput = importlib.import_module("benchmarks.throughput")
-    raise typer.Exit(throughput.main(list(ctx.args)))
+    return importlib.import_module("benchmarks.throughput")
+
+
+@app.command()
+def bench(
+    agents: Annotated[
+        str | None,
+        typer.Option(
+            "--agents",
+            help="Comma-separated numbers of agents, even, >= 4 (default 100,1000,10000,100000; "
+            "100,1000 with --quick).",
+        ),
+    ] = None,
+    quick: Annotated[
+        bool,
+        typer.Option(
+            "--quick",
+            help="Under 3 minutes on 2 cores: n = 100,1000 (not up to 10^5) unless --agents is "
+            "given, fewer and shorter repeats, MOAC up to 10^4, vmap at 10^3 only, no "
+            "per-stage timing.",
+        ),
+    ] = False,
+    json_file: Annotated[
+        Path | None,
+        typer.Option("--json", help="Write the results here, rewritten after each n."),
+    ] = None,
+    repeats: Annotated[
+        int | None,
+        typer.Option("--repeats", help="Repeats per measurement; the median is reported "
+                     "(default 5, 3 with --quick)."),
+    ] = None,
+    ring: Annotated[
+        bool, typer.Option("--ring/--no-ring", help="Also measure the ring-graph environment.")
+    ] = True,
+    progress: ProgressOption = True,
+) -> None:
+    """Throughput and scaling of environment steps and GT-MOAC training against n.
+
+    Per n, in a fresh process: agent-steps per second of the environment and of GT-MOAC
+    training, against a per-robot Python loop; MOAC; compile time; peak memory. Needs the
+    source checkout's benchmarks/ folder.
+    """
+    throughput = _throughput()
+    sizes = throughput.parse_agents(agents) if agents is not None else list(
+        throughput.QUICK_AGENTS if quick else throughput.DEFAULT_AGENTS
+    )
+    settings = throughput.settings_for(quick, repeats, ring=ring)
+    if json_file is not None and json_file.is_dir():
+        raise ValueError(f"--json {str(json_file)!r} is a directory")
+    command = "netmorl bench " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["bench"] else [])
+    report = throughput.run_benchmark(
+        sizes, settings, json_path=json_file, command=command.strip(), progress=progress
+    )
+    throughput.print_report(report)
+    if json_file is not None:
+        typer.echo(f"wrote {json_file}")
 
 
 def main(argv: list[str] | None = None) -> None:

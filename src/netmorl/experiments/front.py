@@ -37,10 +37,11 @@ Files in ``out_dir``: ``front.json`` (everything), ``front.csv`` (one row per ru
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -257,7 +258,8 @@ def trace_front(
         preset: the GT-MOAC preset the runs start from (``lambda_mode`` is set per mode).
         overrides: GT-MOAC config fields set on top of the preset.
         init_scale: standard deviation of the random start logits.
-        progress: print one line per run, or a callable ``progress(done, total, text)``.
+        progress: show the runs done (a bar with an ETA on a terminal, else one line per
+            run), or a callable ``progress(done, total, text)``.
 
     Returns:
         The :class:`FrontResult`.
@@ -311,26 +313,27 @@ def trace_front(
     total = len(jobs) * len(thetas)
     records: list[dict[str, Any]] = []
     run_key = jax.random.key(seed)
-    for mode, w, scale, cfg, train_env in jobs:
-        update = gtmoac.make_update(train_env, cfg)
-        for r, theta0 in enumerate(thetas):
-            k = len(records)
-            state = gtmoac.init(jax.random.fold_in(run_key, 2 * k), train_env, cfg)
-            state = state._replace(theta=jnp.asarray(theta0))
-            # Evaluate on the unscaled environment: train_loop's exact metrics are of env.
-            state, rows = train_loop(
-                update, state, jax.random.fold_in(run_key, 2 * k + 1), iterations, env
-            )
-            last = rows[-1]  # train_loop evaluates the last iteration exactly where it can
-            if "J_exact" in last:
-                J, ps = np.asarray(last["J_exact"]), float(last["ps_exact"])
-            else:  # sampled estimates are of the scaled rewards in the scaled mode
-                unscale = scale if mode == "scaled_min_norm" else np.ones(num_obj)
-                J, ps = np.asarray(last["J_sample"]) / unscale, math.nan
-            records.append({"mode": mode, "preference": w, "scale": scale, "start": r,
-                            "J": np.asarray(J, dtype=np.float64), "ps": ps})
-            _notify(progress, k + 1, total, f"{mode} w={np.round(w, 3).tolist()} start {r}: "
-                    f"J={np.round(J, 4).tolist()}")
+    with _front_progress(progress, total) as notify:
+        for mode, w, scale, cfg, train_env in jobs:
+            update = gtmoac.make_update(train_env, cfg)
+            for r, theta0 in enumerate(thetas):
+                k = len(records)
+                state = gtmoac.init(jax.random.fold_in(run_key, 2 * k), train_env, cfg)
+                state = state._replace(theta=jnp.asarray(theta0))
+                # Evaluate on the unscaled environment: train_loop's exact metrics are of env.
+                state, rows = train_loop(
+                    update, state, jax.random.fold_in(run_key, 2 * k + 1), iterations, env
+                )
+                last = rows[-1]  # train_loop evaluates the last iteration exactly where it can
+                if "J_exact" in last:
+                    J, ps = np.asarray(last["J_exact"]), float(last["ps_exact"])
+                else:  # sampled estimates are of the scaled rewards in the scaled mode
+                    unscale = scale if mode == "scaled_min_norm" else np.ones(num_obj)
+                    J, ps = np.asarray(last["J_sample"]) / unscale, math.nan
+                records.append({"mode": mode, "preference": w, "scale": scale, "start": r,
+                                "J": np.asarray(J, dtype=np.float64), "ps": ps})
+                notify(k + 1, total, f"{mode} w={np.round(w, 3).tolist()} start {r}: "
+                       f"J={np.round(J, 4).tolist()} PS={ps:.2e}")
 
     points = np.stack([rec["J"] for rec in records])
     if exact_available:
@@ -376,12 +379,22 @@ def _preference_matrix(preferences: int | Sequence[Sequence[float]], num_obj: in
     return weights / weights.sum(axis=1, keepdims=True)
 
 
-def _notify(progress: bool | Callable[[int, int, str], None], done: int, total: int,
-            text: str) -> None:
+@contextlib.contextmanager
+def _front_progress(
+    progress: bool | Callable[[int, int, str], None], total: int
+) -> Iterator[Callable[[int, int, str], None]]:
+    """The callable given each finished run: ``progress`` itself, nothing, or a
+    :class:`~netmorl.experiments.progress.UnitProgress` (bar on a terminal, else a line)."""
     if callable(progress):
-        progress(done, total, text)
-    elif progress:
-        print(f"[{done}/{total}] {text}", flush=True)
+        yield progress
+        return
+    if not progress:
+        yield lambda done, total, text: None
+        return
+    from netmorl.experiments.progress import UnitProgress
+
+    with UnitProgress("runs", total, title="front") as bar:
+        yield lambda done, total, text: bar.update(done, text)
 
 
 def _write(

@@ -11,7 +11,8 @@ What is drawn, for a group of runs that differ only in their seed (a *method*):
   mean over seeds with a ×/÷ geometric-std band, a ``c/T`` guide line (the O(1/T) rate of
   GT-MOAC) and the value at θ₀;
 * the Pareto weights λ per iteration, mean ± std over seeds;
-* wall time per run, one bar per method (mean, error bar = std over seeds).
+* wall time per run, one bar per method (median, error bar from the fastest to the slowest
+  seed), compilation hatched.
 
 The x axis counts updates of θ: the θ₀ evaluation (metrics row ``iteration = −1``) sits at 0
 and metrics row ``iteration = t`` at ``t + 1``.
@@ -95,6 +96,8 @@ class RunCurves:
         seed: the run's seed (for labels), or None.
         first_iteration_s: wall time of iteration 0, which includes tracing and compiling
             the update (NaN when the rows do not include it).
+        compile_s: seconds of JAX compilation during the run, measured apart (the
+            summary's ``compile_s``; NaN for a summary written before it had one).
     """
 
     objectives: tuple[str, ...]
@@ -108,6 +111,14 @@ class RunCurves:
     agent_steps: float
     seed: int | None = None
     first_iteration_s: float = math.nan
+    compile_s: float = math.nan
+
+    def compile_or_first_s(self) -> float:
+        """Compilation seconds: measured where the summary has them, else the first
+        iteration's wall time (which holds most of it)."""
+        if math.isfinite(self.compile_s):
+            return self.compile_s
+        return self.first_iteration_s
 
 
 def _number(value: Any) -> float:
@@ -138,7 +149,9 @@ def curves_from_rows(
 
     Exact values are preferred; a run whose rows carry no exact value at all falls back to the
     sampled estimates (``J_sample``, ``ps_sample``) and says so in ``J_is_exact`` /
-    ``ps_is_exact``. Wall time and agent-steps come from ``summary`` when given.
+    ``ps_is_exact``. Wall time (``total_s``, start-up and compilation included, where the
+    summary has it, else ``wall_time_s``), compile time and agent-steps come from
+    ``summary`` when given.
     """
     objectives = tuple(objectives)
     ordered = sorted(rows, key=lambda r: _number(r.get("iteration")))
@@ -160,7 +173,7 @@ def curves_from_rows(
         else np.zeros((0, len(objectives)))
     )
     summary = dict(summary or {})
-    wall = _number(summary.get("wall_time_s"))
+    wall = _number(summary.get("total_s", summary.get("wall_time_s")))
     if not math.isfinite(wall):
         wall = float(np.nansum([_number(r.get("wall_time_s")) for r in ordered]))
     steps = _number(summary.get("agent_steps"))
@@ -180,6 +193,7 @@ def curves_from_rows(
         agent_steps=steps,
         seed=None if seed is None else int(seed),
         first_iteration_s=first[0] if first else math.nan,
+        compile_s=_number(summary.get("compile_s")),
     )
 
 
@@ -365,25 +379,31 @@ def plot_lambda(
 def plot_wall_time(
     groups: Mapping[str, Sequence[RunCurves]], path: str | os.PathLike[str], *, title: str = ""
 ) -> Path:
-    """One bar per method: wall time of a run in seconds (mean over seeds, std error bar),
-    split into the first iteration (tracing + JIT compilation, hatched) and the rest."""
+    """One bar per method: wall time of a run in seconds (median over seeds, error bar from
+    the fastest to the slowest seed), split into JAX compilation (hatched; the first
+    iteration's time for runs that did not measure it) and the rest."""
     plt = _pyplot()
     labels = list(groups)
     colours = _colours(labels)
     totals = [np.asarray([c.wall_time_s for c in groups[k]]) for k in labels]
-    firsts = [np.nan_to_num(np.asarray([c.first_iteration_s for c in groups[k]])) for k in labels]
-    means = np.asarray([t.mean() for t in totals])
-    stds = np.asarray([t.std() for t in totals])
-    first_means = np.asarray([f.mean() for f in firsts])
+    firsts = [np.nan_to_num(np.asarray([c.compile_or_first_s() for c in groups[k]]))
+              for k in labels]
+    means = np.asarray([np.median(t) for t in totals])
+    low = means - np.asarray([t.min() for t in totals])
+    high = np.asarray([t.max() for t in totals]) - means
+    stds = high
+    first_means = np.asarray([np.median(f) for f in firsts])
+    measured = all(math.isfinite(c.compile_s) for k in labels for c in groups[k])
     fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(labels), 4.2))
     x = np.arange(len(labels))
     rest = means - first_means
     ax.bar(x, rest, color=[colours[k] for k in labels])
     ax.bar(x, first_means, bottom=rest, color=[colours[k] for k in labels], alpha=0.35,
            hatch="//", edgecolor="0.3")
-    ax.errorbar(x, means, yerr=stds, fmt="none", ecolor="k", capsize=4)
+    ax.errorbar(x, means, yerr=np.stack([low, high]), fmt="none", ecolor="k", capsize=4)
+    after = "without compiling" if measured else "after 1st"
     for k in range(len(labels)):
-        ax.annotate(f"{means[k]:.3g} s\n({rest[k]:.3g} s after 1st)", (x[k], means[k] + stds[k]),
+        ax.annotate(f"{means[k]:.3g} s\n({rest[k]:.3g} s {after})", (x[k], means[k] + stds[k]),
                     ha="center", va="bottom", fontsize=7, xytext=(0, 2),
                     textcoords="offset points")
     ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
@@ -394,9 +414,11 @@ def plot_wall_time(
 
     ax.legend(
         handles=[
-            Patch(facecolor="0.45", label="iterations after the first"),
+            Patch(facecolor="0.45",
+                  label="start-up and iterations" if measured else "iterations after the first"),
             Patch(facecolor="0.85", hatch="//", edgecolor="0.3",
-                  label="first iteration (trace + JIT compile)"),
+                  label="JAX compilation (measured)" if measured
+                  else "first iteration (trace + JIT compile)"),
         ],
         fontsize=7,
         loc="upper center",
@@ -404,7 +426,7 @@ def plot_wall_time(
         ncol=2,
     )
     ax.set_title(
-        _title(title, f"wall time per run (training + exact evaluation), mean ± std over "
+        _title(title, f"wall time per run (training + exact evaluation), median [min–max] over "
                f"{_seed_note(groups)}", wrap=True),
         fontsize=9,
     )
@@ -461,13 +483,15 @@ def plot_scale(
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for label in labels:
         ns = sorted(table[label])
-        walls = [[c.wall_time_s for c in table[label][n]] for n in ns]
-        steady = [[c.wall_time_s - np.nan_to_num(c.first_iteration_s) for c in table[label][n]]
+        walls = [np.asarray([c.wall_time_s for c in table[label][n]]) for n in ns]
+        steady = [[c.wall_time_s - np.nan_to_num(c.compile_or_first_s()) for c in table[label][n]]
                   for n in ns]
-        ax.errorbar(ns, [np.mean(w) for w in walls], yerr=[np.std(w) for w in walls],
-                    color=colours[label], label=f"{label}: whole run", marker="o", capsize=3)
-        ax.plot(ns, [np.mean(w) for w in steady], color=colours[label], ls="--", marker="s",
-                ms=4, label=f"{label}: after the 1st iteration (no compile)")
+        mid = np.asarray([np.median(w) for w in walls])
+        spread = np.stack([mid - [w.min() for w in walls], [w.max() for w in walls] - mid])
+        ax.errorbar(ns, mid, yerr=spread, color=colours[label], label=f"{label}: whole run",
+                    marker="o", capsize=3)
+        ax.plot(ns, [np.median(w) for w in steady], color=colours[label], ls="--", marker="s",
+                ms=4, label=f"{label}: without compiling")
     ax.set_xscale("log")
     ax.set_yscale("log")
     _n_ticks(ax, all_n)
@@ -475,8 +499,10 @@ def plot_scale(
     ax.set_ylabel("wall time per run (s, log)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
-    ax.set_title(_title(title, "wall time per run against n, mean (± std) over seeds", wrap=True),
-                 fontsize=9)
+    ax.set_title(
+        _title(title, "wall time per run against n, median [min–max] over seeds", wrap=True),
+        fontsize=9,
+    )
     fig.tight_layout()
     paths.append(save_figure(fig, out / "scale_wall_time.png"))
     return paths

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +57,7 @@ __all__ = [
     "run",
     "run_keys",
     "summarize",
+    "timing_fields",
 ]
 
 CONFIG_FILE = "config.json"
@@ -192,7 +194,9 @@ def run(
     """
     from netmorl import algos
     from netmorl.algos import runner
+    from netmorl.experiments.timing import compile_clock, process_seconds
 
+    entered = time.perf_counter()
     if (
         isinstance(checkpoint_every, bool)
         or not isinstance(checkpoint_every, int)
@@ -253,7 +257,8 @@ def run(
             _save_checkpoint(path, spec, current, loop_key, done, rows)
             _write_metrics(path, rows, objectives)
 
-    with _progress(progress, spec, start) as notify:
+    loop_started = time.perf_counter()
+    with compile_clock() as compiled, _progress(progress, spec, start) as notify:
         state, loop_rows = runner.train_loop(
             update,
             state,
@@ -264,12 +269,35 @@ def run(
             eval_every=spec.eval_every,
             callback=on_iteration,
         )
+    loop_s = time.perf_counter() - loop_started
     rows = prior_rows + loop_rows
     _save_checkpoint(path, spec, state, loop_key, spec.iterations, rows)
     _write_metrics(path, rows, objectives)
     summary = summarize(spec, env, rows)
+    summary.update(
+        timing_fields(loop_started - entered, sum(compiled), loop_s, process_seconds())
+    )
     store.atomic_write_json(path / SUMMARY_FILE, summary)
     return summary
+
+
+def timing_fields(
+    startup_s: float, compile_s: float, loop_s: float, process_s: float
+) -> dict[str, float]:
+    """The seconds of this invocation of :func:`run` (a resumed run counts its last part):
+    ``startup_s`` building and checking everything before the first iteration,
+    ``compile_s`` JAX compilation during the iterations (:func:`~netmorl.experiments.timing.
+    compile_clock`), ``run_s`` the rest of the iterations and their exact evaluations,
+    ``total_s = startup_s + compile_s + run_s``, and ``process_s`` the process's age when
+    the run ended (interpreter start-up and imports included)."""
+    compile_s = min(max(0.0, compile_s), loop_s)
+    return {
+        "startup_s": float(startup_s),
+        "compile_s": float(compile_s),
+        "run_s": float(loop_s - compile_s),
+        "total_s": float(startup_s + loop_s),
+        "process_s": float(process_s),
+    }
 
 
 def _cached_update(algo: str, env: Any, cfg: Any) -> Any:
@@ -584,42 +612,30 @@ class _CallbackProgress(_NoProgress):
 
 
 class _RichProgress:
-    """A rich bar on stderr: iteration, objectives (exact where evaluated), PS."""
+    """Iterations done, with the objectives (exact where evaluated) and PS: a rich bar with
+    an ETA on a terminal, else a plain line every 5 % of the run
+    (:class:`netmorl.experiments.progress.UnitProgress`)."""
 
     def __init__(self, spec: RunSpec, start: int) -> None:
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-        )
+        from netmorl.experiments.progress import UnitProgress
 
-        self.bar = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(bar_width=16),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TextColumn("{task.fields[info]}"),
-            console=Console(stderr=True),
-        )
-        self.task = self.bar.add_task(
-            f"{spec.algo}/{spec.preset} s{spec.seed}",
-            total=spec.iterations,
-            completed=start,
-            info="",
+        self.bar = UnitProgress(
+            "iterations",
+            spec.iterations,
+            done=start,
+            title=f"{spec.algo}/{spec.preset} s{spec.seed}",
+            every=max(1, spec.iterations // 20),
         )
 
     def __enter__(self) -> Progress:
-        self.bar.start()
+        self.bar.__enter__()
         return self.update
 
     def __exit__(self, *exc: object) -> None:
-        self.bar.stop()
+        self.bar.__exit__(*exc)
 
     def update(self, iteration: int, row: dict[str, Any]) -> None:
-        self.bar.update(self.task, completed=iteration + 1, info=describe_row(row))
+        self.bar.update(iteration + 1, describe_row(row))
 
 
 def describe_row(row: dict[str, Any]) -> str:

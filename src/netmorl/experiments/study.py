@@ -234,15 +234,36 @@ def _mean_std(values: Sequence[float | None] | np.ndarray, fmt: str) -> str:
     return f"{format(float(arr.mean()), fmt)} ± {format(float(arr.std()), fmt)}"
 
 
+def _median_range(values: Sequence[float | None], fmt: str) -> str:
+    """``median [min–max]`` of the values given (one value alone; ``—`` without any)."""
+    arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if arr.size == 0:
+        return "—"
+    if arr.size == 1:
+        return format(float(arr[0]), fmt)
+    return (f"{format(float(np.median(arr)), fmt)} [{format(float(arr.min()), fmt)}–"
+            f"{format(float(arr.max()), fmt)}]")
+
+
+def run_times(result: Any) -> tuple[float | None, float | None, float | None]:
+    """``(total, compile, run)`` seconds of one run: the summary's ``total_s``,
+    ``compile_s`` and ``run_s`` (start-up is the rest of the total); for a summary written
+    before they existed, the iterations' wall time, the first iteration's and the rest."""
+    summary = result.summary or {}
+    if "total_s" in summary:
+        return summary["total_s"], summary.get("compile_s"), summary.get("run_s")
+    return summary.get("wall_time_s"), summary.get("wall_time_first_s"), _after_first(result)
+
+
 def summary_table(
     by_method: Mapping[str, Sequence[Any]], objectives: Sequence[str]
 ) -> str:
     """The Markdown table of one network: one row per method, plus θ₀.
 
     Columns: runs; exact final ``J[m]`` (mean ± std over seeds); exact final PS (mean ± std)
-    and its fall from θ₀ (geometric mean of PS(θ₀)/PS over seeds); the final λ (mean); wall
-    time per run in seconds (mean ± std), whole and without iteration 0 (which pays for
-    tracing and JIT compilation); agent-steps per run.
+    and its fall from θ₀ (geometric mean of PS(θ₀)/PS over seeds); the final λ (mean); the
+    seconds per run (:func:`run_times`: whole, JAX compilation, running), each as median
+    [min–max] over seeds; agent-steps per run.
 
     Args:
         by_method: method label → the :class:`~netmorl.experiments.run.RunResult` of its runs.
@@ -255,8 +276,9 @@ def summary_table(
             "PS (exact)",
             "PS fall ×",
             "final λ",
-            "wall time / run (s)",
-            "after 1st iteration (s)",
+            "time / run (s)",
+            "compile (s)",
+            "run (s)",
             "agent-steps / run",
         ]
     )
@@ -267,7 +289,7 @@ def summary_table(
     start_cells = (
         ["θ = 0 (uniform start)", "—"]
         + [f"{v:.3f}" for v in start]
-        + [f"{start_ps:.2e}" if start_ps is not None else "—", "1", "—", "—", "—", "—"]
+        + [f"{start_ps:.2e}" if start_ps is not None else "—", "1", "—", "—", "—", "—", "—"]
     )
     lines.append("| " + " | ".join(start_cells) + " |")
     for label, runs in by_method.items():
@@ -289,13 +311,107 @@ def summary_table(
                 _mean_std(ps, ".2e"),
                 fall,
                 "(" + ", ".join(f"{v:.2f}" for v in lam) + ")",
-                _mean_std([s["wall_time_s"] for s in summaries], ".3g"),
-                _mean_std([_after_first(r) for r in runs], ".3g"),
+                *(
+                    _median_range([run_times(r)[k] for r in runs], ".3g")
+                    for k in range(3)
+                ),
                 f"{int(np.mean([s['agent_steps'] for s in summaries])):,}",
             ]
         )
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+#: A run has converged when no objective moved by more than this fraction of the largest
+#: |J| between the exact evaluation nearest 90 % of the run and the final one.
+CONVERGED_RTOL = 0.01
+
+
+def dominates(a: Sequence[float], b: Sequence[float]) -> bool:
+    """``a`` Pareto-dominates ``b`` (maximisation): ≥ on every objective, > on one."""
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return bool(np.all(x >= y) and np.any(x > y))
+
+
+def has_converged(updates: np.ndarray, J: np.ndarray, iterations: int) -> bool | None:
+    """Whether exact objectives ``J [T, M]`` at ``updates [T]`` settled over the last 10 % of
+    a run of ``iterations``: ``max_m |J_m(T) − J_m(t₀)| ≤ CONVERGED_RTOL · max_m |J_m(T)|``
+    with t₀ the evaluation nearest to 90 % of the run (None with no earlier evaluation
+    there: the run is too short or evaluated too rarely to tell)."""
+    updates, J = np.asarray(updates), np.asarray(J, dtype=float)
+    earlier = updates[updates <= 0.9 * iterations]
+    if len(updates) < 2 or earlier.size == 0 or updates[-1] < iterations:
+        return None
+    if earlier.max() < 0.5 * iterations:
+        return None
+    k = int(np.flatnonzero(updates == earlier.max())[-1])
+    change = float(np.max(np.abs(J[-1] - J[k])))
+    return change <= CONVERGED_RTOL * float(np.max(np.abs(J[-1])))
+
+
+def _converged_runs(runs: Sequence[Any]) -> list[bool | None]:
+    out: list[bool | None] = []
+    for run in runs:
+        per_objective = getattr(run, "per_objective", None)
+        if per_objective is None:
+            out.append(None)
+            continue
+        its, values = per_objective("J_exact")
+        iterations = int(run.summary.get("iterations", 0))
+        out.append(has_converged(its + 1, values, iterations) if its.size else None)
+    return out
+
+
+def interpret(by_method: Mapping[str, Sequence[Any]], objectives: Sequence[str]) -> list[str]:
+    """Sentences that say what a network's table shows, each derived from its numbers:
+    which method's mean objectives dominate which (Pareto dominance of the means over
+    seeds), how many seeds of each method beat θ = 0 on every objective, and how many runs
+    have converged by the criterion of :func:`has_converged`.
+
+    Args:
+        by_method: method label → its runs (each with ``summary`` and, for the convergence
+            check, ``per_objective``; :class:`~netmorl.experiments.run.RunResult`).
+        objectives: the objective names.
+    """
+    means = {label: np.mean([r.summary["J"] for r in runs], axis=0)
+             for label, runs in by_method.items()}
+    sentences: list[str] = []
+    labels = list(means)
+    pairs = [(a, b) for a in labels for b in labels if a != b and dominates(means[a], means[b])]
+    for a, b in pairs:
+        sentences.append(f"{a} dominates {b}: its mean objectives are at least as good on "
+                         f"every objective and better on at least one.")
+    undominated = [a for a in labels if not any(dominates(means[b], means[a]) for b in labels)]
+    if len(undominated) > 1:
+        sentences.append(
+            "No method dominates the others among " + ", ".join(undominated) + ": each is "
+            "better on some objective (" + "; ".join(
+                f"{a} best on " + (", ".join(
+                    name for m, name in enumerate(objectives)
+                    if means[a][m] >= max(means[b][m] for b in undominated)) or "none")
+                for a in undominated) + ")."
+        )
+    for label, runs in by_method.items():
+        start = runs[0].summary.get("J_initial")
+        if start is not None:
+            better = [r.summary.get("seed") for r in runs
+                      if all(j > j0 for j, j0 in zip(r.summary["J"], start, strict=True))]
+            which = f" (seed {', '.join(str(s) for s in better)})" if better else ""
+            sentences.append(f"{label}: {len(better)} of {len(runs)} run(s){which} better than "
+                             "θ = 0 on every objective.")
+    states = [c for runs in by_method.values() for c in _converged_runs(runs)]
+    done = sum(c is True for c in states)
+    unknown = sum(c is None for c in states)
+    text = (f"Converged (no objective moved by more than {CONVERGED_RTOL:.0%} of the largest "
+            f"|J| over the last 10 % of the iterations): {done} of {len(states)} runs")
+    if unknown:
+        text += f" ({unknown} too short or too rarely evaluated to tell)"
+    not_yet = [label for label, runs in by_method.items()
+               if any(c is False for c in _converged_runs(runs))]
+    if not_yet:
+        text += "; not converged: " + ", ".join(not_yet)
+    sentences.append(text + ".")
+    return sentences
 
 
 def _after_first(result: Any) -> float | None:
@@ -345,7 +461,8 @@ def _network_section(
     images = "\n\n".join(
         f"![{p.stem.replace('_', ' ')}]({PLOTS_DIR}/{p.name})" for p in figures
     )
-    section = f"## {heading}\n\n{table}\n\n{images}\n"
+    reading = " ".join(interpret(by_method, objectives))
+    section = f"## {heading}\n\n{table}\n\n**What the table shows.** {reading}\n\n{images}\n"
     return section, f"{heading}\n\n{table}\n"
 
 
@@ -360,20 +477,30 @@ def _header(title: str, command: str, budget: Budget, mode: str) -> str:
         f"Budget: {budget.iterations} iterations per run, {budget.seeds} seeds per stochastic "
         f"method (exact central MGDA is deterministic: one run), exact evaluation every "
         f"{budget.eval_every} iterations. Every run starts from θ = 0 (the uniform policy).\n\n"
+        + (
+            "**Quick mode**: short runs that check the pipeline, not final numbers; each "
+            "network's summary below says which runs have not converged.\n\n"
+            if mode == "quick"
+            else ""
+        )
     )
 
 
 _COLUMNS_NOTE = (
-    "**Columns.** `J[m]`: exact objective at the final θ (higher is better; all rewards are "
-    "costs, so values are negative), mean ± std over seeds. `PS (exact)`: exact "
-    "Pareto-stationarity min_λ ‖Σ_m λ_m ∇J^m‖² at the final θ; `PS fall ×`: PS(θ₀)/PS, "
-    "geometric mean over seeds. `final λ`: the Pareto weights of the last iteration (mean "
-    "over seeds). `wall time / run`: seconds of the whole run, including JIT compilation and "
-    "the exact evaluations (a persistent compilation cache shares compilations between the "
-    "seeds of a method, so the first seed of each method pays most of it); `after 1st "
-    "iteration`: the same without iteration 0, which pays for tracing and compiling. "
-    "`agent-steps`: "
-    "B·H·n per iteration, summed (0 for exact central MGDA, which samples nothing).\n"
+    "**Columns.** `J[m]`: exact objective at the final θ, the expected discounted sum of the "
+    "rewards, which are negative costs, so every value is negative and the one closer to 0 is "
+    "better; mean ± std over seeds. `PS (exact)`: exact Pareto-stationarity "
+    "min_λ ‖Σ_m λ_m ∇J^m‖² at the final θ; `PS fall ×`: PS(θ₀)/PS, geometric mean over seeds. "
+    "A small PS is not success: it says the run stopped near *some* Pareto-stationary point, "
+    "which may trade one objective away for another or be worse than another method's on "
+    "every objective; read it together with the J columns. `final λ`: the Pareto weights of "
+    "the last iteration (mean over seeds). `time / run`: seconds of the whole run (building "
+    "the environment and the update, JAX compilation, the iterations and the exact "
+    "evaluations; a persistent compilation cache shares compilations between the seeds of a "
+    "method, so the first seed of each method pays most of it); `compile`: the part spent in "
+    "JAX compilation, measured from JAX's own compile events; `run`: the iterations and "
+    "evaluations without it; each as median [min–max] over seeds. `agent-steps`: B·H·n per "
+    "iteration, summed (0 for exact central MGDA, which samples nothing).\n"
 )
 
 

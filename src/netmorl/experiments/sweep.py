@@ -547,18 +547,9 @@ def _sweep_progress(
     if not progress:
         yield lambda outcome: None
         return
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from netmorl.experiments.progress import UnitProgress, format_seconds
 
-    bar = Progress(
-        TextColumn("runs"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("{task.fields[info]}"),
-        console=Console(stderr=True),
-    )
-    task = bar.add_task("runs", total=total, completed=done, info="")
+    bar = UnitProgress("runs", total, done=done, title="sweep")
     failed = 0
 
     def notify(outcome: Outcome) -> None:
@@ -572,14 +563,17 @@ def _sweep_progress(
                 "ps_exact" if exact else "ps_sample": summary.get("pareto_stationarity"),
             }
         )
+        took = summary.get("total_s", summary.get("wall_time_s"))
+        if took is not None and outcome.get("attempts"):
+            info += f" in {format_seconds(float(took))}"
         text = (
-            f"{outcome['run_name'][:40]} {info}"
+            f"{outcome['run_name']} {info}"
             if outcome["status"] == "ok"
-            else (f"{outcome['run_name'][:40]} FAILED")
+            else f"{outcome['run_name']} FAILED: {outcome.get('error', '')}"
         )
         if failed:
             text += f" ({failed} failed)"
-        bar.update(task, advance=1, info=text)
+        bar.advance(text)
 
     with bar:
         yield notify

@@ -1,0 +1,147 @@
+"""Progress of the long commands (train, sweep, reproduce, front, bench).
+
+:class:`UnitProgress` counts finished units (iterations, runs, front runs, numbers of
+agents). On a terminal it draws a rich bar on stderr with the elapsed time and an ETA; when
+stderr is not a terminal (a log file, a pipe, CI) it prints one plain line per finished unit
+instead, so a log shows what finished and when, and an interrupted command leaves its
+history behind::
+
+    [3/12 runs] 41.2 s, ETA 2.3 min: gtmoac-default-k1-s2 J=[-3.1 -1.8 -2.7] PS=4.1e-03
+
+Where a unit is small and frequent (an iteration), ``every`` thins the plain lines to one
+every that many units (and always the last).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import IO, Any
+
+__all__ = ["UnitProgress", "format_seconds"]
+
+
+def format_seconds(seconds: float) -> str:
+    """``4.2 s``, ``3.5 min``, ``1.2 h``."""
+    if seconds < 90:
+        return f"{seconds:.1f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+class UnitProgress:
+    """A progress display over ``total`` units (module docstring).
+
+    Args:
+        label: what is counted, shown with the counts (``"runs"``, ``"iterations"``).
+        total: units to do, counting those already done.
+        done: units done before this display started (resumed work): they count towards
+            the bar but not towards the ETA.
+        title: a prefix of every plain line and of the bar (``"gtmoac/default s0"``).
+        every: print a plain line only every this many units (and for the last one).
+        stream: where the display goes (default stderr).
+        terminal: force the rich bar (True) or plain lines (False); default: whether
+            ``stream`` is a terminal.
+    """
+
+    def __init__(
+        self,
+        label: str,
+        total: int,
+        *,
+        done: int = 0,
+        title: str = "",
+        every: int = 1,
+        stream: IO[str] | None = None,
+        terminal: bool | None = None,
+    ) -> None:
+        self.label = label
+        self.total = int(total)
+        self.start_done = self.done = int(done)
+        self.title = title
+        self.every = max(1, int(every))
+        self.stream = stream if stream is not None else sys.stderr
+        isatty = getattr(self.stream, "isatty", None)
+        self.terminal = bool(isatty and isatty()) if terminal is None else terminal
+        self.started = time.perf_counter()
+        self._bar: Any = None
+        self._task: Any = None
+
+    # ---- the context -----------------------------------------------------------------------
+    def __enter__(self) -> UnitProgress:
+        self.started = time.perf_counter()
+        if self.terminal:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(bar_width=20),
+                MofNCompleteColumn(),
+                TextColumn(self.label),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[info]}"),
+                console=Console(file=self.stream, force_terminal=True),
+                transient=False,
+            )
+            self._task = self._bar.add_task(
+                self.title, total=self.total, completed=self.done, info=""
+            )
+            self._bar.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+            self._bar = None
+
+    # ---- updates ---------------------------------------------------------------------------
+    def eta_s(self) -> float | None:
+        """Seconds left at the rate of the units done since the start, or None before any."""
+        new = self.done - self.start_done
+        if new <= 0:
+            return None
+        elapsed = time.perf_counter() - self.started
+        return elapsed / new * max(0, self.total - self.done)
+
+    def line(self, info: str = "") -> str:
+        """The plain line of the current state."""
+        elapsed = time.perf_counter() - self.started
+        eta = self.eta_s()
+        when = format_seconds(elapsed)
+        if self.done < self.total and eta is not None:
+            when += f", ETA {format_seconds(eta)}"
+        head = f"{self.title} " if self.title else ""
+        text = f"{head}[{self.done}/{self.total} {self.label}] {when}"
+        return f"{text}: {info}" if info else text
+
+    def advance(self, info: str = "", units: int = 1) -> None:
+        """``units`` more units finished; ``info`` describes the last one."""
+        self.update(self.done + units, info)
+
+    def update(self, done: int, info: str = "") -> None:
+        """``done`` units are finished now; ``info`` describes the last one."""
+        before, self.done = self.done, int(done)
+        if self._bar is not None:
+            self._bar.update(self._task, completed=self.done, info=info)
+            return
+        crossed = self.done // self.every > before // self.every
+        if self.done > before and (crossed or self.done >= self.total):
+            print(self.line(info), file=self.stream, flush=True)
+
+    def note(self, text: str) -> None:
+        """A line that is no unit (a stage starting): above the bar, or plain."""
+        if self._bar is not None:
+            self._bar.console.print(text, markup=False, highlight=False)
+        else:
+            print(text, file=self.stream, flush=True)
