@@ -47,3 +47,17 @@ def test_getting_started_example_runs() -> None:
     state = namespace["state"]
     env = namespace["env"]
     assert state.theta.shape == (env.spec.n, env.spec.num_states, env.spec.num_actions)
+
+
+def test_maths_renders_offline() -> None:
+    """Every script the site loads is shipped in docs/ (MathJax included): no network."""
+    text = (ROOT / "mkdocs.yml").read_text()
+    scripts = re.findall(r"^extra_javascript:\n((?:  - .*\n)+)", text, re.M)
+    assert scripts, "mkdocs.yml lists no extra_javascript"
+    paths = [line.split("- ", 1)[1].split("#")[0].strip() for line in scripts[0].splitlines()]
+    assert "javascripts/mathjax/tex-svg.js" in paths
+    for path in paths:
+        assert "://" not in path, path
+        assert (ROOT / "docs" / path).is_file(), path
+    shipped = ROOT / "docs" / "javascripts" / "mathjax" / "tex-svg.js"
+    assert "MathJax" in shipped.read_text()[:200_000]

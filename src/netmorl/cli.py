@@ -179,16 +179,12 @@ def _algorithm_fields() -> dict[str, tuple[list[str], list[Any]] | None]:
 
 
 def set_help() -> str:
-    """The help of ``--set``: what it takes and every algorithm's field names."""
-    lines = [
+    """The help of ``--set``: what it takes (the fields themselves are in the epilog)."""
+    return escape(
         "FIELD=VALUE: any config field of --algo, applied on top of --preset (repeatable). "
         "Tuples take comma-separated values (preference=1,0,0); 'none' where None is allowed. "
-        "Fields (documented below):"
-    ]
-    for name, entry in _algorithm_fields().items():
-        fields = ", ".join(f.name for f in entry[1]) if entry else "(not available)"
-        lines.append(f"{name}: {fields}")
-    return escape("\n\n".join(lines))
+        "Every algorithm's fields are documented below."
+    )
 
 
 def config_help() -> str:
@@ -363,19 +359,72 @@ def time_line(summary: dict[str, Any]) -> str:
 
 
 # ---- envs, show --------------------------------------------------------------------------
+def plain_text(doc: str) -> str:
+    """A docstring without its reST markup: ````x```` → ``x``, ``:class:`~a.B``` → ``B``,
+    ``**Bold.**`` → ``Bold.``, ``*x*`` → ``x``."""
+    import re
+
+    text = re.sub(r":[a-z]+:`~?([^`]+)`", lambda m: m[1].rsplit(".", 1)[-1], doc)
+    text = re.sub(r"``([^`]+)``", r"\1", text)
+    text = re.sub(r"\*\*([^*]+)\*\*", r"\1", text)
+    text = re.sub(r"(?<![\w*])\*([^*\s][^*]*)\*(?![\w*])", r"\1", text)
+    return text
+
+
+def default_notes(doc: str) -> dict[str, str]:
+    """What a ``None`` default means, from the docstring's "Arguments." paragraph:
+    ``{"horizon": "5·(K−1)"}`` from "``horizon`` (default ``5·(K−1)``)"."""
+    import re
+
+    text = plain_text(doc)
+    start = text.find("Arguments.")
+    if start < 0:
+        return {}
+    paragraph = text[start:].split("\n\n", 1)[0].replace("\n", " ")
+    notes = {}
+    # name (… default WHAT): the parenthesis may nest one level, as in "5·(K−1)".
+    for match in re.finditer(r"(\w+) \(((?:[^()]|\([^()]*\))*)\)", paragraph):
+        default = re.search(r"default (.+)$", match[2])
+        if default:
+            notes[match[1]] = default[1].strip()
+    return notes
+
+
 @app.command()
-def envs() -> None:
-    """List the registered environments with their arguments and defaults."""
+def envs(
+    env_id: Annotated[
+        str | None,
+        typer.Argument(help="Print this environment's documentation in full.", metavar="[ENV]"),
+    ] = None,
+) -> None:
+    """List the registered environments with their arguments and defaults.
+
+    An argument whose default is None is followed by what None means. With an environment
+    id, print its documentation in full.
+    """
+    import inspect
+
     from netmorl.envs import env_arguments, registry
 
-    table = Table(title="registered environments")
+    environments = registry()
+    if env_id is not None:
+        if env_id not in environments:
+            raise ValueError(f"unknown environment {env_id!r}; registered: {sorted(environments)}")
+        typer.echo(plain_text(inspect.cleandoc(environments[env_id].__doc__ or "")))
+        return
+    table = Table(title="registered environments (netmorl envs ID: the full documentation)")
     table.add_column("id")
     table.add_column("arguments (default)")
     table.add_column("description")
-    for env_id, constructor in sorted(registry().items()):
-        args = ", ".join(f"{k}={v!r}" for k, v in env_arguments(env_id).items())
-        doc = (constructor.__doc__ or "").strip().splitlines()
-        table.add_row(env_id, escape(args), escape(doc[0] if doc else ""))
+    for name, constructor in sorted(environments.items()):
+        doc = inspect.cleandoc(constructor.__doc__ or "")
+        notes = default_notes(doc)
+        args = ", ".join(
+            f"{k}={v!r}" + (f" ({notes[k]})" if v is None and k in notes else "")
+            for k, v in env_arguments(name).items()
+        )
+        first = plain_text(doc).splitlines()
+        table.add_row(name, escape(args), escape(first[0] if first else ""))
     _OUT.print(table)
 
 
