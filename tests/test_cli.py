@@ -168,9 +168,10 @@ def test_reproduce_calls_the_study(monkeypatch, tmp_path):
               "--workers", "2"))  # fmt: skip
     assert calls[0] == (
         (tmp_path / "p",),
-        {"quick": True, "backend": "serial", "workers": None, "progress": False},
+        {"quick": True, "backend": "serial", "workers": None, "progress": False, "fmt": "png"},
     )
-    assert calls[1][1] == {"quick": False, "backend": "process", "workers": 2, "progress": True}
+    assert calls[1][1] == {"quick": False, "backend": "process", "workers": 2, "progress": True,
+                           "fmt": "png"}
     assert (tmp_path / "p" / "report.md").is_file()
 
 
@@ -187,7 +188,7 @@ def test_front_calls_trace_front(monkeypatch, tmp_path):
     args, kwargs = calls[0]
     assert args == ("epidemic-v0", {})
     assert kwargs == {"preferences": [(1.0, 0.0), (0.5, 0.5)], "starts": 3, "iterations": 7,
-                      "seed": 2, "out_dir": out, "progress": True}  # fmt: skip
+                      "seed": 2, "out_dir": out, "progress": True, "fmt": "png"}  # fmt: skip
     ok(invoke("front", "--network", "3-3-2", "--preferences", "4", "--out", out))
     assert calls[1][1]["preferences"] == 4 and calls[1][0] == ("robot-paths-v0",
                                                               {"network": "3-3-2"})  # fmt: skip
@@ -281,3 +282,43 @@ def test_python_dash_m_netmorl():
         "netmorl train: error: network '3-x-2' is not a layer string: expected positive "
         "integers joined by '-', such as '3-3-2'"
     ]
+
+
+def test_envs_prints_plain_text_and_explains_none_defaults():
+    result = invoke("envs")
+    ok(result)
+    text = " ".join(result.stdout.replace("│", " ").split())
+    assert "``" not in result.stdout and ":class:" not in result.stdout
+    assert "objectives=None (all three)" in text and "horizon=None (5·(K−1))" in text
+    page = invoke("envs", "epidemic-v0")
+    ok(page)
+    assert "built with LocalEnv" in page.stdout and "Rewards, in this order" in page.stdout
+    assert "``" not in page.stdout and "**" not in page.stdout
+    bad = invoke("envs", "maze-v0")
+    assert bad.exit_code == 2 and "'maze-v0'" in bad.stderr
+
+
+def test_show_and_plot_write_svg_and_pdf(trained, tmp_path):
+    pytest.importorskip("matplotlib")
+    for suffix, magic in (("svg", b"<?xml"), ("pdf", b"%PDF-")):
+        out = tmp_path / f"net.{suffix}"
+        ok(invoke("show", "robot-paths-v0", "--network", "3-3-2", "--out", out))
+        assert out.read_bytes()[:5] == magic
+    ok(invoke("show", "epidemic-v0", "--out", tmp_path / "graph.svg", "--format", "svg"))
+    assert b"<svg" in (tmp_path / "graph.svg").read_bytes()[:1000]
+    result = invoke("plot", trained, "--format", "svg")
+    ok(result)
+    written = [Path(line.split("wrote ", 1)[1]) for line in result.stdout.splitlines()]
+    assert {p.name for p in written} == {"objectives.svg", "pareto_stationarity.svg",
+                                         "lambda.svg"}  # fmt: skip
+    assert all(b"<svg" in p.read_bytes()[:1000] for p in written)
+    for args, needle in (
+        (["show", "robot-paths-v0", "--out", tmp_path / "x.jpg"], "x.jpg"),
+        (["show", "robot-paths-v0", "--out", tmp_path / "x.png", "--format", "svg"], "svg"),
+        (["plot", trained, "--format", "gif"], "'gif'"),
+        (["front", "--format", "eps", "--out", tmp_path / "f"], "'eps'"),
+    ):
+        bad = invoke(*args)
+        lines = bad.stderr.strip().splitlines()
+        assert bad.exit_code == 2 and len(lines) == 1 and needle in lines[0], bad.stderr
+    assert not (tmp_path / "f").exists() and not (tmp_path / "x.jpg").exists()

@@ -179,3 +179,48 @@ def test_plot_run(tiny_sweep: Path) -> None:
 def test_plot_sweep_rejects_a_non_sweep(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no results.csv"):
         plots.plot_sweep(tmp_path)
+
+
+def test_figures_in_svg_and_pdf_are_reproducible(tmp_path: Path) -> None:
+    curves = [plots.curves_from_rows(_rows({-1: (-3, -2), 9: (-1.5, -0.5)}, {-1: 0.1, 9: 0.002}),
+                                     OBJ, {"wall_time_s": 2.0, "compile_s": 1.5, "seed": 0})]
+    assert curves[0].compile_or_first_s() == 1.5  # measured compile time wins over row 0
+    for fmt, magic in (("svg", b"<?xml"), ("pdf", b"%PDF-")):
+        first = plots.method_figures({"m": curves}, tmp_path / "a", fmt=fmt)
+        again = plots.method_figures({"m": curves}, tmp_path / "b", fmt=fmt)
+        assert [p.suffix for p in first] == [f".{fmt}"] * 4
+        for p, q in zip(first, again, strict=True):
+            assert p.read_bytes()[:5] == magic and p.read_bytes() == q.read_bytes()
+    with pytest.raises(ValueError, match="'gif'"):
+        plots.method_figures({"m": curves}, tmp_path, fmt="gif")
+
+
+def test_front_in_three_objectives_rings_the_projection_front(tmp_path: Path) -> None:
+    # (0, 0, 1) is non-dominated in 3-D yet dominated in the (a, b) projection by (1, 1, 0).
+    points = np.array([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.5, 0.5, -1.0]])
+    mask = np.array([True, True, False])
+    calls = []
+    original = plots.save_figure
+
+    def keep(fig, path, **kw):  # type: ignore[no-untyped-def]
+        axes = fig.axes
+        rings = [c for c in axes[0].collections if (c.get_facecolor().size == 0)]
+        calls.append((len(axes), rings[0].get_offsets().tolist(),
+                      [t.get_text() for t in fig.legends[0].get_texts()]))
+        return original(fig, path, **kw)
+
+    import netmorl.experiments.plots as module
+
+    module.save_figure = keep
+    try:
+        plots.plot_front(points, mask, ("a", "b", "c"), tmp_path / "f.svg",
+                         modes=["scalarized", "scaled_min_norm", "scalarized"],
+                         mode_notes={"scalarized": "λ = w"})
+    finally:
+        module.save_figure = original
+    (panels, ringed, legend), = calls
+    assert panels == 3 and ringed == [[1.0, 1.0]]  # only (1, 1) is undominated in (a, b)
+    assert "scalarized: λ = w, 3-D non-dominated" in legend
+    assert "scalarized: λ = w, 3-D dominated" in legend
+    assert "non-dominated in this panel's 2 objectives" in legend
+    assert (tmp_path / "f.svg").read_bytes()[:5] == b"<?xml"

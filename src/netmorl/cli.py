@@ -428,23 +428,40 @@ def envs(
     _OUT.print(table)
 
 
+FormatOption = Annotated[
+    str, typer.Option("--format", help="File format of the plots: png, svg or pdf.")
+]
+
+
 @app.command()
 def show(
     env: Annotated[str, typer.Argument(help="A registered environment id (netmorl envs).")],
-    out: Annotated[Path, typer.Option("--out", help="The PNG file to write.")],
+    out: Annotated[
+        Path, typer.Option("--out", help="The picture to write: a .png, .svg or .pdf file.")
+    ],
     network: NetworkOption = None,
     env_arg: EnvArgOption = None,
     states: Annotated[
         str | None,
         typer.Option("--states", help="Each agent's local state, comma-separated (default: ρ)."),
     ] = None,
+    fmt: Annotated[
+        str | None,
+        typer.Option("--format", help="png, svg or pdf (default: the suffix of --out)."),
+    ] = None,
 ) -> None:
-    """Draw an environment (its network and agents) to a PNG file."""
+    """Draw an environment (its network and agents, with a legend) to a picture file."""
     from netmorl.envs import make
-    from netmorl.envs.render import save_png
+    from netmorl.envs.render import save_picture
+    from netmorl.experiments.plots import FORMATS
 
-    if out.suffix.lower() != ".png":
-        raise ValueError(f"--out {str(out)!r} must be a .png file")
+    suffix = out.suffix.lower().lstrip(".")
+    if fmt is not None and fmt not in FORMATS:
+        raise ValueError(f"unknown --format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    if fmt is None and suffix not in FORMATS:
+        raise ValueError(f"--out {str(out)!r} must be a .png, .svg or .pdf file")
+    if fmt is not None and suffix != fmt:
+        raise ValueError(f"--out {str(out)!r} does not end in .{fmt} (--format {fmt})")
     environment = make(env, **_env_kwargs(network, env_arg))
     state_values = None
     if states is not None:
@@ -460,7 +477,7 @@ def show(
                 f"{environment.spec.n} agents"
             )
     out.parent.mkdir(parents=True, exist_ok=True)
-    save_png(environment, out, state_values)
+    save_picture(environment, out, state_values)
     typer.echo(f"wrote {out}")
 
 
@@ -685,14 +702,24 @@ StudyOutOption = Annotated[
 
 
 def _reproduce(
-    which: str, out: Path, quick: bool, backend: str, workers: int | None, progress: bool
+    which: str,
+    out: Path,
+    quick: bool,
+    backend: str,
+    workers: int | None,
+    progress: bool,
+    fmt: str = "png",
 ) -> None:
     """Run a study (it prints its tables) and say where the report is."""
     from netmorl.experiments import study  # type: ignore[attr-defined]
+    from netmorl.experiments.plots import check_format
 
+    check_format(fmt)
     function = study.reproduce_paper if which == "paper" else study.reproduce_scale
     try:
-        report = function(out, quick=quick, backend=backend, workers=workers, progress=progress)
+        report = function(
+            out, quick=quick, backend=backend, workers=workers, progress=progress, fmt=fmt
+        )
     except RuntimeError as err:  # runs of the study failed; the errors are in results.csv
         typer.echo(f"netmorl reproduce {which}: {' '.join(str(err).split())}", err=True)
         raise typer.Exit(1) from None
@@ -707,10 +734,11 @@ def reproduce_paper(
     ] = False,
     backend: BackendOption = "serial",
     workers: WorkersOption = None,
+    fmt: FormatOption = "png",
     progress: ProgressOption = True,
 ) -> None:
     """GT-MOAC against exact central MGDA (3-3-2) and MOAC (5-5-5-3): report.md and plots."""
-    _reproduce("paper", out, quick, backend, workers, progress)
+    _reproduce("paper", out, quick, backend, workers, progress, fmt)
 
 
 @reproduce_app.command("scale")
@@ -719,10 +747,11 @@ def reproduce_scale(
     quick: Annotated[bool, typer.Option("--quick", help="2 seeds and short runs.")] = False,
     backend: BackendOption = "serial",
     workers: WorkersOption = None,
+    fmt: FormatOption = "png",
     progress: ProgressOption = True,
 ) -> None:
     """GT-MOAC against MOAC on wide networks (n = 20 … 400 robots): report.md and plots."""
-    _reproduce("scale", out, quick, backend, workers, progress)
+    _reproduce("scale", out, quick, backend, workers, progress, fmt)
 
 
 # ---- front -------------------------------------------------------------------------------
@@ -756,6 +785,7 @@ def front(
     starts: Annotated[int, typer.Option("--starts", help="Random starts per preference.")] = 2,
     iterations: Annotated[int, typer.Option("--iterations", help="Updates per run.")] = 300,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the starts and the runs.")] = 0,
+    fmt: FormatOption = "png",
     progress: ProgressOption = True,
 ) -> None:
     """Trace a Pareto front with GT-MOAC over preferences and random starts.
@@ -773,6 +803,9 @@ def front(
             f"preference {list(chosen[0])} has {len(chosen[0])} entries but {env} has "
             f"{count} objectives"
         )
+    from netmorl.experiments.plots import check_format
+
+    check_format(fmt)
     if starts < 1 or iterations < 1 or seed < 0:
         raise ValueError(
             f"need --starts >= 1, --iterations >= 1, --seed >= 0; got {starts}, {iterations}, "
@@ -787,6 +820,7 @@ def front(
         seed=seed,
         out_dir=out,
         progress=progress,
+        fmt=fmt,
     )
     points = len(result.nondominated)
     _OUT.print(
@@ -801,18 +835,20 @@ def front(
 @app.command()
 def plot(
     directory: Annotated[Path, typer.Argument(help="A run directory or a sweep directory.")],
+    fmt: FormatOption = "png",
 ) -> None:
     """Draw the plots of a run (metrics.csv) or of a sweep (results.csv) into it."""
     from netmorl.experiments import plots
     from netmorl.experiments.run import CONFIG_FILE
     from netmorl.experiments.sweep import RESULTS_FILE, RUNS_DIR
 
+    plots.check_format(fmt)
     if not directory.is_dir():
         raise FileNotFoundError(f"{directory} does not exist or is not a directory")
     if (directory / CONFIG_FILE).is_file():
-        written = plots.plot_run(directory)
+        written = plots.plot_run(directory, fmt)
     elif (directory / RESULTS_FILE).is_file() or (directory / RUNS_DIR).is_dir():
-        written = plots.plot_sweep(directory)
+        written = plots.plot_sweep(directory, fmt)
     else:
         raise FileNotFoundError(
             f"{directory} is neither a run directory (no {CONFIG_FILE}) nor a sweep directory "

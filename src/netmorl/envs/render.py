@@ -4,7 +4,8 @@
   of DESIGN section 5, goal layer marked, robots drawn at their nodes;
 * :func:`render_graph_states`: any environment's interaction graph (networkx spring layout,
   seeded) with agents coloured by local state, used by ``epidemic-v0``;
-* :func:`save_png`: ``env.render_rgb(states)`` written to a PNG file atomically.
+* :func:`save_png`: ``env.render_rgb(states)`` written to a PNG file atomically;
+  :func:`save_picture`: PNG, SVG or PDF by the file's suffix.
 
 Every renderer returns an ``[H, W, 3]`` uint8 array. Figures are built with
 ``matplotlib.figure.Figure`` and an Agg canvas, never ``pyplot``, so rendering touches no
@@ -24,11 +25,22 @@ if TYPE_CHECKING:
     from netmorl.envs.base import NetworkedEnv
     from netmorl.envs.robot_paths import RobotPaths
 
-__all__ = ["render_graph_states", "render_robot_paths", "robot_offsets", "save_png"]
+__all__ = [
+    "graph_states_figure",
+    "render_graph_states",
+    "render_robot_paths",
+    "robot_offsets",
+    "robot_paths_figure",
+    "save_picture",
+    "save_png",
+]
 
 _ROBOT_COLOUR = "#d62728"
 _NODE_COLOUR = "#c7d7ea"
 _GOAL_COLOUR = "#9fd39b"
+#: Legend names of the local states of registered environments drawn as graphs (the names
+#: ``epidemic-v0``'s ``render_rgb`` gives).
+STATE_NAMES: dict[str, tuple[str, ...]] = {"epidemic-v0": ("susceptible", "infected")}
 _STATE_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b")
 
 
@@ -109,6 +121,18 @@ def render_robot_paths(
     Returns:
         ``[H, W, 3]`` uint8 pixels.
     """
+    return _to_rgb(*robot_paths_figure(env, states, dpi=dpi))
+
+
+def robot_paths_figure(
+    env: RobotPaths, states: Sequence[int] | np.ndarray | None = None, *, dpi: int = 80
+) -> tuple[Any, Any]:
+    """``(figure, canvas)`` of :func:`render_robot_paths`, for vector output (SVG, PDF).
+
+    The legend, below the network so that it covers nothing, names robots, road, start and
+    goal nodes, and the count written beside a node that holds several robots."""
+    from matplotlib.lines import Line2D
+
     figure_cls, canvas_cls = _matplotlib()
     road = env.road
     local = _one_state(env, states)
@@ -116,20 +140,28 @@ def render_robot_paths(
     depth, width = len(road.layers), max(road.layers)
     # Same scale on both axes (aspect "equal"), shrunk so wide networks stay a few inches.
     inches = min(0.9, 12.0 / max(depth, width))
-    fig = figure_cls(figsize=(0.6 + inches * depth, 0.8 + inches * width), dpi=dpi)
+    legend_in = 0.9  # inches below the network for the legend
+    height = 0.8 + inches * width
+    fig = figure_cls(figsize=(max(3.2, 0.6 + inches * depth), height + legend_in), dpi=dpi)
     canvas = canvas_cls(fig)
-    ax = fig.add_axes((0.02, 0.02, 0.96, 0.90))
+    total = height + legend_in
+    ax = fig.add_axes((0.02, legend_in / total, 0.96, 0.90 * height / total))
     ax.set_axis_off()
     ax.set_aspect("equal")
 
     pos = road.pos
     ax.add_collection(_edge_lines(pos, np.asarray(road.edge_list()), "#9a9a9a"))
     goal = road.last_layer
+    start = np.zeros(road.num_nodes, dtype=bool)
+    start[: road.layers[0]] = True
+    middle = ~goal & ~start
     node_size = 260.0 if width <= 12 else 60.0
-    ax.scatter(pos[~goal, 0], pos[~goal, 1], s=node_size, c=_NODE_COLOUR,
+    ax.scatter(pos[middle, 0], pos[middle, 1], s=node_size, c=_NODE_COLOUR,
                edgecolors="#4a6a8a", zorder=2)
+    ax.scatter(pos[start, 0], pos[start, 1], s=node_size, c=_NODE_COLOUR, marker="D",
+               edgecolors="#1f3f6a", linewidths=1.5, zorder=2)
     ax.scatter(pos[goal, 0], pos[goal, 1], s=node_size, c=_GOAL_COLOUR, marker="s",
-               edgecolors="#2f7a2a", zorder=2, label="goal layer")
+               edgecolors="#2f7a2a", zorder=2)
 
     xy = pos[nodes] + robot_offsets(nodes, radius=0.16)
     ax.scatter(xy[:, 0], xy[:, 1], s=28.0, c=_ROBOT_COLOUR, edgecolors="black",
@@ -142,7 +174,22 @@ def render_robot_paths(
     ax.set_ylim(-(width - 1) / 2 - 0.5, (width - 1) / 2 + 0.5)
     ax.set_title(f"robot-paths {'-'.join(map(str, road.layers))}: {env.spec.n} robots",
                  fontsize=9)
-    return _to_rgb(fig, canvas)
+
+    def node_marker(marker: str, face: str, edge: str) -> Any:
+        return Line2D([], [], ls="none", marker=marker, ms=8, mfc=face, mec=edge)
+
+    handles = [
+        Line2D([], [], ls="none", marker="o", ms=5, mfc=_ROBOT_COLOUR, mec="black"),
+        node_marker("D", _NODE_COLOUR, "#1f3f6a"),
+        node_marker("o", _NODE_COLOUR, "#4a6a8a"),
+        node_marker("s", _GOAL_COLOUR, "#2f7a2a"),
+        Line2D([], [], ls="none", marker="$k$", ms=7, color="black"),
+    ]
+    labels = [f"robot ({env.spec.n})", f"start node ({road.layers[0]})",
+              "road node", f"goal node ({int(goal.sum())})", "k: robots at that node"]
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=7, frameon=False,
+               bbox_to_anchor=(0.5, 0.0))
+    return fig, canvas
 
 
 def render_graph_states(
@@ -168,6 +215,19 @@ def render_graph_states(
     Returns:
         ``[H, W, 3]`` uint8 pixels.
     """
+    return _to_rgb(*graph_states_figure(env, states, state_names=state_names, dpi=dpi,
+                                        layout_seed=layout_seed))
+
+
+def graph_states_figure(
+    env: NetworkedEnv,
+    states: Sequence[int] | np.ndarray | None = None,
+    *,
+    state_names: Sequence[str] | None = None,
+    dpi: int = 80,
+    layout_seed: int = 0,
+) -> tuple[Any, Any]:
+    """``(figure, canvas)`` of :func:`render_graph_states`, for vector output."""
     import networkx as nx
 
     figure_cls, canvas_cls = _matplotlib()
@@ -190,9 +250,9 @@ def render_graph_states(
         for i in range(env.spec.n):
             ax.annotate(str(i), pos[i], ha="center", va="center", fontsize=7, color="white",
                         zorder=3)
-    ax.legend(loc="upper right", fontsize=7, frameon=False)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7, frameon=False)
     ax.set_title(f"{env.env_id or type(env).__name__}: {env.spec.n} agents", fontsize=9)
-    return _to_rgb(fig, canvas)
+    return fig, canvas
 
 
 def save_png(
@@ -217,6 +277,47 @@ def save_png(
     try:
         with os.fdopen(fd, "wb") as handle:
             imsave(handle, image, format="png")
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return target
+
+
+def save_picture(
+    env: NetworkedEnv,
+    path: str | os.PathLike[str],
+    states: Sequence[int] | np.ndarray | None = None,
+) -> str:
+    """Write the picture of ``env`` to ``path`` in the format of its suffix: ``.png`` as
+    :func:`save_png` (the pixels of ``env.render_rgb``), ``.svg`` or ``.pdf`` as vector
+    graphics of the same drawing (robot paths; any other environment's interaction graph),
+    atomically.
+
+    Returns:
+        The path written, as a string.
+    """
+    target = os.fspath(path)
+    fmt = os.path.splitext(target)[1].lstrip(".").lower()
+    if fmt == "png":
+        return save_png(env, target, states)
+    if fmt not in ("svg", "pdf"):
+        raise ValueError(f"unknown picture format {fmt!r} of {target!r}; use .png, .svg or .pdf")
+    from netmorl.envs.robot_paths import RobotPaths
+
+    if isinstance(env, RobotPaths):
+        fig, _ = robot_paths_figure(env, states)
+    else:
+        fig, _ = graph_states_figure(env, states, state_names=STATE_NAMES.get(env.env_id or ""))
+    directory = os.path.dirname(os.path.abspath(target))
+    fd, tmp = tempfile.mkstemp(prefix=".netmorl-", suffix=f".{fmt}", dir=directory)
+    try:
+        import matplotlib
+
+        with os.fdopen(fd, "wb") as handle, matplotlib.rc_context({"svg.hashsalt": "netmorl"}):
+            fig.savefig(handle, format=fmt, bbox_inches="tight",
+                        metadata={"Date": None} if fmt == "svg" else {"CreationDate": None})
         os.replace(tmp, target)
     except BaseException:
         if os.path.exists(tmp):

@@ -32,7 +32,8 @@ and every start, minus 10 % of that objective's range over the same points (1 wh
 is 0). It is stored with the result.
 
 Files in ``out_dir``: ``front.json`` (everything), ``front.csv`` (one row per run) and
-``front.png`` (2-D scatter, or pairwise panels for M ≥ 3; dominated points faded).
+``front.png`` (or ``.svg``, ``.pdf``: a 2-D scatter, or pairwise panels for M ≥ 3 that ring
+the points non-dominated in each projection; dominated points faded).
 """
 
 from __future__ import annotations
@@ -64,6 +65,11 @@ __all__ = [
 
 #: The weighting modes of :func:`trace_front`.
 MODES: tuple[str, ...] = ("scalarized", "scaled_min_norm")
+#: What each mode is, in a few words (the plot's legend).
+MODE_NOTES = {
+    "scalarized": "λ = w fixed (linear scalarization)",
+    "scaled_min_norm": "min-norm λ of w-scaled gradients",
+}
 #: Mixing weight δ that pulls the preferences of ``scaled_min_norm`` into the interior.
 INTERIOR_MIX = 0.2
 #: Reference point margin, as a fraction of each objective's range.
@@ -242,6 +248,7 @@ def trace_front(
     overrides: dict[str, Any] | None = None,
     init_scale: float = 1.0,
     progress: bool | Callable[[int, int, str], None] = False,
+    fmt: str = "png",
 ) -> FrontResult:
     """Trace a Pareto front of ``env_id`` with GT-MOAC (module docstring for the method).
 
@@ -253,13 +260,14 @@ def trace_front(
         starts: random starts θ₀ per (preference, mode).
         iterations: GT-MOAC iterations per run.
         seed: seed of the starts and of the runs (run k uses ``fold_in(key(seed), k)``).
-        out_dir: where ``front.json``, ``front.csv`` and ``front.png`` go.
+        out_dir: where ``front.json``, ``front.csv`` and ``front.<fmt>`` go.
         modes: a subset of :data:`MODES`.
         preset: the GT-MOAC preset the runs start from (``lambda_mode`` is set per mode).
         overrides: GT-MOAC config fields set on top of the preset.
         init_scale: standard deviation of the random start logits.
         progress: show the runs done (a bar with an ETA on a terminal, else one line per
             run), or a callable ``progress(done, total, text)``.
+        fmt: the plot's file format: ``png``, ``svg`` or ``pdf``.
 
     Returns:
         The :class:`FrontResult`.
@@ -270,8 +278,10 @@ def trace_front(
     from netmorl.algos import gtmoac
     from netmorl.algos.runner import train_loop
     from netmorl.envs import make
+    from netmorl.experiments.plots import check_format
     from netmorl.mo import hypervolume, non_dominated
 
+    check_format(fmt)
     env = make(env_id, **(env_kwargs or {}))
     num_obj = env.spec.num_objectives
     if num_obj < 2:
@@ -358,7 +368,7 @@ def trace_front(
         exact=exact_available,
         out_dir=Path(out_dir),
     )
-    _write(result, env_id, env_kwargs or {}, iterations, seed, init_scale)
+    _write(result, env_id, env_kwargs or {}, iterations, seed, init_scale, fmt)
     return result
 
 
@@ -404,8 +414,9 @@ def _write(
     iterations: int,
     seed: int,
     init_scale: float,
+    fmt: str = "png",
 ) -> None:
-    """``front.json``, ``front.csv`` and ``front.png`` (atomic writes)."""
+    """``front.json``, ``front.csv`` and ``front.<fmt>`` (atomic writes)."""
     from netmorl.experiments import plots
 
     out = result.out_dir
@@ -441,8 +452,9 @@ def _write(
         result.points,
         result.is_nondominated,
         names,
-        out / "front.png",
+        out / f"front.{fmt}",
         modes=result.modes,
+        mode_notes=MODE_NOTES,
         reference_point=result.reference_point,
         start_points=result.start_points,
         title=f"{plots.env_label(env_id, env_kwargs)}: {kind}, hypervolume "

@@ -32,7 +32,9 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "FORMATS",
     "RunCurves",
+    "check_format",
     "curves_from_rows",
     "method_label",
     "plot_front",
@@ -63,16 +65,34 @@ def _pyplot() -> Any:
     return plt
 
 
+#: The file formats every plot can be written in.
+FORMATS: tuple[str, ...] = ("png", "svg", "pdf")
+#: Metadata that would make two drawings of the same data differ (creation dates).
+_NO_DATES = {"png": None, "svg": {"Date": None}, "pdf": {"CreationDate": None}}
+
+
+def check_format(fmt: str) -> str:
+    """``fmt`` if it is one of :data:`FORMATS`, else a ``ValueError`` naming it."""
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown figure format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    return fmt
+
+
 def save_figure(fig: Any, path: str | os.PathLike[str], *, dpi: int = 130) -> Path:
-    """Render ``fig`` to PNG in memory, write it atomically (parents created), close it."""
+    """Render ``fig`` in memory in the format of ``path``'s suffix (:data:`FORMATS`), write
+    it atomically (parents created), close it. SVG and PDF carry no creation date and SVG
+    ids come from a fixed salt, so the same figure gives the same bytes."""
     from netmorl.experiments import store
 
     plt = _pyplot()
     target = Path(path)
+    fmt = check_format(target.suffix.lstrip(".").lower())
     target.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
     try:
-        fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight")
+        with plt.rc_context({"svg.hashsalt": "netmorl"}):  # SVG ids from a fixed salt
+            fig.savefig(buffer, format=fmt, dpi=dpi, bbox_inches="tight",
+                        metadata=_NO_DATES[fmt])
     finally:
         plt.close(fig)
     return store.atomic_write_bytes(target, buffer.getvalue())
@@ -439,12 +459,14 @@ def plot_scale(
     out_dir: str | os.PathLike[str],
     *,
     title: str = "",
+    fmt: str = "png",
 ) -> list[Path]:
     """Final objectives and wall time against the number of agents n (log x).
 
     Args:
         table: method label → n → the runs (seeds) of that method at that n.
-        out_dir: where ``scale_objectives.png`` and ``scale_wall_time.png`` go.
+        out_dir: where ``scale_objectives.<fmt>`` and ``scale_wall_time.<fmt>`` go.
+        fmt: file format, one of :data:`FORMATS`.
     """
     plt = _pyplot()
     out = Path(out_dir)
@@ -478,7 +500,7 @@ def plot_scale(
     axes[0, 0].legend(fontsize=8, loc="best")
     fig.suptitle(_title(title, "final objectives against n, mean ± std over seeds"))
     fig.tight_layout()
-    paths = [save_figure(fig, out / "scale_objectives.png")]
+    paths = [save_figure(fig, out / f"scale_objectives.{check_format(fmt)}")]
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for label in labels:
@@ -504,7 +526,7 @@ def plot_scale(
         fontsize=9,
     )
     fig.tight_layout()
-    paths.append(save_figure(fig, out / "scale_wall_time.png"))
+    paths.append(save_figure(fig, out / f"scale_wall_time.{fmt}"))
     return paths
 
 
@@ -515,21 +537,31 @@ def plot_front(
     path: str | os.PathLike[str],
     *,
     modes: Sequence[str] | None = None,
+    mode_notes: Mapping[str, str] | None = None,
     reference_point: np.ndarray | None = None,
     start_points: np.ndarray | None = None,
     title: str = "",
 ) -> Path:
     """Scatter of final objective vectors; non-dominated points bold, dominated ones faded.
 
+    With M ≥ 3 objectives each panel is a projection on two of them: a point non-dominated
+    in all M objectives is drawn bold (black edge), and a point non-dominated within the
+    panel's two objectives gets a ring, so the two notions can be told apart (a point can be
+    non-dominated in M-D and dominated in a projection, and the reverse). The legend sits
+    below the panels, off the data, and says what each weighting mode is.
+
     Args:
         points: ``[P, M]`` final objectives (maximised).
-        nondominated: ``[P]`` bool mask of the non-dominated points.
+        nondominated: ``[P]`` bool mask of the points non-dominated in all M objectives.
         objectives: the ``M`` names.
-        path: output PNG.
+        path: output file; its suffix is the format (:data:`FORMATS`).
         modes: ``[P]`` weighting mode of each point (one marker per mode).
+        mode_notes: mode → a few words on what it is, shown in the legend.
         reference_point: ``[M]`` hypervolume reference point, drawn as a cross.
         start_points: ``[R, M]`` objectives at the starts θ₀, drawn as grey stars.
     """
+    from netmorl.mo import non_dominated
+
     plt = _pyplot()
     points = np.asarray(points, dtype=np.float64)
     mask = np.asarray(nondominated, dtype=bool)
@@ -537,42 +569,53 @@ def plot_front(
     if num_obj < 2:
         raise ValueError(f"a front needs at least 2 objectives, got {num_obj}")
     modes = list(modes) if modes is not None else ["final point"] * len(points)
+    notes = dict(mode_notes or {})
     kinds = list(dict.fromkeys(modes))
     markers = dict(zip(kinds, "os^Dv<>", strict=False))
     colours = _colours(kinds)
     pairs = [(a, b) for a in range(num_obj) for b in range(a + 1, num_obj)]
     fig, axes = plt.subplots(1, len(pairs), figsize=(4.8 * len(pairs), 4.4), squeeze=False)
     mode_arr = np.asarray(modes)
+    full = f"{num_obj}-D " if num_obj > 2 else ""
+    handles: dict[str, Any] = {}
     for k, (a, b) in enumerate(pairs):
         ax = axes[0, k]
         if start_points is not None and len(start_points):
             sp = np.asarray(start_points)
-            ax.scatter(sp[:, a], sp[:, b], marker="*", s=60, color="0.6",
-                       label="starts θ₀", zorder=1)
+            handles["starts θ₀"] = ax.scatter(sp[:, a], sp[:, b], marker="*", s=60,
+                                              color="0.6", zorder=1)
         for kind in kinds:
             sel = mode_arr == kind
+            name = f"{kind}: {notes[kind]}" if kind in notes else kind
             if (sel & ~mask).any():
-                ax.scatter(points[sel & ~mask, a], points[sel & ~mask, b], marker=markers[kind],
-                           color=colours[kind], alpha=0.25, s=22, zorder=2,
-                           label=f"{kind} (dominated)")
+                handles[f"{name}, {full}dominated"] = ax.scatter(
+                    points[sel & ~mask, a], points[sel & ~mask, b], marker=markers[kind],
+                    color=colours[kind], alpha=0.25, s=22, zorder=2)
             if (sel & mask).any():
-                ax.scatter(points[sel & mask, a], points[sel & mask, b], marker=markers[kind],
-                           color=colours[kind], edgecolor="k", s=40, zorder=3,
-                           label=f"{kind} (non-dominated)")
+                handles[f"{name}, {full}non-dominated"] = ax.scatter(
+                    points[sel & mask, a], points[sel & mask, b], marker=markers[kind],
+                    color=colours[kind], edgecolor="k", s=40, zorder=3)
+        if num_obj > 2:
+            projected = non_dominated(points[:, [a, b]])
+            handles["non-dominated in this panel's 2 objectives"] = ax.scatter(
+                points[projected, a], points[projected, b], s=140, facecolors="none",
+                edgecolors="#d62728", linewidths=1.2, zorder=4)
         if num_obj == 2 and mask.any():
             front = points[mask]
             front = front[np.argsort(front[:, a])]
             ax.plot(front[:, a], front[:, b], color="k", lw=0.8, alpha=0.6, zorder=2)
         if reference_point is not None:
-            ax.scatter([reference_point[a]], [reference_point[b]], marker="x", color="r",
-                       s=50, label="hypervolume reference", zorder=4)
+            handles["hypervolume reference point"] = ax.scatter(
+                [reference_point[a]], [reference_point[b]], marker="x", color="r", s=50,
+                zorder=5)
         ax.set_xlabel(f"J[{objectives[a]}] (higher is better)")
         ax.set_ylabel(f"J[{objectives[b]}] (higher is better)")
         ax.grid(alpha=0.3)
-    axes[0, -1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    what = f"Pareto front: {int(mask.sum())} non-dominated of {len(points)} final points"
+    what = f"Pareto front: {int(mask.sum())} {full}non-dominated of {len(points)} final points"
     fig.suptitle(f"{title}\n{what}" if title else what, fontsize=10)
     fig.tight_layout()
+    fig.legend(list(handles.values()), list(handles), fontsize=7, loc="upper center",
+               bbox_to_anchor=(0.5, 0.0), ncol=2 if len(pairs) > 1 else 1, frameon=False)
     return save_figure(fig, path)
 
 
@@ -626,14 +669,17 @@ def method_figures(
     *,
     prefix: str = "",
     title: str = "",
+    fmt: str = "png",
 ) -> list[Path]:
-    """The four figures of a set of methods: objectives, PS, λ, wall time (``prefix`` first)."""
+    """The four figures of a set of methods: objectives, PS, λ, wall time (``prefix`` first),
+    as ``fmt`` files (:data:`FORMATS`)."""
     out = Path(out_dir)
+    ext = check_format(fmt)
     return [
-        plot_objectives(groups, out / f"{prefix}objectives.png", title=title),
-        plot_pareto_stationarity(groups, out / f"{prefix}pareto_stationarity.png", title=title),
-        plot_lambda(groups, out / f"{prefix}lambda.png", title=title),
-        plot_wall_time(groups, out / f"{prefix}wall_time.png", title=title),
+        plot_objectives(groups, out / f"{prefix}objectives.{ext}", title=title),
+        plot_pareto_stationarity(groups, out / f"{prefix}pareto_stationarity.{ext}", title=title),
+        plot_lambda(groups, out / f"{prefix}lambda.{ext}", title=title),
+        plot_wall_time(groups, out / f"{prefix}wall_time.{ext}", title=title),
     ]
 
 
@@ -652,8 +698,10 @@ def env_label(env_id: str, env_kwargs: Mapping[str, Any]) -> str:
     return f"{env_id} {args}".strip()
 
 
-def plot_run(run_dir: str | os.PathLike[str]) -> list[Path]:
-    """Objectives, Pareto-stationarity and λ of one run, into ``run_dir/plots/``."""
+def plot_run(run_dir: str | os.PathLike[str], fmt: str = "png") -> list[Path]:
+    """Objectives, Pareto-stationarity and λ of one run, into ``run_dir/plots/`` as ``fmt``
+    files (:data:`FORMATS`)."""
+    ext = check_format(fmt)
     run_dir = Path(run_dir)
     spec, curves = load_curves(run_dir)
     label = method_label(spec.algo, spec.preset, spec.overrides)
@@ -661,9 +709,9 @@ def plot_run(run_dir: str | os.PathLike[str]) -> list[Path]:
     title = env_label(spec.env_id, spec.env_kwargs)
     out = run_dir / "plots"
     return [
-        plot_objectives(groups, out / "objectives.png", title=title),
-        plot_pareto_stationarity(groups, out / "pareto_stationarity.png", title=title),
-        plot_lambda(groups, out / "lambda.png", title=title),
+        plot_objectives(groups, out / f"objectives.{ext}", title=title),
+        plot_pareto_stationarity(groups, out / f"pareto_stationarity.{ext}", title=title),
+        plot_lambda(groups, out / f"lambda.{ext}", title=title),
     ]
 
 
@@ -693,12 +741,14 @@ def finished_run_dirs(sweep_dir: str | os.PathLike[str]) -> list[Path]:
     return [sweep_dir / "runs" / r["run_name"] for r in rows if r.get("status") == "ok"]
 
 
-def plot_sweep(sweep_dir: str | os.PathLike[str]) -> list[Path]:
-    """The four method figures per environment of a sweep, into ``sweep_dir/plots/``.
+def plot_sweep(sweep_dir: str | os.PathLike[str], fmt: str = "png") -> list[Path]:
+    """The four method figures per environment of a sweep, into ``sweep_dir/plots/`` as
+    ``fmt`` files (:data:`FORMATS`).
 
     Runs that differ only in their seed form one method (one curve with a band); a sweep over
     several environments gets one set of figures per environment, prefixed by the
     environment's id and arguments (``robot-paths-v0_network=3-3-2_objectives.png``)."""
+    check_format(fmt)
     sweep_dir = Path(sweep_dir)
     run_dirs = finished_run_dirs(sweep_dir)
     if not run_dirs:
@@ -707,5 +757,5 @@ def plot_sweep(sweep_dir: str | os.PathLike[str]) -> list[Path]:
     paths: list[Path] = []
     for env, groups in grouped.items():
         prefix = "" if len(grouped) == 1 else re.sub(r"[^A-Za-z0-9.=,-]+", "_", env) + "_"
-        paths += method_figures(groups, sweep_dir / "plots", prefix=prefix, title=env)
+        paths += method_figures(groups, sweep_dir / "plots", prefix=prefix, title=env, fmt=fmt)
     return paths

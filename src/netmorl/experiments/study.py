@@ -447,6 +447,7 @@ def _network_section(
     out_dir: Path,
     *,
     heading: str,
+    fmt: str = "png",
 ) -> tuple[str, str]:
     """``(markdown section, table)`` of one network, writing its four plots."""
     some = next(iter(by_method.values()))[0]
@@ -456,7 +457,7 @@ def _network_section(
     prefix = network.replace("-", "_") + "_"
     title = f"{network} ({n} robots)"
     figures = plots.method_figures(
-        _curves(by_method), out_dir / PLOTS_DIR, prefix=prefix, title=title
+        _curves(by_method), out_dir / PLOTS_DIR, prefix=prefix, title=title, fmt=fmt
     )
     images = "\n\n".join(
         f"![{p.stem.replace('_', ' ')}]({PLOTS_DIR}/{p.name})" for p in figures
@@ -524,6 +525,7 @@ def reproduce_paper(
     progress: bool = True,
     budget: Budget | None = None,
     echo: bool = True,
+    fmt: str = "png",
 ) -> Path:
     """Reproduce the paper's study into ``out_dir`` (module docstring); return report.md.
 
@@ -536,11 +538,13 @@ def reproduce_paper(
         budget: override the iterations, seeds and evaluation cadence (for tests and smoke
             runs); ``quick`` is then ignored.
         echo: print the tables to stdout when done.
+        fmt: file format of the plots: ``png``, ``svg`` or ``pdf``.
 
     Returns:
         The path of ``report.md``.
     """
     _check_backend(backend)
+    plots.check_format(fmt)
     custom = budget is not None
     budget = budget or paper_budget(quick)
     root = Path(out_dir)
@@ -553,7 +557,8 @@ def reproduce_paper(
     for network, by_method in results.items():
         n = next(iter(by_method.values()))[0].summary.get("n_agents")
         section, table = _network_section(
-            network, by_method, root, heading=f"robot-paths-v0 `{network}` ({n} robots)"
+            network, by_method, root, heading=f"robot-paths-v0 `{network}` ({n} robots)",
+            fmt=fmt,
         )
         sections.append(section)
         tables.append(table)
@@ -581,6 +586,7 @@ def reproduce_scale(
     progress: bool = True,
     budget: Budget | None = None,
     echo: bool = True,
+    fmt: str = "png",
 ) -> Path:
     """GT-MOAC (``default``) against MOAC on ``L-L-L-L/2`` networks of n = 20 … 400 robots.
 
@@ -590,13 +596,14 @@ def reproduce_scale(
     Args:
         out_dir: the study directory.
         quick: 2 seeds and 100 iterations instead of 5 seeds and 500.
-        backend, workers, progress, echo: as :func:`reproduce_paper`.
+        backend, workers, progress, echo, fmt: as :func:`reproduce_paper`.
         budget: override iterations, seeds, cadence and the robot counts (tests).
 
     Returns:
         The path of ``report.md``.
     """
     _check_backend(backend)
+    plots.check_format(fmt)
     custom = budget is not None
     budget = budget or scale_budget(quick)
     root = Path(out_dir)
@@ -610,13 +617,15 @@ def reproduce_scale(
     for network, by_method in results.items():
         n = int(next(iter(by_method.values()))[0].summary["n_agents"])
         section, table = _network_section(
-            network, by_method, root, heading=f"n = {n} robots, `{network}`"
+            network, by_method, root, heading=f"n = {n} robots, `{network}`", fmt=fmt
         )
         sections.append(section)
         tables.append(table)
         for label, curves in _curves(by_method).items():
             by_n.setdefault(label, {})[n] = curves
-    scale_figures = plots.plot_scale(by_n, root / PLOTS_DIR, title="robot-paths-v0 L-L-L-L/2")
+    scale_figures = plots.plot_scale(
+        by_n, root / PLOTS_DIR, title="robot-paths-v0 L-L-L-L/2", fmt=fmt
+    )
     images = "\n\n".join(f"![{p.stem.replace('_', ' ')}]({PLOTS_DIR}/{p.name})"
                          for p in scale_figures)
     text = (
