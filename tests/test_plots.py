@@ -94,8 +94,8 @@ def test_band_statistics_match_numpy_on_misaligned_runs() -> None:
 
 
 def test_method_label() -> None:
-    assert plots.method_label("central") == "central"
-    assert plots.method_label("gtmoac", "paper", {"kappa": 1}) == "gtmoac (paper, κ=1)"
+    assert plots.method_label("central") == "central/default"
+    assert plots.method_label("gtmoac", "paper", {"kappa": 1}) == "gtmoac/paper (κ=1)"
 
 
 def test_method_and_front_figures_are_pngs(tmp_path: Path) -> None:
@@ -151,10 +151,14 @@ def test_plot_sweep_groups_seeds_into_methods(tiny_sweep: Path) -> None:
     grouped = plots.group_runs(run_dirs)
     assert list(grouped) == ["robot-paths-v0 network=2-2-1 robots_per_start=2"]
     methods = grouped["robot-paths-v0 network=2-2-1 robots_per_start=2"]
-    assert sorted((k, len(v)) for k, v in methods.items()) == [("central", 2), ("gtmoac", 1)]
+    assert sorted((k, len(v)) for k, v in methods.items()) == [("central/default", 2),
+                                                               ("gtmoac/default", 1)]
     # Exact values at θ_0 and every 2 iterations: updates 0, 2, 4.
-    np.testing.assert_array_equal(methods["central"][0].updates[np.isfinite(
-        methods["central"][0].ps)], [0, 2, 4])
+    central = methods["central/default"][0]
+    np.testing.assert_array_equal(central.updates[np.isfinite(central.ps)], [0, 2, 4])
+    (reference,) = plots.central_references(methods).values()
+    np.testing.assert_array_equal(reference, central.J[-1])  # its final exact objectives
+    assert plots.central_references({"gtmoac/default": methods["gtmoac/default"]}) == {}
     paths = plots.plot_sweep(tiny_sweep)
     assert {p.name for p in paths} == {
         "objectives.png", "pareto_stationarity.png", "lambda.png", "wall_time.png"

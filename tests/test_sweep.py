@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from netmorl.experiments import sweep as sweeps
@@ -202,3 +203,36 @@ def test_ray_backend_equals_serial_and_records_failures(moac_serial, tmp_path):
     import ray
 
     assert not ray.is_initialized()  # the sweep shut down the Ray it started
+
+
+def test_report_has_one_row_per_grid_point_from_the_summaries(serial_sweep):
+    from netmorl.experiments.run import load_summary
+    from netmorl.experiments.sweep import REPORT_FILE, grid_points, write_report
+
+    out, _ = serial_sweep
+    specs = central_specs()
+    assert list(grid_points(specs)) == ["central/default lambda_momentum=0.5",
+                                        "central/default lambda_momentum=1.0"]  # fmt: skip
+    missing = RunSpec.from_dict({**CENTRAL.to_dict(), "seed": 7})  # asked for, never run
+    text = write_report(out, [*specs, missing]).read_text()
+    assert (out / REPORT_FILE).is_file() and "4 of 5 runs finished" in text
+    rows = {line.split(" | ")[0].strip("| "): [c.strip() for c in line.strip("|").split("|")]
+            for line in text.splitlines() if line.startswith("| central/")}
+    assert set(rows) == {"central/default lambda_momentum=0.5",
+                         "central/default lambda_momentum=1.0", "central/default"}
+    for label, group in grid_points(specs).items():
+        summaries = [load_summary(out / "runs" / s.run_name()) for s in group]
+        cells = rows[label]
+        assert cells[1] == "2 of 2"
+        time_values = [s["J"][0] for s in summaries]  # objective "time", seeds 0 and 1
+        assert cells[2] == (f"{np.mean(time_values):.3f} ± {np.std(time_values):.3f} "
+                            f"({time_values[0]:.3f}, {time_values[1]:.3f})")
+        ps = [s["pareto_stationarity"] for s in summaries]
+        assert cells[5] == f"{np.mean(ps):.2e} ± {np.std(ps):.2e}"
+        totals = sorted(s["total_s"] for s in summaries)
+        assert cells[6] == f"{np.median(totals):.3g} [{totals[0]:.3g}–{totals[1]:.3g}]"
+        for spec in group:
+            assert f"`{spec.run_name()}`" in text
+    assert rows["central/default"][1] == "0 of 1"
+    assert f"`{missing.run_name()}` (not finished)" in text
+    assert "a small PS says the run stopped near some Pareto-stationary point" in text

@@ -685,6 +685,7 @@ def sweep(
     for row in rows:
         table.add_row(row["run_name"], row["status"], _num(row.get("pareto_stationarity")))
     _OUT.print(table)
+    typer.echo(f"wrote {sweeps.write_report(out, specs)}")
     failed = [r for r in rows if r["status"] != "ok"]
     if failed:
         typer.echo(

@@ -45,6 +45,7 @@ __all__ = [
     "plot_scale",
     "plot_sweep",
     "plot_wall_time",
+    "central_references",
 ]
 
 _MISSING_MATPLOTLIB = (
@@ -244,11 +245,9 @@ _GREEK = {"kappa": "κ", "reward_hop": "κ_r", "eta_theta": "η_θ", "eta_lambda
 
 
 def method_label(algo: str, preset: str = "default", overrides: Mapping[str, Any] | None = None):
-    """A short legend label: ``"gtmoac (paper, κ=1)"``, ``"central"``, ``"moac"``."""
-    parts = [] if preset == "default" else [preset]
-    for key, value in sorted((overrides or {}).items()):
-        parts.append(f"{_GREEK.get(key, key)}={value}")
-    return algo if not parts else f"{algo} ({', '.join(parts)})"
+    """A short legend label with the preset: ``"gtmoac/paper (κ=1)"``, ``"central/default"``."""
+    parts = [f"{_GREEK.get(key, key)}={value}" for key, value in sorted((overrides or {}).items())]
+    return f"{algo}/{preset}" + (f" ({', '.join(parts)})" if parts else "")
 
 
 def _colours(labels: Sequence[str]) -> dict[str, Any]:
@@ -268,9 +267,14 @@ def _seed_note(groups: Mapping[str, Sequence[RunCurves]]) -> str:
 
 # ---- figures ----------------------------------------------------------------------------------
 def plot_objectives(
-    groups: Mapping[str, Sequence[RunCurves]], path: str | os.PathLike[str], *, title: str = ""
+    groups: Mapping[str, Sequence[RunCurves]],
+    path: str | os.PathLike[str],
+    *,
+    title: str = "",
+    references: Mapping[str, Any] | None = None,
 ) -> Path:
-    """One panel per objective: ``J^m`` against updates, mean ± std over seeds per method."""
+    """One panel per objective: ``J^m`` against updates, mean ± std over seeds per method;
+    each of ``references`` (label → ``[M]`` objectives) a dashed horizontal line."""
     plt = _pyplot()
     objectives = _objectives_of(groups)
     colours = _colours(list(groups))
@@ -287,6 +291,9 @@ def plot_objectives(
             ax.plot(x, mu, color=colours[label], label=label, lw=1.6)
             if len(runs) > 1:
                 ax.fill_between(x, mu - sd, mu + sd, color=colours[label], alpha=0.2, lw=0)
+        for k, (label, reference) in enumerate((references or {}).items()):
+            ax.axhline(float(reference[m]), color="0.2", ls=("--", ":", "-.")[k % 3], lw=1.0,
+                       label=label)
         ax.set_title(f"{name}")
         ax.set_xlabel("updates of θ")
         ax.set_ylabel(f"J[{name}] ({'exact' if exact else 'sampled estimate'})")
@@ -670,13 +677,16 @@ def method_figures(
     prefix: str = "",
     title: str = "",
     fmt: str = "png",
+    references: Mapping[str, Any] | None = None,
 ) -> list[Path]:
-    """The four figures of a set of methods: objectives, PS, λ, wall time (``prefix`` first),
-    as ``fmt`` files (:data:`FORMATS`)."""
+    """The four figures of a set of methods: objectives (with ``references`` as dashed
+    lines, :func:`plot_objectives`), PS, λ, wall time (``prefix`` first), as ``fmt`` files
+    (:data:`FORMATS`)."""
     out = Path(out_dir)
     ext = check_format(fmt)
     return [
-        plot_objectives(groups, out / f"{prefix}objectives.{ext}", title=title),
+        plot_objectives(groups, out / f"{prefix}objectives.{ext}", title=title,
+                        references=references),
         plot_pareto_stationarity(groups, out / f"{prefix}pareto_stationarity.{ext}", title=title),
         plot_lambda(groups, out / f"{prefix}lambda.{ext}", title=title),
         plot_wall_time(groups, out / f"{prefix}wall_time.{ext}", title=title),
@@ -757,5 +767,15 @@ def plot_sweep(sweep_dir: str | os.PathLike[str], fmt: str = "png") -> list[Path
     paths: list[Path] = []
     for env, groups in grouped.items():
         prefix = "" if len(grouped) == 1 else re.sub(r"[^A-Za-z0-9.=,-]+", "_", env) + "_"
-        paths += method_figures(groups, sweep_dir / "plots", prefix=prefix, title=env, fmt=fmt)
+        paths += method_figures(groups, sweep_dir / "plots", prefix=prefix, title=env, fmt=fmt,
+                                references=central_references(groups))
     return paths
+
+
+def central_references(groups: Mapping[str, Sequence[RunCurves]]) -> dict[str, np.ndarray]:
+    """``{"exact central MGDA (final)": J [M]}`` from the exact central MGDA runs among
+    ``groups`` (their final exact objectives; seeds cannot change them), else ``{}``."""
+    for label, runs in groups.items():
+        if label.startswith("central/") and runs and runs[0].J_is_exact:
+            return {f"exact central MGDA, final ({label})": _final(runs[0].J)}
+    return {}
