@@ -548,6 +548,15 @@ def train(
         bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")
     ] = False,
     progress: ProgressOption = True,
+    track: Annotated[
+        str | None,
+        typer.Option(
+            "--track",
+            help="Also log to tensorboard (every metrics column, the config as "
+            "hyper-parameters, the plots; in DIR/tensorboard, the track extra) or wandb "
+            "(where installed; offline unless WANDB_MODE is set).",
+        ),
+    ] = None,
 ) -> None:
     """Train one algorithm on one environment into a run directory.
 
@@ -608,8 +617,47 @@ def train(
     else:
         spec = spec_from_options(None)
     target = out if out is not None else Path("runs") / spec.run_name()
-    summary = run(spec, target, resume=resume, progress=progress, checkpoint_every=checkpoint_every)
+    if track is None:
+        summary = run(
+            spec, target, resume=resume, progress=progress, checkpoint_every=checkpoint_every
+        )
+    else:
+        summary = _tracked_run(spec, target, track, resume, progress, checkpoint_every)
     _print_summary(summary, target)
+
+
+def _tracked_run(
+    spec: Any, target: Path, track: str, resume: bool, progress: bool, checkpoint_every: int
+) -> dict[str, Any]:
+    """:func:`~netmorl.experiments.run.run` with each iteration also given to the tracker
+    (and to the progress display, opened at the first iteration this process runs)."""
+    from netmorl.experiments.progress import UnitProgress
+    from netmorl.experiments.run import describe_row, run
+    from netmorl.experiments.track import make_tracker
+
+    tracker = make_tracker(track, target, spec)
+    bars: list[UnitProgress] = []
+
+    def on_iteration(iteration: int, row: dict[str, Any]) -> None:
+        tracker.log(iteration, row)
+        if progress:
+            if not bars:
+                bars.append(UnitProgress(
+                    "iterations", spec.iterations, done=iteration,
+                    title=f"{spec.algo}/{spec.preset} s{spec.seed}",
+                    every=max(1, spec.iterations // 20),
+                ).__enter__())
+            bars[0].update(iteration + 1, describe_row(row))
+
+    try:
+        summary = run(
+            spec, target, resume=resume, progress=on_iteration, checkpoint_every=checkpoint_every
+        )
+    finally:
+        for bar in bars:
+            bar.__exit__(None, None, None)
+    tracker.finish(summary)
+    return summary
 
 
 # ---- sweep -------------------------------------------------------------------------------
