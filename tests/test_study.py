@@ -137,6 +137,9 @@ def test_interpret_says_what_the_numbers_show() -> None:
             "(A best on time; C best on congestion).") in text
     assert "A: 1 of 2 run(s) (seed 0) better than θ = 0 on every objective." in text
     assert "B: 0 of 1 run(s) better than θ = 0 on every objective." in text
+    d = [_curve_run({0: (-3.0, -2.0), 90: (-1.5, -0.8), 100: (-1.5, -0.8)}, 100)]  # between
+    middle = " ".join(study.interpret({"A": a[:1], "C": c, "D": d}, ("time", "congestion")))
+    assert "(A best on time; C best on congestion; D best on no single objective)." in middle
     assert text[-1].startswith("Converged (no objective moved by more than 1% of the largest")
     assert text[-1].endswith(": 3 of 4 runs; not converged: B.")
 

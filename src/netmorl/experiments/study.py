@@ -382,13 +382,14 @@ def interpret(by_method: Mapping[str, Sequence[Any]], objectives: Sequence[str])
         sentences.append(f"{a} dominates {b}: its mean objectives are at least as good on "
                          f"every objective and better on at least one.")
     undominated = [a for a in labels if not any(dominates(means[b], means[a]) for b in labels)]
+    best = {a: [name for m, name in enumerate(objectives)
+                if means[a][m] >= max(means[b][m] for b in undominated)] for a in undominated}
     if len(undominated) > 1:
         sentences.append(
             "No method dominates the others among " + ", ".join(undominated) + ": each is "
             "better on some objective (" + "; ".join(
-                f"{a} best on " + (", ".join(
-                    name for m, name in enumerate(objectives)
-                    if means[a][m] >= max(means[b][m] for b in undominated)) or "none")
+                f"{a} " + (("best on " + ", ".join(best[a])) if best[a]
+                           else "best on no single objective")
                 for a in undominated) + ")."
         )
     for label, runs in by_method.items():
