@@ -84,7 +84,7 @@ class UnitProgress:
 
             self._bar = Progress(
                 TextColumn("{task.description}"),
-                BarColumn(bar_width=20),
+                BarColumn(bar_width=16),
                 MofNCompleteColumn(),
                 TextColumn(self.label),
                 TimeElapsedColumn(),
@@ -133,7 +133,12 @@ class UnitProgress:
         """``done`` units are finished now; ``info`` describes the last one."""
         before, self.done = self.done, int(done)
         if self._bar is not None:
-            self._bar.update(self._task, completed=self.done, info=info)
+            # Counts and times keep their width; the description of the last unit is cut
+            # to what the terminal has left (rich would squeeze every column instead).
+            fixed = len(self.title) + 16 + 2 * len(str(self.total)) + len(self.label) + 28
+            room = max(0, self._bar.console.width - fixed)
+            shown = info if len(info) <= room else info[: max(0, room - 1)] + "…"
+            self._bar.update(self._task, completed=self.done, info=shown)
             return
         crossed = self.done // self.every > before // self.every
         if self.done > before and (crossed or self.done >= self.total):
