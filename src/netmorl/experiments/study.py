@@ -464,6 +464,8 @@ def _network_section(
         f"![{p.stem.replace('_', ' ')}]({PLOTS_DIR}/{p.name})" for p in figures
     )
     reading = " ".join(interpret(by_method, objectives))
+    reading += (" A small PS is not success: it says where a run stopped, not that the point is"
+                " a good trade-off; read it with the J columns.")
     section = f"## {heading}\n\n{table}\n\n**What the table shows.** {reading}\n\n{images}\n"
     return section, f"{heading}\n\n{table}\n"
 
