@@ -115,3 +115,17 @@ def test_nothing_cites_the_external_spec_or_tracker_items() -> None:
             if spec.search(line) or tracker.search(line):
                 hits.append(f"{path.relative_to(ROOT)}:{lineno}: {line.strip()}")
     assert not hits, "\n".join(hits)
+
+
+def test_maths_renders_offline() -> None:
+    """Every script the site loads is shipped in docs/ (MathJax included): no network."""
+    text = (ROOT / "mkdocs.yml").read_text()
+    scripts = re.findall(r"^extra_javascript:\n((?:  - .*\n)+)", text, re.M)
+    assert scripts, "mkdocs.yml lists no extra_javascript"
+    paths = [line.split("- ", 1)[1].split("#")[0].strip() for line in scripts[0].splitlines()]
+    assert "javascripts/mathjax/tex-svg.js" in paths
+    for path in paths:
+        assert "://" not in path, path
+        assert (ROOT / "docs" / path).is_file(), path
+    shipped = ROOT / "docs" / "javascripts" / "mathjax" / "tex-svg.js"
+    assert "MathJax" in shipped.read_text()[:200_000]

@@ -33,7 +33,7 @@ from typer.core import TyperCommand, TyperGroup
 
 __all__ = ["app", "main"]
 
-_OUT = Console()
+_OUT = Console(soft_wrap=True)  # a line in a log file is not cut at 80 columns
 
 
 # ---- one-line errors ---------------------------------------------------------------------
@@ -140,6 +140,26 @@ reproduce_app = typer.Typer(
 app.add_typer(reproduce_app, name="reproduce")
 
 
+def _show_version(value: bool) -> None:
+    if value:
+        from netmorl import __version__
+
+        typer.echo(f"netmorl {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", is_eager=True, callback=_show_version, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    pass
+
+
 # ---- help texts generated from the algorithms' Config dataclasses ------------------------
 def _algorithm_fields() -> dict[str, tuple[list[str], list[Any]] | None]:
     """``{algo: (preset names, ConfigField list)}``, ``None`` where it cannot be imported."""
@@ -159,16 +179,12 @@ def _algorithm_fields() -> dict[str, tuple[list[str], list[Any]] | None]:
 
 
 def set_help() -> str:
-    """The help of ``--set``: what it takes and every algorithm's field names."""
-    lines = [
+    """The help of ``--set``: what it takes (the fields themselves are in the epilog)."""
+    return escape(
         "FIELD=VALUE: any config field of --algo, applied on top of --preset (repeatable). "
         "Tuples take comma-separated values (preference=1,0,0); 'none' where None is allowed. "
-        "Fields (documented below):"
-    ]
-    for name, entry in _algorithm_fields().items():
-        fields = ", ".join(f.name for f in entry[1]) if entry else "(not available)"
-        lines.append(f"{name}: {fields}")
-    return escape("\n\n".join(lines))
+        "Every algorithm's fields are documented below."
+    )
 
 
 def config_help() -> str:
@@ -229,7 +245,12 @@ CheckpointOption = Annotated[
     int, typer.Option("--checkpoint-every", help="Checkpoint every N iterations (0: at the end).")
 ]
 ProgressOption = Annotated[
-    bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
+    bool,
+    typer.Option(
+        "--progress/--no-progress",
+        help="Show progress on stderr: a bar with an ETA on a terminal, else one line per "
+        "finished unit.",
+    ),
 ]
 BackendOption = Annotated[str, typer.Option("--backend", help="serial, process or ray.")]
 WorkersOption = Annotated[
@@ -314,45 +335,133 @@ def _print_summary(summary: dict[str, Any], where: Path) -> None:
     _OUT.print(
         f"Pareto-stationarity ({ps_label}): {_num(summary.get('pareto_stationarity_initial'))}"
         f" → {_num(summary['pareto_stationarity'])}; {summary['iterations']} iterations, "
-        f"{summary['agent_steps']} agent-steps, {summary['wall_time_s']:.1f} s"
+        f"{summary['agent_steps']} agent-steps"
     )
+    _OUT.print(time_line(summary), markup=False)
     typer.echo(f"wrote {where}")
 
 
+def time_line(summary: dict[str, Any]) -> str:
+    """``time: 2.1 s start-up + 8.3 s compile + 5.2 s run = 15.6 s; 33.0 s since the process
+    started (Python, imports, JAX)``, from a summary's timing fields (wall time alone for a
+    summary written before they existed)."""
+    from netmorl.experiments.progress import format_seconds as sec
+
+    if "total_s" not in summary:
+        return f"time: {sec(summary['wall_time_s'])} in the iterations"
+    text = (
+        f"time: {sec(summary['startup_s'])} start-up + {sec(summary['compile_s'])} compile + "
+        f"{sec(summary['run_s'])} run = {sec(summary['total_s'])}"
+    )
+    if summary.get("process_s") is not None:
+        text += f"; {sec(summary['process_s'])} since the process started (Python, imports, JAX)"
+    return text
+
+
 # ---- envs, show --------------------------------------------------------------------------
+def plain_text(doc: str) -> str:
+    """A docstring without its reST markup: ````x```` → ``x``, ``:class:`~a.B``` → ``B``,
+    ``**Bold.**`` → ``Bold.``, ``*x*`` → ``x``."""
+    import re
+
+    text = re.sub(r":[a-z]+:`~?([^`]+)`", lambda m: m[1].rsplit(".", 1)[-1], doc)
+    text = re.sub(r"``([^`]+)``", r"\1", text)
+    text = re.sub(r"\*\*([^*]+)\*\*", r"\1", text)
+    text = re.sub(r"(?<![\w*])\*([^*\s][^*]*)\*(?![\w*])", r"\1", text)
+    return text
+
+
+def default_notes(doc: str) -> dict[str, str]:
+    """What a ``None`` default means, from the docstring's "Arguments." paragraph:
+    ``{"horizon": "5·(K−1)"}`` from "``horizon`` (default ``5·(K−1)``)"."""
+    import re
+
+    text = plain_text(doc)
+    start = text.find("Arguments.")
+    if start < 0:
+        return {}
+    paragraph = text[start:].split("\n\n", 1)[0].replace("\n", " ")
+    notes = {}
+    # name (… default WHAT): the parenthesis may nest one level, as in "5·(K−1)".
+    for match in re.finditer(r"(\w+) \(((?:[^()]|\([^()]*\))*)\)", paragraph):
+        default = re.search(r"default (.+)$", match[2])
+        if default:
+            notes[match[1]] = default[1].strip()
+    return notes
+
+
 @app.command()
-def envs() -> None:
-    """List the registered environments with their arguments and defaults."""
+def envs(
+    env_id: Annotated[
+        str | None,
+        typer.Argument(help="Print this environment's documentation in full.", metavar="[ENV]"),
+    ] = None,
+) -> None:
+    """List the registered environments with their arguments and defaults.
+
+    An argument whose default is None is followed by what None means. With an environment
+    id, print its documentation in full.
+    """
+    import inspect
+
     from netmorl.envs import env_arguments, registry
 
-    table = Table(title="registered environments")
+    environments = registry()
+    if env_id is not None:
+        if env_id not in environments:
+            raise ValueError(f"unknown environment {env_id!r}; registered: {sorted(environments)}")
+        typer.echo(plain_text(inspect.cleandoc(environments[env_id].__doc__ or "")))
+        return
+    table = Table(title="registered environments (netmorl envs ID: the full documentation)")
     table.add_column("id")
     table.add_column("arguments (default)")
     table.add_column("description")
-    for env_id, constructor in sorted(registry().items()):
-        args = ", ".join(f"{k}={v!r}" for k, v in env_arguments(env_id).items())
-        doc = (constructor.__doc__ or "").strip().splitlines()
-        table.add_row(env_id, escape(args), escape(doc[0] if doc else ""))
+    for name, constructor in sorted(environments.items()):
+        doc = inspect.cleandoc(constructor.__doc__ or "")
+        notes = default_notes(doc)
+        args = ", ".join(
+            f"{k}={v!r}" + (f" ({notes[k]})" if v is None and k in notes else "")
+            for k, v in env_arguments(name).items()
+        )
+        first = plain_text(doc).splitlines()
+        table.add_row(name, escape(args), escape(first[0] if first else ""))
     _OUT.print(table)
+
+
+FormatOption = Annotated[
+    str, typer.Option("--format", help="File format of the plots: png, svg or pdf.")
+]
 
 
 @app.command()
 def show(
     env: Annotated[str, typer.Argument(help="A registered environment id (netmorl envs).")],
-    out: Annotated[Path, typer.Option("--out", help="The PNG file to write.")],
+    out: Annotated[
+        Path, typer.Option("--out", help="The picture to write: a .png, .svg or .pdf file.")
+    ],
     network: NetworkOption = None,
     env_arg: EnvArgOption = None,
     states: Annotated[
         str | None,
         typer.Option("--states", help="Each agent's local state, comma-separated (default: ρ)."),
     ] = None,
+    fmt: Annotated[
+        str | None,
+        typer.Option("--format", help="png, svg or pdf (default: the suffix of --out)."),
+    ] = None,
 ) -> None:
-    """Draw an environment (its network and agents) to a PNG file."""
+    """Draw an environment (its network and agents, with a legend) to a picture file."""
     from netmorl.envs import make
-    from netmorl.envs.render import save_png
+    from netmorl.envs.render import save_picture
+    from netmorl.experiments.plots import FORMATS
 
-    if out.suffix.lower() != ".png":
-        raise ValueError(f"--out {str(out)!r} must be a .png file")
+    suffix = out.suffix.lower().lstrip(".")
+    if fmt is not None and fmt not in FORMATS:
+        raise ValueError(f"unknown --format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    if fmt is None and suffix not in FORMATS:
+        raise ValueError(f"--out {str(out)!r} must be a .png, .svg or .pdf file")
+    if fmt is not None and suffix != fmt:
+        raise ValueError(f"--out {str(out)!r} does not end in .{fmt} (--format {fmt})")
     environment = make(env, **_env_kwargs(network, env_arg))
     state_values = None
     if states is not None:
@@ -368,7 +477,7 @@ def show(
                 f"{environment.spec.n} agents"
             )
     out.parent.mkdir(parents=True, exist_ok=True)
-    save_png(environment, out, state_values)
+    save_picture(environment, out, state_values)
     typer.echo(f"wrote {out}")
 
 
@@ -443,6 +552,15 @@ def train(
         bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")
     ] = False,
     progress: ProgressOption = True,
+    track: Annotated[
+        str | None,
+        typer.Option(
+            "--track",
+            help="Also log to tensorboard (every metrics column, the config as "
+            "hyper-parameters, the plots; in DIR/tensorboard, the track extra) or wandb "
+            "(where installed; offline unless WANDB_MODE is set).",
+        ),
+    ] = None,
 ) -> None:
     """Train one algorithm on one environment into a run directory.
 
@@ -510,12 +628,49 @@ def train(
         spec = spec_from_options(None)
     target = out if out is not None else Path("runs") / spec.run_name()
     try:
-        summary = run(
-            spec, target, resume=resume, progress=progress, checkpoint_every=checkpoint_every
-        )
+        if track is None:
+            summary = run(
+                spec, target, resume=resume, progress=progress, checkpoint_every=checkpoint_every
+            )
+        else:
+            summary = _tracked_run(spec, target, track, resume, progress, checkpoint_every)
     except RunDirectoryError as err:
         raise ValueError(f"--out: {err}") from None
     _print_summary(summary, target)
+
+
+def _tracked_run(
+    spec: Any, target: Path, track: str, resume: bool, progress: bool, checkpoint_every: int
+) -> dict[str, Any]:
+    """:func:`~netmorl.experiments.run.run` with each iteration also given to the tracker
+    (and to the progress display, opened at the first iteration this process runs)."""
+    from netmorl.experiments.progress import UnitProgress
+    from netmorl.experiments.run import describe_row, run
+    from netmorl.experiments.track import make_tracker
+
+    tracker = make_tracker(track, target, spec)
+    bars: list[UnitProgress] = []
+
+    def on_iteration(iteration: int, row: dict[str, Any]) -> None:
+        tracker.log(iteration, row)
+        if progress:
+            if not bars:
+                bars.append(UnitProgress(
+                    "iterations", spec.iterations, done=iteration,
+                    title=f"{spec.algo}/{spec.preset} s{spec.seed}",
+                    every=max(1, spec.iterations // 20),
+                ).__enter__())
+            bars[0].update(iteration + 1, describe_row(row))
+
+    try:
+        summary = run(
+            spec, target, resume=resume, progress=on_iteration, checkpoint_every=checkpoint_every
+        )
+    finally:
+        for bar in bars:
+            bar.__exit__(None, None, None)
+    tracker.finish(summary)
+    return summary
 
 
 # ---- sweep -------------------------------------------------------------------------------
@@ -591,6 +746,7 @@ def sweep(
     for row in rows:
         table.add_row(row["run_name"], row["status"], _num(row.get("pareto_stationarity")))
     _OUT.print(table)
+    typer.echo(f"wrote {sweeps.write_report(out, specs)}")
     failed = [r for r in rows if r["status"] != "ok"]
     if failed:
         typer.echo(
@@ -608,14 +764,24 @@ StudyOutOption = Annotated[
 
 
 def _reproduce(
-    which: str, out: Path, quick: bool, backend: str, workers: int | None, progress: bool
+    which: str,
+    out: Path,
+    quick: bool,
+    backend: str,
+    workers: int | None,
+    progress: bool,
+    fmt: str = "png",
 ) -> None:
     """Run a study (it prints its tables) and say where the report is."""
     from netmorl.experiments import study  # type: ignore[attr-defined]
+    from netmorl.experiments.plots import check_format
 
+    check_format(fmt)
     function = study.reproduce_paper if which == "paper" else study.reproduce_scale
     try:
-        report = function(out, quick=quick, backend=backend, workers=workers, progress=progress)
+        report = function(
+            out, quick=quick, backend=backend, workers=workers, progress=progress, fmt=fmt
+        )
     except RuntimeError as err:  # runs of the study failed; the errors are in results.csv
         typer.echo(f"netmorl reproduce {which}: {' '.join(str(err).split())}", err=True)
         raise typer.Exit(1) from None
@@ -630,10 +796,11 @@ def reproduce_paper(
     ] = False,
     backend: BackendOption = "serial",
     workers: WorkersOption = None,
+    fmt: FormatOption = "png",
     progress: ProgressOption = True,
 ) -> None:
     """GT-MOAC against exact central MGDA (3-3-2) and MOAC (5-5-5-3): report.md and plots."""
-    _reproduce("paper", out, quick, backend, workers, progress)
+    _reproduce("paper", out, quick, backend, workers, progress, fmt)
 
 
 @reproduce_app.command("scale")
@@ -642,10 +809,11 @@ def reproduce_scale(
     quick: Annotated[bool, typer.Option("--quick", help="2 seeds and short runs.")] = False,
     backend: BackendOption = "serial",
     workers: WorkersOption = None,
+    fmt: FormatOption = "png",
     progress: ProgressOption = True,
 ) -> None:
     """GT-MOAC against MOAC on wide networks (n = 20 … 400 robots): report.md and plots."""
-    _reproduce("scale", out, quick, backend, workers, progress)
+    _reproduce("scale", out, quick, backend, workers, progress, fmt)
 
 
 # ---- front -------------------------------------------------------------------------------
@@ -679,9 +847,13 @@ def front(
     starts: Annotated[int, typer.Option("--starts", help="Random starts per preference.")] = 2,
     iterations: Annotated[int, typer.Option("--iterations", help="Updates per run.")] = 300,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the starts and the runs.")] = 0,
+    fmt: FormatOption = "png",
+    progress: ProgressOption = True,
 ) -> None:
-    """Trace a Pareto front with GT-MOAC over preferences and random starts; keep the
-    non-dominated points, report their hypervolume and plot them."""
+    """Trace a Pareto front with GT-MOAC over preferences and random starts.
+
+    Keeps the non-dominated points, reports their hypervolume and plots them.
+    """
     from netmorl.envs import make
     from netmorl.experiments import front as fronts  # type: ignore[attr-defined]
 
@@ -693,6 +865,9 @@ def front(
             f"preference {list(chosen[0])} has {len(chosen[0])} entries but {env} has "
             f"{count} objectives"
         )
+    from netmorl.experiments.plots import check_format
+
+    check_format(fmt)
     if starts < 1 or iterations < 1 or not 0 <= seed < 2**32:
         raise ValueError(
             f"need --starts >= 1, --iterations >= 1, 0 <= --seed < 2**32; got {starts}, "
@@ -706,6 +881,8 @@ def front(
         iterations=iterations,
         seed=seed,
         out_dir=out,
+        progress=progress,
+        fmt=fmt,
     )
     points = len(result.nondominated)
     _OUT.print(
@@ -720,18 +897,20 @@ def front(
 @app.command()
 def plot(
     directory: Annotated[Path, typer.Argument(help="A run directory or a sweep directory.")],
+    fmt: FormatOption = "png",
 ) -> None:
     """Draw the plots of a run (metrics.csv) or of a sweep (results.csv) into it."""
     from netmorl.experiments import plots
     from netmorl.experiments.run import CONFIG_FILE
     from netmorl.experiments.sweep import RESULTS_FILE, RUNS_DIR
 
+    plots.check_format(fmt)
     if not directory.is_dir():
         raise FileNotFoundError(f"{directory} does not exist or is not a directory")
     if (directory / CONFIG_FILE).is_file():
-        written = plots.plot_run(directory)
+        written = plots.plot_run(directory, fmt)
     elif (directory / RESULTS_FILE).is_file() or (directory / RUNS_DIR).is_dir():
-        written = plots.plot_sweep(directory)
+        written = plots.plot_sweep(directory, fmt)
     else:
         raise FileNotFoundError(
             f"{directory} is neither a run directory (no {CONFIG_FILE}) nor a sweep directory "
@@ -742,16 +921,9 @@ def plot(
 
 
 # ---- bench -------------------------------------------------------------------------------
-@app.command(
-    context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
-    add_help_option=False,
-)
-def bench(ctx: typer.Context) -> None:
-    """Throughput and scaling benchmark (benchmarks/throughput.py in a source checkout); every
-    option is passed on: --agents 100,1000,10000,100000 --quick --json FILE --repeats N.
-    `netmorl bench --help` lists them."""
+def _throughput() -> Any:
+    """``benchmarks/throughput.py`` of the source checkout this netmorl runs from."""
     import importlib
-    import sys
 
     root = Path(__file__).resolve().parents[2]
     if not (root / "benchmarks" / "throughput.py").is_file():
@@ -760,8 +932,62 @@ def bench(ctx: typer.Context) -> None:
         )
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
-    throughput = importlib.import_module("benchmarks.throughput")
-    raise typer.Exit(throughput.main(list(ctx.args)))
+    return importlib.import_module("benchmarks.throughput")
+
+
+@app.command()
+def bench(
+    agents: Annotated[
+        str | None,
+        typer.Option(
+            "--agents",
+            help="Comma-separated numbers of agents, even, >= 4 (default 100,1000,10000,100000; "
+            "100,1000 with --quick).",
+        ),
+    ] = None,
+    quick: Annotated[
+        bool,
+        typer.Option(
+            "--quick",
+            help="Under 3 minutes on 2 cores: n = 100,1000 (not up to 10^5) unless --agents is "
+            "given, fewer and shorter repeats, MOAC up to 10^4, vmap at 10^3 only, no "
+            "per-stage timing.",
+        ),
+    ] = False,
+    json_file: Annotated[
+        Path | None,
+        typer.Option("--json", help="Write the results here, rewritten after each n."),
+    ] = None,
+    repeats: Annotated[
+        int | None,
+        typer.Option("--repeats", help="Repeats per measurement; the median is reported "
+                     "(default 5, 3 with --quick)."),
+    ] = None,
+    ring: Annotated[
+        bool, typer.Option("--ring/--no-ring", help="Also measure the ring-graph environment.")
+    ] = True,
+    progress: ProgressOption = True,
+) -> None:
+    """Throughput and scaling of environment steps and GT-MOAC training against n.
+
+    Per n, in a fresh process: agent-steps per second of the environment and of GT-MOAC
+    training, against a per-robot Python loop; MOAC; compile time; peak memory. Needs the
+    source checkout's benchmarks/ folder.
+    """
+    throughput = _throughput()
+    sizes = throughput.parse_agents(agents) if agents is not None else list(
+        throughput.QUICK_AGENTS if quick else throughput.DEFAULT_AGENTS
+    )
+    settings = throughput.settings_for(quick, repeats, ring=ring)
+    if json_file is not None and json_file.is_dir():
+        raise ValueError(f"--json {str(json_file)!r} is a directory")
+    command = "netmorl bench " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["bench"] else [])
+    report = throughput.run_benchmark(
+        sizes, settings, json_path=json_file, command=command.strip(), progress=progress
+    )
+    throughput.print_report(report)
+    if json_file is not None:
+        typer.echo(f"wrote {json_file}")
 
 
 def main(argv: list[str] | None = None) -> None:

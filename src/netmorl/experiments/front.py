@@ -32,15 +32,17 @@ and every start, minus 10 % of that objective's range over the same points (1 wh
 is 0). It is stored with the result.
 
 Files in ``out_dir``: ``front.json`` (everything), ``front.csv`` (one row per run) and
-``front.png`` (2-D scatter, or pairwise panels for M ≥ 3; dominated points faded).
+``front.png`` (or ``.svg``, ``.pdf``: a 2-D scatter, or pairwise panels for M ≥ 3 that ring
+the points non-dominated in each projection; dominated points faded).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,6 +65,11 @@ __all__ = [
 
 #: The weighting modes of :func:`trace_front`.
 MODES: tuple[str, ...] = ("scalarized", "scaled_min_norm")
+#: What each mode is, in a few words (the plot's legend).
+MODE_NOTES = {
+    "scalarized": "λ = w fixed (linear scalarization)",
+    "scaled_min_norm": "min-norm λ of w-scaled gradients",
+}
 #: Mixing weight δ that pulls the preferences of ``scaled_min_norm`` into the interior.
 INTERIOR_MIX = 0.2
 #: Reference point margin, as a fraction of each objective's range.
@@ -242,6 +249,7 @@ def trace_front(
     overrides: dict[str, Any] | None = None,
     init_scale: float = 1.0,
     progress: bool | Callable[[int, int, str], None] = False,
+    fmt: str = "png",
 ) -> FrontResult:
     """Trace a Pareto front of ``env_id`` with GT-MOAC (module docstring for the method).
 
@@ -253,12 +261,14 @@ def trace_front(
         starts: random starts θ₀ per (preference, mode).
         iterations: GT-MOAC iterations per run.
         seed: seed of the starts and of the runs (run k uses ``fold_in(key(seed), k)``).
-        out_dir: where ``front.json``, ``front.csv`` and ``front.png`` go.
+        out_dir: where ``front.json``, ``front.csv`` and ``front.<fmt>`` go.
         modes: a subset of :data:`MODES`.
         preset: the GT-MOAC preset the runs start from (``lambda_mode`` is set per mode).
         overrides: GT-MOAC config fields set on top of the preset.
         init_scale: standard deviation of the random start logits.
-        progress: print one line per run, or a callable ``progress(done, total, text)``.
+        progress: show the runs done (a bar with an ETA on a terminal, else one line per
+            run), or a callable ``progress(done, total, text)``.
+        fmt: the plot's file format: ``png``, ``svg`` or ``pdf``.
 
     Returns:
         The :class:`FrontResult`.
@@ -269,8 +279,10 @@ def trace_front(
     from netmorl.algos import gtmoac
     from netmorl.algos.runner import train_loop
     from netmorl.envs import make
+    from netmorl.experiments.plots import check_format
     from netmorl.mo import hypervolume, non_dominated
 
+    check_format(fmt)
     env = make(env_id, **(env_kwargs or {}))
     num_obj = env.spec.num_objectives
     if num_obj < 2:
@@ -312,26 +324,27 @@ def trace_front(
     total = len(jobs) * len(thetas)
     records: list[dict[str, Any]] = []
     run_key = jax.random.key(seed)
-    for mode, w, scale, cfg, train_env in jobs:
-        update = gtmoac.make_update(train_env, cfg)
-        for r, theta0 in enumerate(thetas):
-            k = len(records)
-            state = gtmoac.init(jax.random.fold_in(run_key, 2 * k), train_env, cfg)
-            state = state._replace(theta=jnp.asarray(theta0))
-            # Evaluate on the unscaled environment: train_loop's exact metrics are of env.
-            state, rows = train_loop(
-                update, state, jax.random.fold_in(run_key, 2 * k + 1), iterations, env
-            )
-            last = rows[-1]  # train_loop evaluates the last iteration exactly where it can
-            if "J_exact" in last:
-                J, ps = np.asarray(last["J_exact"]), float(last["ps_exact"])
-            else:  # sampled estimates are of the scaled rewards in the scaled mode
-                unscale = scale if mode == "scaled_min_norm" else np.ones(num_obj)
-                J, ps = np.asarray(last["J_sample"]) / unscale, math.nan
-            records.append({"mode": mode, "preference": w, "scale": scale, "start": r,
-                            "J": np.asarray(J, dtype=np.float64), "ps": ps})
-            _notify(progress, k + 1, total, f"{mode} w={np.round(w, 3).tolist()} start {r}: "
-                    f"J={np.round(J, 4).tolist()}")
+    with _front_progress(progress, total) as notify:
+        for mode, w, scale, cfg, train_env in jobs:
+            update = gtmoac.make_update(train_env, cfg)
+            for r, theta0 in enumerate(thetas):
+                k = len(records)
+                state = gtmoac.init(jax.random.fold_in(run_key, 2 * k), train_env, cfg)
+                state = state._replace(theta=jnp.asarray(theta0))
+                # Evaluate on the unscaled environment: train_loop's exact metrics are of env.
+                state, rows = train_loop(
+                    update, state, jax.random.fold_in(run_key, 2 * k + 1), iterations, env
+                )
+                last = rows[-1]  # train_loop evaluates the last iteration exactly where it can
+                if "J_exact" in last:
+                    J, ps = np.asarray(last["J_exact"]), float(last["ps_exact"])
+                else:  # sampled estimates are of the scaled rewards in the scaled mode
+                    unscale = scale if mode == "scaled_min_norm" else np.ones(num_obj)
+                    J, ps = np.asarray(last["J_sample"]) / unscale, math.nan
+                records.append({"mode": mode, "preference": w, "scale": scale, "start": r,
+                                "J": np.asarray(J, dtype=np.float64), "ps": ps})
+                notify(k + 1, total, f"{mode} w={np.round(w, 3).tolist()} start {r}: "
+                       f"J={np.round(J, 4).tolist()} PS={ps:.2e}")
 
     points = np.stack([rec["J"] for rec in records])
     if exact_available:
@@ -356,7 +369,7 @@ def trace_front(
         exact=exact_available,
         out_dir=Path(out_dir),
     )
-    _write(result, env_id, env_kwargs or {}, iterations, seed, init_scale)
+    _write(result, env_id, env_kwargs or {}, iterations, seed, init_scale, fmt)
     return result
 
 
@@ -377,12 +390,22 @@ def _preference_matrix(preferences: int | Sequence[Sequence[float]], num_obj: in
     return weights / weights.sum(axis=1, keepdims=True)
 
 
-def _notify(progress: bool | Callable[[int, int, str], None], done: int, total: int,
-            text: str) -> None:
+@contextlib.contextmanager
+def _front_progress(
+    progress: bool | Callable[[int, int, str], None], total: int
+) -> Iterator[Callable[[int, int, str], None]]:
+    """The callable given each finished run: ``progress`` itself, nothing, or a
+    :class:`~netmorl.experiments.progress.UnitProgress` (bar on a terminal, else a line)."""
     if callable(progress):
-        progress(done, total, text)
-    elif progress:
-        print(f"[{done}/{total}] {text}", flush=True)
+        yield progress
+        return
+    if not progress:
+        yield lambda done, total, text: None
+        return
+    from netmorl.experiments.progress import UnitProgress
+
+    with UnitProgress("runs", total, title="front") as bar:
+        yield lambda done, total, text: bar.update(done, text)
 
 
 def _write(
@@ -392,8 +415,9 @@ def _write(
     iterations: int,
     seed: int,
     init_scale: float,
+    fmt: str = "png",
 ) -> None:
-    """``front.json``, ``front.csv`` and ``front.png`` (atomic writes)."""
+    """``front.json``, ``front.csv`` and ``front.<fmt>`` (atomic writes)."""
     from netmorl.experiments import plots
 
     out = result.out_dir
@@ -429,8 +453,9 @@ def _write(
         result.points,
         result.is_nondominated,
         names,
-        out / "front.png",
+        out / f"front.{fmt}",
         modes=result.modes,
+        mode_notes=MODE_NOTES,
         reference_point=result.reference_point,
         start_points=result.start_points,
         title=f"{plots.env_label(env_id, env_kwargs)}: {kind}, hypervolume "

@@ -11,7 +11,8 @@ What is drawn, for a group of runs that differ only in their seed (a *method*):
   mean over seeds with a ×/÷ geometric-std band, a ``c/T`` guide line (the O(1/T) rate of
   GT-MOAC) and the value at θ₀;
 * the Pareto weights λ per iteration, mean ± std over seeds;
-* wall time per run, one bar per method (mean, error bar = std over seeds).
+* wall time per run, one bar per method (median, error bar from the fastest to the slowest
+  seed), compilation hatched.
 
 The x axis counts updates of θ: the θ₀ evaluation (metrics row ``iteration = −1``) sits at 0
 and metrics row ``iteration = t`` at ``t + 1``.
@@ -31,7 +32,9 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "FORMATS",
     "RunCurves",
+    "check_format",
     "curves_from_rows",
     "method_label",
     "plot_front",
@@ -42,6 +45,7 @@ __all__ = [
     "plot_scale",
     "plot_sweep",
     "plot_wall_time",
+    "central_references",
 ]
 
 _MISSING_MATPLOTLIB = (
@@ -62,16 +66,34 @@ def _pyplot() -> Any:
     return plt
 
 
+#: The file formats every plot can be written in.
+FORMATS: tuple[str, ...] = ("png", "svg", "pdf")
+#: Metadata that would make two drawings of the same data differ (creation dates).
+_NO_DATES = {"png": None, "svg": {"Date": None}, "pdf": {"CreationDate": None}}
+
+
+def check_format(fmt: str) -> str:
+    """``fmt`` if it is one of :data:`FORMATS`, else a ``ValueError`` naming it."""
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown figure format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    return fmt
+
+
 def save_figure(fig: Any, path: str | os.PathLike[str], *, dpi: int = 130) -> Path:
-    """Render ``fig`` to PNG in memory, write it atomically (parents created), close it."""
+    """Render ``fig`` in memory in the format of ``path``'s suffix (:data:`FORMATS`), write
+    it atomically (parents created), close it. SVG and PDF carry no creation date and SVG
+    ids come from a fixed salt, so the same figure gives the same bytes."""
     from netmorl.experiments import store
 
     plt = _pyplot()
     target = Path(path)
+    fmt = check_format(target.suffix.lstrip(".").lower())
     target.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
     try:
-        fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight")
+        with plt.rc_context({"svg.hashsalt": "netmorl"}):  # SVG ids from a fixed salt
+            fig.savefig(buffer, format=fmt, dpi=dpi, bbox_inches="tight",
+                        metadata=_NO_DATES[fmt])
     finally:
         plt.close(fig)
     return store.atomic_write_bytes(target, buffer.getvalue())
@@ -95,6 +117,8 @@ class RunCurves:
         seed: the run's seed (for labels), or None.
         first_iteration_s: wall time of iteration 0, which includes tracing and compiling
             the update (NaN when the rows do not include it).
+        compile_s: seconds of JAX compilation during the run, measured apart (the
+            summary's ``compile_s``; NaN for a summary written before it had one).
     """
 
     objectives: tuple[str, ...]
@@ -108,6 +132,14 @@ class RunCurves:
     agent_steps: float
     seed: int | None = None
     first_iteration_s: float = math.nan
+    compile_s: float = math.nan
+
+    def compile_or_first_s(self) -> float:
+        """Compilation seconds: measured where the summary has them, else the first
+        iteration's wall time (which holds most of it)."""
+        if math.isfinite(self.compile_s):
+            return self.compile_s
+        return self.first_iteration_s
 
 
 def _number(value: Any) -> float:
@@ -138,7 +170,9 @@ def curves_from_rows(
 
     Exact values are preferred; a run whose rows carry no exact value at all falls back to the
     sampled estimates (``J_sample``, ``ps_sample``) and says so in ``J_is_exact`` /
-    ``ps_is_exact``. Wall time and agent-steps come from ``summary`` when given.
+    ``ps_is_exact``. Wall time (``total_s``, start-up and compilation included, where the
+    summary has it, else ``wall_time_s``), compile time and agent-steps come from
+    ``summary`` when given.
     """
     objectives = tuple(objectives)
     ordered = sorted(rows, key=lambda r: _number(r.get("iteration")))
@@ -160,7 +194,7 @@ def curves_from_rows(
         else np.zeros((0, len(objectives)))
     )
     summary = dict(summary or {})
-    wall = _number(summary.get("wall_time_s"))
+    wall = _number(summary.get("total_s", summary.get("wall_time_s")))
     if not math.isfinite(wall):
         wall = float(np.nansum([_number(r.get("wall_time_s")) for r in ordered]))
     steps = _number(summary.get("agent_steps"))
@@ -180,6 +214,7 @@ def curves_from_rows(
         agent_steps=steps,
         seed=None if seed is None else int(seed),
         first_iteration_s=first[0] if first else math.nan,
+        compile_s=_number(summary.get("compile_s")),
     )
 
 
@@ -210,11 +245,9 @@ _GREEK = {"kappa": "κ", "reward_hop": "κ_r", "eta_theta": "η_θ", "eta_lambda
 
 
 def method_label(algo: str, preset: str = "default", overrides: Mapping[str, Any] | None = None):
-    """A short legend label: ``"gtmoac (paper, κ=1)"``, ``"central"``, ``"moac"``."""
-    parts = [] if preset == "default" else [preset]
-    for key, value in sorted((overrides or {}).items()):
-        parts.append(f"{_GREEK.get(key, key)}={value}")
-    return algo if not parts else f"{algo} ({', '.join(parts)})"
+    """A short legend label with the preset: ``"gtmoac/paper (κ=1)"``, ``"central/default"``."""
+    parts = [f"{_GREEK.get(key, key)}={value}" for key, value in sorted((overrides or {}).items())]
+    return f"{algo}/{preset}" + (f" ({', '.join(parts)})" if parts else "")
 
 
 def _colours(labels: Sequence[str]) -> dict[str, Any]:
@@ -234,9 +267,14 @@ def _seed_note(groups: Mapping[str, Sequence[RunCurves]]) -> str:
 
 # ---- figures ----------------------------------------------------------------------------------
 def plot_objectives(
-    groups: Mapping[str, Sequence[RunCurves]], path: str | os.PathLike[str], *, title: str = ""
+    groups: Mapping[str, Sequence[RunCurves]],
+    path: str | os.PathLike[str],
+    *,
+    title: str = "",
+    references: Mapping[str, Any] | None = None,
 ) -> Path:
-    """One panel per objective: ``J^m`` against updates, mean ± std over seeds per method."""
+    """One panel per objective: ``J^m`` against updates, mean ± std over seeds per method;
+    each of ``references`` (label → ``[M]`` objectives) a dashed horizontal line."""
     plt = _pyplot()
     objectives = _objectives_of(groups)
     colours = _colours(list(groups))
@@ -253,6 +291,9 @@ def plot_objectives(
             ax.plot(x, mu, color=colours[label], label=label, lw=1.6)
             if len(runs) > 1:
                 ax.fill_between(x, mu - sd, mu + sd, color=colours[label], alpha=0.2, lw=0)
+        for k, (label, reference) in enumerate((references or {}).items()):
+            ax.axhline(float(reference[m]), color="0.2", ls=("--", ":", "-.")[k % 3], lw=1.0,
+                       label=label)
         ax.set_title(f"{name}")
         ax.set_xlabel("updates of θ")
         ax.set_ylabel(f"J[{name}] ({'exact' if exact else 'sampled estimate'})")
@@ -365,25 +406,31 @@ def plot_lambda(
 def plot_wall_time(
     groups: Mapping[str, Sequence[RunCurves]], path: str | os.PathLike[str], *, title: str = ""
 ) -> Path:
-    """One bar per method: wall time of a run in seconds (mean over seeds, std error bar),
-    split into the first iteration (tracing + JIT compilation, hatched) and the rest."""
+    """One bar per method: wall time of a run in seconds (median over seeds, error bar from
+    the fastest to the slowest seed), split into JAX compilation (hatched; the first
+    iteration's time for runs that did not measure it) and the rest."""
     plt = _pyplot()
     labels = list(groups)
     colours = _colours(labels)
     totals = [np.asarray([c.wall_time_s for c in groups[k]]) for k in labels]
-    firsts = [np.nan_to_num(np.asarray([c.first_iteration_s for c in groups[k]])) for k in labels]
-    means = np.asarray([t.mean() for t in totals])
-    stds = np.asarray([t.std() for t in totals])
-    first_means = np.asarray([f.mean() for f in firsts])
+    firsts = [np.nan_to_num(np.asarray([c.compile_or_first_s() for c in groups[k]]))
+              for k in labels]
+    means = np.asarray([np.median(t) for t in totals])
+    low = means - np.asarray([t.min() for t in totals])
+    high = np.asarray([t.max() for t in totals]) - means
+    stds = high
+    first_means = np.asarray([np.median(f) for f in firsts])
+    measured = all(math.isfinite(c.compile_s) for k in labels for c in groups[k])
     fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(labels), 4.2))
     x = np.arange(len(labels))
     rest = means - first_means
     ax.bar(x, rest, color=[colours[k] for k in labels])
     ax.bar(x, first_means, bottom=rest, color=[colours[k] for k in labels], alpha=0.35,
            hatch="//", edgecolor="0.3")
-    ax.errorbar(x, means, yerr=stds, fmt="none", ecolor="k", capsize=4)
+    ax.errorbar(x, means, yerr=np.stack([low, high]), fmt="none", ecolor="k", capsize=4)
+    after = "without compiling" if measured else "after 1st"
     for k in range(len(labels)):
-        ax.annotate(f"{means[k]:.3g} s\n({rest[k]:.3g} s after 1st)", (x[k], means[k] + stds[k]),
+        ax.annotate(f"{means[k]:.3g} s\n({rest[k]:.3g} s {after})", (x[k], means[k] + stds[k]),
                     ha="center", va="bottom", fontsize=7, xytext=(0, 2),
                     textcoords="offset points")
     ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
@@ -394,9 +441,11 @@ def plot_wall_time(
 
     ax.legend(
         handles=[
-            Patch(facecolor="0.45", label="iterations after the first"),
+            Patch(facecolor="0.45",
+                  label="start-up and iterations" if measured else "iterations after the first"),
             Patch(facecolor="0.85", hatch="//", edgecolor="0.3",
-                  label="first iteration (trace + JIT compile)"),
+                  label="JAX compilation (measured)" if measured
+                  else "first iteration (trace + JIT compile)"),
         ],
         fontsize=7,
         loc="upper center",
@@ -404,7 +453,7 @@ def plot_wall_time(
         ncol=2,
     )
     ax.set_title(
-        _title(title, f"wall time per run (training + exact evaluation), mean ± std over "
+        _title(title, f"wall time per run (training + exact evaluation), median [min–max] over "
                f"{_seed_note(groups)}", wrap=True),
         fontsize=9,
     )
@@ -417,12 +466,14 @@ def plot_scale(
     out_dir: str | os.PathLike[str],
     *,
     title: str = "",
+    fmt: str = "png",
 ) -> list[Path]:
     """Final objectives and wall time against the number of agents n (log x).
 
     Args:
         table: method label → n → the runs (seeds) of that method at that n.
-        out_dir: where ``scale_objectives.png`` and ``scale_wall_time.png`` go.
+        out_dir: where ``scale_objectives.<fmt>`` and ``scale_wall_time.<fmt>`` go.
+        fmt: file format, one of :data:`FORMATS`.
     """
     plt = _pyplot()
     out = Path(out_dir)
@@ -456,18 +507,20 @@ def plot_scale(
     axes[0, 0].legend(fontsize=8, loc="best")
     fig.suptitle(_title(title, "final objectives against n, mean ± std over seeds"))
     fig.tight_layout()
-    paths = [save_figure(fig, out / "scale_objectives.png")]
+    paths = [save_figure(fig, out / f"scale_objectives.{check_format(fmt)}")]
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for label in labels:
         ns = sorted(table[label])
-        walls = [[c.wall_time_s for c in table[label][n]] for n in ns]
-        steady = [[c.wall_time_s - np.nan_to_num(c.first_iteration_s) for c in table[label][n]]
+        walls = [np.asarray([c.wall_time_s for c in table[label][n]]) for n in ns]
+        steady = [[c.wall_time_s - np.nan_to_num(c.compile_or_first_s()) for c in table[label][n]]
                   for n in ns]
-        ax.errorbar(ns, [np.mean(w) for w in walls], yerr=[np.std(w) for w in walls],
-                    color=colours[label], label=f"{label}: whole run", marker="o", capsize=3)
-        ax.plot(ns, [np.mean(w) for w in steady], color=colours[label], ls="--", marker="s",
-                ms=4, label=f"{label}: after the 1st iteration (no compile)")
+        mid = np.asarray([np.median(w) for w in walls])
+        spread = np.stack([mid - [w.min() for w in walls], [w.max() for w in walls] - mid])
+        ax.errorbar(ns, mid, yerr=spread, color=colours[label], label=f"{label}: whole run",
+                    marker="o", capsize=3)
+        ax.plot(ns, [np.median(w) for w in steady], color=colours[label], ls="--", marker="s",
+                ms=4, label=f"{label}: without compiling")
     ax.set_xscale("log")
     ax.set_yscale("log")
     _n_ticks(ax, all_n)
@@ -475,10 +528,12 @@ def plot_scale(
     ax.set_ylabel("wall time per run (s, log)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
-    ax.set_title(_title(title, "wall time per run against n, mean (± std) over seeds", wrap=True),
-                 fontsize=9)
+    ax.set_title(
+        _title(title, "wall time per run against n, median [min–max] over seeds", wrap=True),
+        fontsize=9,
+    )
     fig.tight_layout()
-    paths.append(save_figure(fig, out / "scale_wall_time.png"))
+    paths.append(save_figure(fig, out / f"scale_wall_time.{fmt}"))
     return paths
 
 
@@ -489,21 +544,31 @@ def plot_front(
     path: str | os.PathLike[str],
     *,
     modes: Sequence[str] | None = None,
+    mode_notes: Mapping[str, str] | None = None,
     reference_point: np.ndarray | None = None,
     start_points: np.ndarray | None = None,
     title: str = "",
 ) -> Path:
     """Scatter of final objective vectors; non-dominated points bold, dominated ones faded.
 
+    With M ≥ 3 objectives each panel is a projection on two of them: a point non-dominated
+    in all M objectives is drawn bold (black edge), and a point non-dominated within the
+    panel's two objectives gets a ring, so the two notions can be told apart (a point can be
+    non-dominated in M-D and dominated in a projection, and the reverse). The legend sits
+    below the panels, off the data, and says what each weighting mode is.
+
     Args:
         points: ``[P, M]`` final objectives (maximised).
-        nondominated: ``[P]`` bool mask of the non-dominated points.
+        nondominated: ``[P]`` bool mask of the points non-dominated in all M objectives.
         objectives: the ``M`` names.
-        path: output PNG.
+        path: output file; its suffix is the format (:data:`FORMATS`).
         modes: ``[P]`` weighting mode of each point (one marker per mode).
+        mode_notes: mode → a few words on what it is, shown in the legend.
         reference_point: ``[M]`` hypervolume reference point, drawn as a cross.
         start_points: ``[R, M]`` objectives at the starts θ₀, drawn as grey stars.
     """
+    from netmorl.mo import non_dominated
+
     plt = _pyplot()
     points = np.asarray(points, dtype=np.float64)
     mask = np.asarray(nondominated, dtype=bool)
@@ -511,42 +576,53 @@ def plot_front(
     if num_obj < 2:
         raise ValueError(f"a front needs at least 2 objectives, got {num_obj}")
     modes = list(modes) if modes is not None else ["final point"] * len(points)
+    notes = dict(mode_notes or {})
     kinds = list(dict.fromkeys(modes))
     markers = dict(zip(kinds, "os^Dv<>", strict=False))
     colours = _colours(kinds)
     pairs = [(a, b) for a in range(num_obj) for b in range(a + 1, num_obj)]
     fig, axes = plt.subplots(1, len(pairs), figsize=(4.8 * len(pairs), 4.4), squeeze=False)
     mode_arr = np.asarray(modes)
+    full = f"{num_obj}-D " if num_obj > 2 else ""
+    handles: dict[str, Any] = {}
     for k, (a, b) in enumerate(pairs):
         ax = axes[0, k]
         if start_points is not None and len(start_points):
             sp = np.asarray(start_points)
-            ax.scatter(sp[:, a], sp[:, b], marker="*", s=60, color="0.6",
-                       label="starts θ₀", zorder=1)
+            handles["starts θ₀"] = ax.scatter(sp[:, a], sp[:, b], marker="*", s=60,
+                                              color="0.6", zorder=1)
         for kind in kinds:
             sel = mode_arr == kind
+            name = f"{kind}: {notes[kind]}" if kind in notes else kind
             if (sel & ~mask).any():
-                ax.scatter(points[sel & ~mask, a], points[sel & ~mask, b], marker=markers[kind],
-                           color=colours[kind], alpha=0.25, s=22, zorder=2,
-                           label=f"{kind} (dominated)")
+                handles[f"{name}, {full}dominated"] = ax.scatter(
+                    points[sel & ~mask, a], points[sel & ~mask, b], marker=markers[kind],
+                    color=colours[kind], alpha=0.25, s=22, zorder=2)
             if (sel & mask).any():
-                ax.scatter(points[sel & mask, a], points[sel & mask, b], marker=markers[kind],
-                           color=colours[kind], edgecolor="k", s=40, zorder=3,
-                           label=f"{kind} (non-dominated)")
+                handles[f"{name}, {full}non-dominated"] = ax.scatter(
+                    points[sel & mask, a], points[sel & mask, b], marker=markers[kind],
+                    color=colours[kind], edgecolor="k", s=40, zorder=3)
+        if num_obj > 2:
+            projected = non_dominated(points[:, [a, b]])
+            handles["non-dominated in this panel's 2 objectives"] = ax.scatter(
+                points[projected, a], points[projected, b], s=140, facecolors="none",
+                edgecolors="#d62728", linewidths=1.2, zorder=4)
         if num_obj == 2 and mask.any():
             front = points[mask]
             front = front[np.argsort(front[:, a])]
             ax.plot(front[:, a], front[:, b], color="k", lw=0.8, alpha=0.6, zorder=2)
         if reference_point is not None:
-            ax.scatter([reference_point[a]], [reference_point[b]], marker="x", color="r",
-                       s=50, label="hypervolume reference", zorder=4)
+            handles["hypervolume reference point"] = ax.scatter(
+                [reference_point[a]], [reference_point[b]], marker="x", color="r", s=50,
+                zorder=5)
         ax.set_xlabel(f"J[{objectives[a]}] (higher is better)")
         ax.set_ylabel(f"J[{objectives[b]}] (higher is better)")
         ax.grid(alpha=0.3)
-    axes[0, -1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    what = f"Pareto front: {int(mask.sum())} non-dominated of {len(points)} final points"
+    what = f"Pareto front: {int(mask.sum())} {full}non-dominated of {len(points)} final points"
     fig.suptitle(f"{title}\n{what}" if title else what, fontsize=10)
     fig.tight_layout()
+    fig.legend(list(handles.values()), list(handles), fontsize=7, loc="upper center",
+               bbox_to_anchor=(0.5, 0.0), ncol=2 if len(pairs) > 1 else 1, frameon=False)
     return save_figure(fig, path)
 
 
@@ -600,14 +676,20 @@ def method_figures(
     *,
     prefix: str = "",
     title: str = "",
+    fmt: str = "png",
+    references: Mapping[str, Any] | None = None,
 ) -> list[Path]:
-    """The four figures of a set of methods: objectives, PS, λ, wall time (``prefix`` first)."""
+    """The four figures of a set of methods: objectives (with ``references`` as dashed
+    lines, :func:`plot_objectives`), PS, λ, wall time (``prefix`` first), as ``fmt`` files
+    (:data:`FORMATS`)."""
     out = Path(out_dir)
+    ext = check_format(fmt)
     return [
-        plot_objectives(groups, out / f"{prefix}objectives.png", title=title),
-        plot_pareto_stationarity(groups, out / f"{prefix}pareto_stationarity.png", title=title),
-        plot_lambda(groups, out / f"{prefix}lambda.png", title=title),
-        plot_wall_time(groups, out / f"{prefix}wall_time.png", title=title),
+        plot_objectives(groups, out / f"{prefix}objectives.{ext}", title=title,
+                        references=references),
+        plot_pareto_stationarity(groups, out / f"{prefix}pareto_stationarity.{ext}", title=title),
+        plot_lambda(groups, out / f"{prefix}lambda.{ext}", title=title),
+        plot_wall_time(groups, out / f"{prefix}wall_time.{ext}", title=title),
     ]
 
 
@@ -626,8 +708,10 @@ def env_label(env_id: str, env_kwargs: Mapping[str, Any]) -> str:
     return f"{env_id} {args}".strip()
 
 
-def plot_run(run_dir: str | os.PathLike[str]) -> list[Path]:
-    """Objectives, Pareto-stationarity and λ of one run, into ``run_dir/plots/``."""
+def plot_run(run_dir: str | os.PathLike[str], fmt: str = "png") -> list[Path]:
+    """Objectives, Pareto-stationarity and λ of one run, into ``run_dir/plots/`` as ``fmt``
+    files (:data:`FORMATS`)."""
+    ext = check_format(fmt)
     run_dir = Path(run_dir)
     spec, curves = load_curves(run_dir)
     label = method_label(spec.algo, spec.preset, spec.overrides)
@@ -635,9 +719,9 @@ def plot_run(run_dir: str | os.PathLike[str]) -> list[Path]:
     title = env_label(spec.env_id, spec.env_kwargs)
     out = run_dir / "plots"
     return [
-        plot_objectives(groups, out / "objectives.png", title=title),
-        plot_pareto_stationarity(groups, out / "pareto_stationarity.png", title=title),
-        plot_lambda(groups, out / "lambda.png", title=title),
+        plot_objectives(groups, out / f"objectives.{ext}", title=title),
+        plot_pareto_stationarity(groups, out / f"pareto_stationarity.{ext}", title=title),
+        plot_lambda(groups, out / f"lambda.{ext}", title=title),
     ]
 
 
@@ -667,12 +751,14 @@ def finished_run_dirs(sweep_dir: str | os.PathLike[str]) -> list[Path]:
     return [sweep_dir / "runs" / r["run_name"] for r in rows if r.get("status") == "ok"]
 
 
-def plot_sweep(sweep_dir: str | os.PathLike[str]) -> list[Path]:
-    """The four method figures per environment of a sweep, into ``sweep_dir/plots/``.
+def plot_sweep(sweep_dir: str | os.PathLike[str], fmt: str = "png") -> list[Path]:
+    """The four method figures per environment of a sweep, into ``sweep_dir/plots/`` as
+    ``fmt`` files (:data:`FORMATS`).
 
     Runs that differ only in their seed form one method (one curve with a band); a sweep over
     several environments gets one set of figures per environment, prefixed by the
     environment's id and arguments (``robot-paths-v0_network=3-3-2_objectives.png``)."""
+    check_format(fmt)
     sweep_dir = Path(sweep_dir)
     run_dirs = finished_run_dirs(sweep_dir)
     if not run_dirs:
@@ -681,5 +767,15 @@ def plot_sweep(sweep_dir: str | os.PathLike[str]) -> list[Path]:
     paths: list[Path] = []
     for env, groups in grouped.items():
         prefix = "" if len(grouped) == 1 else re.sub(r"[^A-Za-z0-9.=,-]+", "_", env) + "_"
-        paths += method_figures(groups, sweep_dir / "plots", prefix=prefix, title=env)
+        paths += method_figures(groups, sweep_dir / "plots", prefix=prefix, title=env, fmt=fmt,
+                                references=central_references(groups))
     return paths
+
+
+def central_references(groups: Mapping[str, Sequence[RunCurves]]) -> dict[str, np.ndarray]:
+    """``{"exact central MGDA (final)": J [M]}`` from the exact central MGDA runs among
+    ``groups`` (their final exact objectives; seeds cannot change them), else ``{}``."""
+    for label, runs in groups.items():
+        if label.startswith("central/") and runs and runs[0].J_is_exact:
+            return {f"exact central MGDA, final ({label})": _final(runs[0].J)}
+    return {}

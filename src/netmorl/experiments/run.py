@@ -40,6 +40,7 @@ import dataclasses
 import errno
 import json
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,6 +72,7 @@ __all__ = [
     "run_keys",
     "summarize",
     "unfinished_reason",
+    "timing_fields",
 ]
 
 CONFIG_FILE = "config.json"
@@ -216,6 +218,7 @@ def run(
     """
     from netmorl import algos
 
+    entered = time.perf_counter()
     if (
         isinstance(checkpoint_every, bool)
         or not isinstance(checkpoint_every, int)
@@ -248,7 +251,7 @@ def run(
         with store.claim(path, CLAIM_FILE, take_over_stale=resume, what="run directory"):
             return _run_claimed(
                 spec, path, env, cfg, initial, update, loop_key, resume, progress,
-                checkpoint_every,
+                checkpoint_every, entered,
             )  # fmt: skip
     except OSError as err:
         raise _write_error(path, err) from None
@@ -277,9 +280,12 @@ def _run_claimed(
     resume: bool,
     progress: bool | Progress,
     checkpoint_every: int,
+    entered: float,
 ) -> dict[str, Any]:
-    """The body of :func:`run`, with ``path`` claimed by this process."""
+    """The body of :func:`run`, with ``path`` claimed by this process (``entered``: the
+    :func:`time.perf_counter` at which :func:`run` was called)."""
     from netmorl.algos import runner
+    from netmorl.experiments.timing import compile_clock, process_seconds
 
     objectives = tuple(env.spec.objectives)
     if resume and (path / CHECKPOINT_FILE).is_file():
@@ -325,7 +331,8 @@ def _run_claimed(
             _save_checkpoint(path, spec, current, loop_key, done, rows)
             _write_metrics(path, rows, objectives)
 
-    with _progress(progress, spec, start) as notify:
+    loop_started = time.perf_counter()
+    with compile_clock() as compiled, _progress(progress, spec, start) as notify:
         state, loop_rows = runner.train_loop(
             update,
             state,
@@ -336,12 +343,35 @@ def _run_claimed(
             eval_every=spec.eval_every,
             callback=on_iteration,
         )
+    loop_s = time.perf_counter() - loop_started
     rows = prior_rows + loop_rows
     _save_checkpoint(path, spec, state, loop_key, spec.iterations, rows)
     _write_metrics(path, rows, objectives)
     summary = summarize(spec, env, rows)
+    summary.update(
+        timing_fields(loop_started - entered, sum(compiled), loop_s, process_seconds())
+    )
     store.atomic_write_json(path / SUMMARY_FILE, summary)
     return summary
+
+
+def timing_fields(
+    startup_s: float, compile_s: float, loop_s: float, process_s: float
+) -> dict[str, float]:
+    """The seconds of this invocation of :func:`run` (a resumed run counts its last part):
+    ``startup_s`` building and checking everything before the first iteration,
+    ``compile_s`` JAX compilation during the iterations (:func:`~netmorl.experiments.timing.
+    compile_clock`), ``run_s`` the rest of the iterations and their exact evaluations,
+    ``total_s = startup_s + compile_s + run_s``, and ``process_s`` the process's age when
+    the run ended (interpreter start-up and imports included)."""
+    compile_s = min(max(0.0, compile_s), loop_s)
+    return {
+        "startup_s": float(startup_s),
+        "compile_s": float(compile_s),
+        "run_s": float(loop_s - compile_s),
+        "total_s": float(startup_s + loop_s),
+        "process_s": float(process_s),
+    }
 
 
 def _cached_update(algo: str, env: Any, cfg: Any) -> Any:
@@ -805,42 +835,30 @@ class _CallbackProgress(_NoProgress):
 
 
 class _RichProgress:
-    """A rich bar on stderr: iteration, objectives (exact where evaluated), PS."""
+    """Iterations done, with the objectives (exact where evaluated) and PS: a rich bar with
+    an ETA on a terminal, else a plain line every 5 % of the run
+    (:class:`netmorl.experiments.progress.UnitProgress`)."""
 
     def __init__(self, spec: RunSpec, start: int) -> None:
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-        )
+        from netmorl.experiments.progress import UnitProgress
 
-        self.bar = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(bar_width=16),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TextColumn("{task.fields[info]}"),
-            console=Console(stderr=True),
-        )
-        self.task = self.bar.add_task(
-            f"{spec.algo}/{spec.preset} s{spec.seed}",
-            total=spec.iterations,
-            completed=start,
-            info="",
+        self.bar = UnitProgress(
+            "iterations",
+            spec.iterations,
+            done=start,
+            title=f"{spec.algo}/{spec.preset} s{spec.seed}",
+            every=max(1, spec.iterations // 20),
         )
 
     def __enter__(self) -> Progress:
-        self.bar.start()
+        self.bar.__enter__()
         return self.update
 
     def __exit__(self, *exc: object) -> None:
-        self.bar.stop()
+        self.bar.__exit__(*exc)
 
     def update(self, iteration: int, row: dict[str, Any]) -> None:
-        self.bar.update(self.task, completed=iteration + 1, info=describe_row(row))
+        self.bar.update(iteration + 1, describe_row(row))
 
 
 def describe_row(row: dict[str, Any]) -> str:

@@ -199,7 +199,7 @@ def _recommend(grad_rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Per instance, the cheapest (κ, map) whose bias at every θ is below 5 %."""
     out = {}
     for case in dict.fromkeys(r["case"] for r in grad_rows):
-        good = {}
+        good: dict[tuple[str, int], list[dict[str, Any]]] = {}
         for r in grad_rows:
             if r["case"] != case or r["bias"] is None:
                 continue
@@ -279,12 +279,13 @@ def _plots(out: Path, grad_rows: Sequence[dict[str, Any]],
         plt.close(fig)
     for case in dict.fromkeys(r["case"] for r in train_rows):
         fig, ax = plt.subplots(figsize=(6, 4))
-        for offset, name in ((-0.08, "local"), (0.08, None)):
+        groups: tuple[tuple[float, str | None], ...] = ((-0.08, "local"), (0.08, None))
+        for offset, which in groups:
             rows = [r for r in train_rows if r["case"] == case
-                    and (r["features"] == name if name else r["features"] != "local")]
+                    and (r["features"] == which if which else r["features"] != "local")]
             for r in rows:
                 ax.scatter([r["kappa"] + offset] * len(r["distance"]), r["distance"], s=14,
-                           color="C0" if name else "C1",
+                           color="C0" if which else "C1",
                            label=r["features"] if r is rows[0] else None)
         ax.set_xlabel("κ")
         ax.set_ylabel("‖J − J(central MGDA)‖ per seed")
