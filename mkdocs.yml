@@ -23,6 +23,7 @@ theme:
 nav:
   - Getting started: index.md
   - The method: method.md
+  - Truncation, measured: truncation.md
   - GT-MOAC implementation: gtmoac.md
   - Environments:
       - robot-paths-v0: envs/robot-paths.md

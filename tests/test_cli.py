@@ -285,14 +285,15 @@ def test_python_dash_m_netmorl():
 
 
 def test_envs_prints_plain_text_and_explains_none_defaults():
-    result = invoke("envs")
+    # A wide console: in 80 columns a long default wraps across the table's rows.
+    result = RUNNER.invoke(app, ["envs"], env={"COLUMNS": "240"})
     ok(result)
     text = " ".join(result.stdout.replace("│", " ").split())
     assert "``" not in result.stdout and ":class:" not in result.stdout
     assert "objectives=None (all three)" in text and "horizon=None (5·(K−1))" in text
     page = invoke("envs", "epidemic-v0")
     ok(page)
-    assert "built with LocalEnv" in page.stdout and "Rewards, in this order" in page.stdout
+    assert "Graph. Any contact network" in page.stdout and "Rewards" in page.stdout
     assert "``" not in page.stdout and "**" not in page.stdout
     bad = invoke("envs", "maze-v0")
     assert bad.exit_code == 2 and "'maze-v0'" in bad.stderr

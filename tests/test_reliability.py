@@ -280,7 +280,7 @@ def test_a_second_sweep_merges_into_results_csv(tmp_path):
     recorded = json.loads((tmp_path / sweeps.SWEEP_FILE).read_text())["specs"]
     assert recorded == [first.to_dict(), second.to_dict()]
     summary = json.loads((tmp_path / "runs" / first.run_name() / SUMMARY_FILE).read_text())
-    assert [table[0]["J_health"], table[0]["J_cost"]] == summary["J"]
+    assert [table[0]["J_health"], table[0]["J_economy"]] == summary["J"]
 
 
 def test_a_sweep_rerun_never_writes_into_a_run_a_live_worker_holds(finished, tmp_path):
@@ -587,4 +587,4 @@ def test_ray_retries_a_failing_run_once_and_records_it_while_the_others_finish(t
     assert "checkpoint.npz is corrupt" in table[2]["error"]
     reference = sweep(good, tmp_path / "serial", progress=False)
     for a, b in zip(rows[:2], reference, strict=True):
-        assert a["J_health"] == b["J_health"] and a["J_cost"] == b["J_cost"]
+        assert a["J_health"] == b["J_health"] and a["J_economy"] == b["J_economy"]

@@ -231,7 +231,8 @@ def test_report_has_one_row_per_grid_point_from_the_summaries(serial_sweep):
                             f"({time_values[0]:.3f}, {time_values[1]:.3f})")
         ps = [s["pareto_stationarity"] for s in summaries]
         assert cells[5] == f"{np.mean(ps):.2e} ± {np.std(ps):.2e}"
-        totals = sorted(s["total_s"] for s in summaries)
+        # total_s, or wall_time_s for a summary rebuilt from a checkpoint (as the report does)
+        totals = sorted(s.get("total_s", s["wall_time_s"]) for s in summaries)
         assert cells[6] == f"{np.median(totals):.3g} [{totals[0]:.3g}–{totals[1]:.3g}]"
         for spec in group:
             assert f"`{spec.run_name()}`" in text

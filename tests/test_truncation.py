@@ -163,9 +163,3 @@ def test_estimate_gradients_rejects_bad_input(tiny_robots):
         gtmoac.estimate_gradients(jax.random.key(0), tiny_robots, cfg, _theta(tiny_robots, 0), 0)
     with pytest.raises(ValueError, match="shape"):
         gtmoac.estimate_gradients(jax.random.key(0), tiny_robots, cfg, np.zeros((2, 2, 2)), 8)
-
-
-def test_exact_module_exposes_the_truncation_analysis():
-    assert exact.truncated_gradients is tr.truncated_gradients
-    with pytest.raises(AttributeError):
-        _ = exact.no_such_function  # type: ignore[attr-defined]

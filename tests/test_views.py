@@ -17,14 +17,8 @@ import pytest
 from gymnasium.spaces import Box, Discrete, MultiDiscrete
 
 import netmorl
-from netmorl.envs.pettingzoo import (
-    NetworkedParallelEnv,
-    VectorView,
-    ViewModule,
-    all_environments,
-    register_with_momaland,
-    reward_bounds,
-)
+from netmorl.envs.pettingzoo import NetworkedParallelEnv, VectorView, reward_bounds
+from netmorl.envs.registration import ViewModule, all_environments, register_with_momaland
 
 OPTIONS = [
     {},

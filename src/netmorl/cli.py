@@ -816,6 +816,27 @@ def reproduce_scale(
     _reproduce("scale", out, quick, backend, workers, progress, fmt)
 
 
+@reproduce_app.command("truncation")
+def reproduce_truncation(
+    out: StudyOutOption,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="θ = 0 and one random θ, 2048 episodes, the "
+                           "pairwise-t estimate only, training on 3-3-2 only: minutes.")
+    ] = False,
+    progress: ProgressOption = True,
+) -> None:
+    """The κ study: gradient and critic error against κ for every feature map (exact and
+    sampled), and training's distance to exact central MGDA: report.md and plots."""
+    from netmorl.experiments import truncation_study
+    from netmorl.experiments.progress import UnitProgress
+
+    total = truncation_study.count_units(truncation_study.truncation_budget(quick))
+    with UnitProgress("units", total, title="reproduce truncation",
+                      terminal=None if progress else False) as bar:
+        report = truncation_study.reproduce_truncation(out, quick=quick, log=bar.advance)
+    typer.echo(f"wrote {report}")
+
+
 # ---- front -------------------------------------------------------------------------------
 def _preferences(text: str) -> int | list[tuple[float, ...]]:
     """``"6"`` → 6 (that many, spread over the simplex); ``"1,0;0.5,0.5;0,1"`` → vectors."""

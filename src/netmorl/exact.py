@@ -553,19 +553,3 @@ class _EnumerationObjective:
         _, per_step = jax.lax.scan(one_step, tables["initial"], None, length=self.horizon)
         return _discounted_sum(per_step, tables["gamma"])
 
-
-#: Names of :mod:`netmorl.truncation` (the exact truncation analysis) reachable from here.
-_TRUNCATION = (
-    "action_averaged_q", "agent_jacobian", "agent_objectives", "critic_fixed_point",
-    "enumerate_model", "projected_gradients", "truncated_gradients",
-)
-
-
-def __getattr__(name: str) -> Any:
-    """``exact.truncated_gradients`` etc.: the truncation analysis lives in
-    :mod:`netmorl.truncation` (imported on first use: it builds on this module)."""
-    if name in _TRUNCATION:
-        from netmorl import truncation
-
-        return getattr(truncation, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

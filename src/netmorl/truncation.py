@@ -38,6 +38,7 @@ from netmorl.envs.base import NetworkedEnv
 __all__ = [
     "EnumeratedModel",
     "action_averaged_q",
+    "advantage_error",
     "agent_jacobian",
     "agent_objectives",
     "critic_fixed_point",
@@ -93,13 +94,15 @@ def agent_jacobian(env: NetworkedEnv, theta: Any) -> np.ndarray:
     return np.asarray(jac, np.float64)
 
 
-def truncated_gradients(env: NetworkedEnv, theta: Any, reward_hop: int) -> np.ndarray:
+def truncated_gradients(env: NetworkedEnv, theta: Any, reward_hop: int,
+                        jacobian: np.ndarray | None = None) -> np.ndarray:
     """``[M, n, S, A]`` the gradient GT-MOAC would follow with a critic exact for its
     truncated reward: ``g_i^m = (1/n) Σ_{j ∈ N_i^{κ_r}} ∂J^{(j),m}/∂θ_i``.
 
     With ``reward_hop`` at least the graph's diameter it is :func:`netmorl.exact.gradients`.
+    ``jacobian``: :func:`agent_jacobian` at this θ, if already computed (it is the cost).
     """
-    jac = agent_jacobian(env, theta)  # [j, M, i, S, A]
+    jac = agent_jacobian(env, theta) if jacobian is None else jacobian  # [j, M, i, S, A]
     n = env.spec.n
     return np.einsum("ij,jmisa->misa", _within(env, reward_hop), jac) / n
 
@@ -370,6 +373,30 @@ def _shared_fixed_point(phi: list[np.ndarray], rhos: list[np.ndarray], nxt: np.n
         a_mat = (gram - gamma[m] * cross)[np.ix_(used, used)]
         weights[used, m] = np.linalg.lstsq(a_mat, target[used, m], rcond=None)[0]
     return np.stack([p @ weights for p in phi])
+
+
+def advantage_error(env: NetworkedEnv, theta: Any, values: np.ndarray, reference: np.ndarray,
+                    model: EnumeratedModel | None = None) -> np.ndarray:
+    """``[M]`` relative error of a critic's advantages against a reference Q (both
+    ``[H, n, M, G, A]``), weighted by the on-policy ``d_t(s) π_i(a|s_i)`` over agents and steps:
+
+        ‖Â − A‖ / ‖A‖,   A(s, a, t) = Q(s, a, t) − Σ_{a'} π_i(a'|s_i) Q(s, a', t).
+
+    Only the advantage enters the policy gradient, so a critic off by a function of the state
+    alone has error 0 here.
+    """
+    model = enumerate_model(env) if model is None else model
+    pol = _policy(model, _theta(env, theta))
+    probs = pol.local  # [n, G, A]
+
+    def advantage(q: np.ndarray) -> np.ndarray:
+        return q - np.einsum("nga,tnmga->tnmg", probs, q)[..., None]
+
+    weight = np.einsum("tg,nga->tnga", pol.dist, probs)[:, :, None]  # [H, n, 1, G, A]
+    diff = np.sqrt(np.sum(weight * (advantage(values) - advantage(reference)) ** 2,
+                          axis=(0, 1, 3, 4)))
+    norm = np.sqrt(np.sum(weight * advantage(reference) ** 2, axis=(0, 1, 3, 4)))
+    return diff / np.maximum(norm, 1e-300)
 
 
 def projected_gradients(

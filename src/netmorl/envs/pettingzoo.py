@@ -70,10 +70,7 @@ __all__ = [
     "OBSERVATION_KINDS",
     "NetworkedParallelEnv",
     "VectorView",
-    "ViewModule",
     "agent_name",
-    "all_environments",
-    "register_with_momaland",
     "reward_bounds",
 ]
 
@@ -394,21 +391,13 @@ class NetworkedParallelEnv(ParallelEnv):  # type: ignore[misc]
 def reward_bounds(env: NetworkedEnv) -> tuple[np.ndarray, np.ndarray]:
     """``(low [M], high [M])`` float32 bounds of every agent's reward vector.
 
-    From ``env.reward_bounds()`` where the environment defines it; for ``robot-paths-v0``
-    from its tables (time ``[−1, 0]``, congestion ``[−(n−1), 0]``, energy ``[−max cost, 0]``);
-    otherwise unbounded (``±inf``: a user's :class:`~netmorl.envs.LocalEnv` states none).
+    From ``env.reward_bounds()`` where the environment defines it; otherwise unbounded
+    (``±inf``: a user's :class:`~netmorl.envs.LocalEnv` states none).
     """
-    from netmorl.envs.robot_paths import RobotPaths
-
     m = env.spec.num_objectives
     bounds = getattr(env, "reward_bounds", None)
     if bounds is not None:
         low, high = bounds()
-    elif isinstance(env, RobotPaths):
-        worst = {"time": 1.0, "congestion": float(env.spec.n - 1),
-                 "energy": float(np.max(env.move_cost))}
-        low = np.array([-worst[o] for o in env.spec.objectives])
-        high = np.zeros(m)
     else:
         low, high = np.full(m, -np.inf), np.full(m, np.inf)
     return np.asarray(low, np.float32).reshape(m), np.asarray(high, np.float32).reshape(m)
@@ -504,54 +493,3 @@ class VectorView:
         nxt, rewards, done = self.env.step(key, state, actions)
         truncated = (nxt.t >= self.env.spec.horizon)[:, None] & ~done
         return nxt, self.observe(nxt), rewards, done, truncated
-
-
-# ---- making views by id ----------------------------------------------------------------------
-class ViewModule:
-    """What MOMAland-style code expects of an environment module: ``parallel_env(**kwargs)``
-    and ``env(**kwargs)`` (the AEC form). Keyword arguments are the environment's (as for
-    :func:`netmorl.make`) plus the view's (``render_mode``, ``observation``, ``include_time``,
-    ``black_death``)."""
-
-    _VIEW_OPTIONS = ("render_mode", "observation", "include_time", "black_death")
-
-    def __init__(self, env_id: str) -> None:
-        self.env_id = env_id
-
-    def parallel_env(self, **kwargs: Any) -> NetworkedParallelEnv:
-        from netmorl.envs import make
-
-        options = {k: kwargs.pop(k) for k in self._VIEW_OPTIONS if k in kwargs}
-        return NetworkedParallelEnv(make(self.env_id, **kwargs), **options)
-
-    def env(self, **kwargs: Any) -> Any:
-        from momaland.utils.conversions import mo_parallel_to_aec
-
-        return mo_parallel_to_aec(self.parallel_env(**kwargs))
-
-    def __repr__(self) -> str:
-        return f"ViewModule({self.env_id!r})"
-
-
-def momaland_id(env_id: str) -> str:
-    """``"robot-paths-v0"`` → ``"netmorl_robot_paths_v0"``."""
-    return "netmorl_" + env_id.replace("-", "_")
-
-
-def all_environments() -> dict[str, ViewModule]:
-    """``{momaland_id(env_id): ViewModule(env_id)}`` for every registered environment."""
-    from netmorl.envs import registry
-
-    return {momaland_id(env_id): ViewModule(env_id) for env_id in sorted(registry())
-            if not env_id.startswith("momaland:")}
-
-
-def register_with_momaland() -> list[str]:
-    """Add every registered netmorl environment to MOMAland's registry
-    (``momaland.utils.all_modules.all_environments``), so that MOMAland's scripts take
-    ``--env-id netmorl_robot_paths_v0``. Returns the ids added (needs ``momaland``)."""
-    from momaland.utils import all_modules
-
-    modules = all_environments()
-    all_modules.all_environments.update(modules)
-    return sorted(modules)

@@ -303,9 +303,7 @@ def save_picture(
         return save_png(env, target, states)
     if fmt not in ("svg", "pdf"):
         raise ValueError(f"unknown picture format {fmt!r} of {target!r}; use .png, .svg or .pdf")
-    from netmorl.envs.robot_paths import RobotPaths
-
-    if isinstance(env, RobotPaths):
+    if hasattr(env, "road"):  # robot paths (not imported: robot_paths imports this module)
         fig, _ = robot_paths_figure(env, states)
     else:
         fig, _ = graph_states_figure(env, states, state_names=STATE_NAMES.get(env.env_id or ""))

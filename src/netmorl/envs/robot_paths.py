@@ -403,6 +403,14 @@ class RobotPaths(NetworkedEnv):
 
         return render_robot_paths(self, states)
 
+    def reward_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(low [M], high [M])`` per step: time ``[−1, 0]``, congestion ``[−(n−1), 0]``,
+        energy ``[−(largest edge length or hover cost), 0]``."""
+        worst = {"time": 1.0, "congestion": float(self.spec.n - 1),
+                 "energy": float(np.max(self.move_cost))}
+        low = np.array([-worst[o] for o in self.spec.objectives])
+        return low, np.zeros(self.spec.num_objectives)
+
     def describe(self) -> dict[str, Any]:
         """A short summary (layers, nodes, edges, robots, S, A) for listings."""
         return {

@@ -36,7 +36,8 @@ from netmorl import truncation as tr
 from netmorl.algos import central, features, gtmoac
 from netmorl.envs.base import NetworkedEnv
 
-__all__ = ["CASES", "TruncationBudget", "reproduce_truncation", "truncation_budget"]
+__all__ = ["CASES", "MAPS", "TruncationBudget", "count_units", "reproduce_truncation",
+           "truncation_budget"]
 
 #: The instances: (name, env id, env arguments).
 CASES: tuple[tuple[str, str, dict[str, Any]], ...] = (
@@ -59,6 +60,7 @@ class TruncationBudget:
         episodes: episodes of each sampled gradient estimate.
         sampled_maps: maps whose sampled estimate is measured.
         sample_random: measure the sampled estimate at the random θ too (else at θ = 0).
+        sampled_cases: the instances on which sampled estimates are measured.
         seeds, iterations: GT-MOAC training runs per κ and their length.
         train_cases: the instances trained on.
         train_map: the feature map of the training runs.
@@ -68,6 +70,7 @@ class TruncationBudget:
     episodes: int
     sampled_maps: tuple[str, ...]
     sample_random: bool
+    sampled_cases: tuple[str, ...]
     seeds: int
     iterations: int
     train_cases: tuple[str, ...]
@@ -77,15 +80,30 @@ class TruncationBudget:
 def truncation_budget(quick: bool) -> TruncationBudget:
     """The full study, or the quick one (minutes on 2 cores; not converged)."""
     if quick:
-        return TruncationBudget(random_thetas=1, episodes=2048,
-                                sampled_maps=("local", "pairwise-t"), sample_random=False,
-                                seeds=5, iterations=150,
-                                train_cases=("3-3-2", "epidemic line n=5"),
-                                train_map="pairwise-t")
-    return TruncationBudget(random_thetas=3, episodes=8192, sampled_maps=MAPS,
-                            sample_random=True, seeds=5,
-                            iterations=600, train_cases=tuple(c[0] for c in CASES),
-                            train_map="pairwise-t")
+        return TruncationBudget(
+            random_thetas=1, episodes=2048, sampled_maps=("pairwise-t",), sample_random=False,
+            sampled_cases=("3-3-2", "epidemic line n=5"), seeds=5, iterations=150,
+            train_cases=("3-3-2",), train_map="pairwise-t",
+        )
+    return TruncationBudget(
+        random_thetas=3, episodes=8192, sampled_maps=MAPS, sample_random=True,
+        sampled_cases=tuple(c[0] for c in CASES), seeds=5, iterations=600,
+        train_cases=tuple(c[0] for c in CASES), train_map="pairwise-t",
+    )
+
+
+def count_units(budget: TruncationBudget) -> int:
+    """How many lines :func:`reproduce_truncation` logs: one per (instance, map, κ, θ) and
+    one per trained (instance, map, κ)."""
+    total = 0
+    for case, env_id, kwargs in CASES:
+        env = netmorl.make(env_id, **kwargs)
+        kappas = range(env.spec.graph.diameter() + 1)
+        fitting = {name: sum(_fits(env, k, name) for k in kappas) for name in MAPS}
+        total += sum(fitting.values()) * (1 + budget.random_thetas)
+        if case in budget.train_cases:
+            total += fitting["local"] + fitting[budget.train_map]
+    return total
 
 
 def _thetas(env: NetworkedEnv, count: int) -> list[tuple[str, np.ndarray]]:
@@ -105,20 +123,6 @@ def _fits(env: NetworkedEnv, kappa: int, name: str) -> bool:
     return True
 
 
-def _bias(env: NetworkedEnv, theta: np.ndarray, kappa: int, name: str,
-          model: tr.EnumeratedModel | None, reference: np.ndarray) -> float | None:
-    """Max over objectives of the relative gradient error under the exact critic fixed point;
-    None where it is not computed."""
-    if model is not None:
-        values = tr.critic_fixed_point(env, theta, kappa, name, model=model)
-        return float(tr.relative_error(tr.projected_gradients(env, theta, values, model=model),
-                                       reference).max())
-    if name.endswith("-t") and name != "additive-t":  # robot paths: independent robots
-        return float(tr.relative_error(tr.truncated_gradients(env, theta, kappa),
-                                       reference).max())
-    return None
-
-
 def _gradient_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
                    log: Callable[[str], None]) -> list[dict[str, Any]]:
     diameter = env.spec.graph.diameter()
@@ -126,28 +130,38 @@ def _gradient_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
     model = tr.enumerate_model(env) if enumerable else None
     thetas = _thetas(env, budget.random_thetas)
     references = {label: exact.gradients(env, theta) for label, theta in thetas}
+    jacobians = {label: tr.agent_jacobian(env, theta) for label, theta in thetas}
+    central_q = ({label: tr.action_averaged_q(env, theta, model=model) for label, theta in thetas}
+                 if model is not None else {})
     rows = []
     for name in MAPS:
         for kappa in range(diameter + 1):
             if not _fits(env, kappa, name):
                 continue
             cfg = gtmoac.preset("default", kappa=kappa, features=name)
-            sampled = name in budget.sampled_maps
             estimator = (gtmoac.make_gradient_estimator(env, cfg, budget.episodes)
-                         if sampled else None)
+                         if name in budget.sampled_maps and case in budget.sampled_cases
+                         else None)
             for label, theta in thetas:
                 start = time.perf_counter()
                 reference = references[label]
+                truncated = tr.truncated_gradients(env, theta, kappa, jacobians[label])
                 row: dict[str, Any] = {
                     "case": case, "theta": label, "features": name, "kappa": kappa,
-                    "bias": _bias(env, theta, kappa, name, model, reference),
-                    "truncation": float(tr.relative_error(
-                        tr.truncated_gradients(env, theta, kappa), reference).max()),
-                    "sampled": None, "episodes": None,
+                    "bias": None, "critic_error": None, "sampled": None, "episodes": None,
+                    "truncation": float(tr.relative_error(truncated, reference).max()),
                     "num_features": features.make_feature_map(env.spec, kappa, name,
                                                               True).num_features,
                     "comm_received_mean": gtmoac.communication(env, cfg)["comm_received_mean"],
                 }
+                if model is not None:  # enumeration: the critic's exact fixed point, any map
+                    values = tr.critic_fixed_point(env, theta, kappa, name, model=model)
+                    projected = tr.projected_gradients(env, theta, values, model=model)
+                    row["bias"] = float(tr.relative_error(projected, reference).max())
+                    row["critic_error"] = float(tr.advantage_error(
+                        env, theta, values, central_q[label], model=model).max())
+                elif name.endswith("-t"):  # robot paths: independent robots, the -t maps'
+                    row["bias"] = row["truncation"]  # bias is the reward truncation
                 if estimator is not None and (label == "θ=0" or budget.sample_random):
                     est = estimator(jax.random.key(kappa), theta)
                     row["sampled"] = float(tr.relative_error(est, reference).max())
@@ -222,7 +236,9 @@ def _table(grad_rows: Sequence[dict[str, Any]], case: str, theta: str) -> str:
         by_k = {r["kappa"]: r for r in rows if r["features"] == name}
         if not by_k:
             continue
-        for measure in ("bias", "sampled", "num_features"):
+        for measure in ("bias", "critic_error", "sampled", "num_features"):
+            if all(by_k[k][measure] is None for k in by_k):
+                continue
             cells = [_fmt(by_k[k][measure]) if k in by_k and measure != "num_features"
                      else (str(by_k[k][measure]) if k in by_k else "—") for k in kappas]
             lines.append(f"| `{name}` | {measure} | " + " | ".join(cells) + " |")
