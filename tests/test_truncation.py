@@ -163,3 +163,40 @@ def test_estimate_gradients_rejects_bad_input(tiny_robots):
         gtmoac.estimate_gradients(jax.random.key(0), tiny_robots, cfg, _theta(tiny_robots, 0), 0)
     with pytest.raises(ValueError, match="shape"):
         gtmoac.estimate_gradients(jax.random.key(0), tiny_robots, cfg, np.zeros((2, 2, 2)), 8)
+
+
+def test_reproduce_truncation_on_a_tiny_case(tmp_path, monkeypatch):
+    """The study end to end on a 3-agent line epidemic: one log line per counted unit, the
+    JSON and report agree, and the recommendation is the cheapest map under 5 % bias."""
+    import json
+
+    from netmorl.experiments import truncation_study as ts
+
+    monkeypatch.setattr(ts, "CASES", (("line3", "epidemic-v0", {"topology": "line", "n": 3}),))
+    budget = ts.TruncationBudget(random_thetas=1, episodes=64, sampled_maps=("pairwise-t",),
+                                 sample_random=False, sampled_cases=("line3",), seeds=2,
+                                 iterations=3, train_cases=("line3",), train_map="pairwise-t",
+                                 train_batch=8)
+    monkeypatch.setattr(ts, "truncation_budget", lambda quick: budget)
+    lines: list[str] = []
+    report = ts.reproduce_truncation(tmp_path, quick=True, log=lines.append)
+    assert len(lines) == ts.count_units(budget)
+    data = json.loads((tmp_path / "truncation.json").read_text())
+    joint = [r for r in data["gradients"] if r["features"] == "joint-t" and r["theta"] == "θ=0"]
+    assert [r["kappa"] for r in joint] == [0, 1, 2]
+    assert joint[-1]["bias"] < 1e-10 and joint[0]["bias"] > 0.05  # exact at the diameter
+    sampled = [r for r in data["gradients"] if r["sampled"] is not None]
+    assert {r["features"] for r in sampled} == {"pairwise-t"} and sampled[0]["episodes"] == 64
+    ok = {(r["features"], r["kappa"]): r for r in data["gradients"]}
+    rec = data["recommended"]["line3"]
+    chosen = ok[(rec["features"], rec["kappa"])]
+    assert chosen["bias"] < 0.05
+    cheaper = [r for r in data["gradients"] if r["bias"] is not None and r["bias"] < 0.05
+               and r["num_features"] < chosen["num_features"]]
+    assert all(any(o["bias"] >= 0.05 for o in data["gradients"]
+                   if (o["features"], o["kappa"]) == (r["features"], r["kappa"]))
+               for r in cheaper)
+    assert len(data["training"]) == 3 * 3 and all(len(r["distance"]) == 2
+                                                  for r in data["training"])
+    text = report.read_text()
+    assert "## line3" in text and "quick mode: not converged" in text

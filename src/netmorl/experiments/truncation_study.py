@@ -63,7 +63,9 @@ class TruncationBudget:
         sampled_cases: the instances on which sampled estimates are measured.
         seeds, iterations: GT-MOAC training runs per κ and their length.
         train_cases: the instances trained on.
-        train_map: the feature map of the training runs.
+        train_map: the feature map trained beside ``local`` (at the default batch size and at
+            ``train_batch``).
+        train_batch: the larger batch size of the ``train_map`` runs (more episodes per weight).
     """
 
     random_thetas: int
@@ -75,13 +77,15 @@ class TruncationBudget:
     iterations: int
     train_cases: tuple[str, ...]
     train_map: str
+    train_batch: int = 64
 
 
 def truncation_budget(quick: bool) -> TruncationBudget:
     """The full study, or the quick one (minutes on 2 cores; not converged)."""
     if quick:
         return TruncationBudget(
-            random_thetas=1, episodes=2048, sampled_maps=("pairwise-t",), sample_random=False,
+            random_thetas=1, episodes=2048, sampled_maps=("local", "pairwise-t"),
+            sample_random=False,
             sampled_cases=("3-3-2", "epidemic line n=5"), seeds=5, iterations=150,
             train_cases=("3-3-2",), train_map="pairwise-t",
         )
@@ -102,7 +106,7 @@ def count_units(budget: TruncationBudget) -> int:
         fitting = {name: sum(_fits(env, k, name) for k in kappas) for name in MAPS}
         total += sum(fitting.values()) * (1 + budget.random_thetas)
         if case in budget.train_cases:
-            total += fitting["local"] + fitting[budget.train_map]
+            total += fitting["local"] + 2 * fitting[budget.train_map]
     return total
 
 
@@ -181,25 +185,27 @@ def _training_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
     start_j = exact.objectives(env, np.zeros((env.spec.n, env.spec.num_states,
                                               env.spec.num_actions)))
     rows = []
-    for name in ("local", budget.train_map):
+    variants = [("local", 16), (budget.train_map, 16), (budget.train_map, budget.train_batch)]
+    for name, batch in variants:
         for kappa in range(diameter + 1):
             if not _fits(env, kappa, name):
                 continue
             start = time.perf_counter()
-            cfg = gtmoac.preset("default", kappa=kappa, features=name)
+            cfg = gtmoac.preset("default", kappa=kappa, features=name, batch_size=batch)
             keys = jax.random.split(jax.random.key(0), budget.seeds)
             states, _ = gtmoac.make_train_seeds(env, cfg, budget.iterations, budget.seeds)(keys)
             finals = [exact.objectives(env, np.asarray(states.theta[k], np.float64))
                       for k in range(budget.seeds)]
             distances = [float(np.linalg.norm(j - reference)) for j in finals]
             rows.append({
-                "case": case, "features": name, "kappa": kappa,
+                "case": case, "features": name, "kappa": kappa, "batch_size": batch,
                 "iterations": budget.iterations, "seeds": budget.seeds,
+                "agent_steps": budget.iterations * batch * env.spec.horizon * env.spec.n,
                 "J": [j.tolist() for j in finals], "distance": distances,
                 "better_than_start": int(sum(bool(np.all(j > start_j)) for j in finals)),
                 "central_J": reference.tolist(),
             })
-            log(f"{case} · train {name} κ={kappa}: distance to central MGDA "
+            log(f"{case} · train {name} B={batch} κ={kappa}: distance to central MGDA "
                 f"{np.median(distances):.3f} (median of {budget.seeds}; "
                 f"{time.perf_counter() - start:.1f} s)")
     return rows
@@ -252,11 +258,13 @@ def _train_table(train_rows: Sequence[dict[str, Any]], case: str) -> str:
     rows = [r for r in train_rows if r["case"] == case]
     if not rows:
         return ""
-    lines = ["| features | κ | distance to central MGDA: median [min–max] | per seed | "
-             "better than θ = 0 on every objective |", "|---|---|---|---|---|"]
+    lines = ["| features | B | agent-steps / run | κ | distance to central MGDA: median "
+             "[min–max] | per seed | better than θ = 0 on every objective |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         d = r["distance"]
-        lines.append(f"| `{r['features']}` | {r['kappa']} | {np.median(d):.3f} "
+        lines.append(f"| `{r['features']}` | {r['batch_size']} | {r['agent_steps']:,} | "
+                     f"{r['kappa']} | {np.median(d):.3f} "
                      f"[{min(d):.3f}–{max(d):.3f}] | {', '.join(f'{x:.3f}' for x in d)} | "
                      f"{r['better_than_start']}/{r['seeds']} |")
     return "\n".join(lines)
@@ -295,14 +303,14 @@ def _plots(out: Path, grad_rows: Sequence[dict[str, Any]],
         plt.close(fig)
     for case in dict.fromkeys(r["case"] for r in train_rows):
         fig, ax = plt.subplots(figsize=(6, 4))
-        groups: tuple[tuple[float, str | None], ...] = ((-0.08, "local"), (0.08, None))
-        for offset, which in groups:
-            rows = [r for r in train_rows if r["case"] == case
-                    and (r["features"] == which if which else r["features"] != "local")]
-            for r in rows:
+        variants = list(dict.fromkeys((r["features"], r["batch_size"]) for r in train_rows
+                                      if r["case"] == case))
+        for v, (name, batch) in enumerate(variants):
+            offset = 0.12 * (v - (len(variants) - 1) / 2)
+            for k, r in enumerate(r for r in train_rows if r["case"] == case
+                                  and (r["features"], r["batch_size"]) == (name, batch)):
                 ax.scatter([r["kappa"] + offset] * len(r["distance"]), r["distance"], s=14,
-                           color="C0" if which else "C1",
-                           label=r["features"] if r is rows[0] else None)
+                           color=f"C{v}", label=f"{name}, B={batch}" if k == 0 else None)
         ax.set_xlabel("κ")
         ax.set_ylabel("‖J − J(central MGDA)‖ per seed")
         ax.set_title(f"{case}: final objectives after training")
