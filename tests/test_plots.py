@@ -159,6 +159,10 @@ def test_plot_sweep_groups_seeds_into_methods(tiny_sweep: Path) -> None:
     (reference,) = plots.central_references(methods).values()
     np.testing.assert_array_equal(reference, central.J[-1])  # its final exact objectives
     assert plots.central_references({"gtmoac/default": methods["gtmoac/default"]}) == {}
+    # Without a central run in the sweep, the plot computes the same reference itself.
+    spec, _ = plots.load_curves(next(d for d in run_dirs if "central" in d.name))
+    (computed,) = plots.computed_central_reference(spec).values()
+    np.testing.assert_allclose(computed, reference, rtol=1e-12)
     paths = plots.plot_sweep(tiny_sweep)
     assert {p.name for p in paths} == {
         "objectives.png", "pareto_stationarity.png", "lambda.png", "wall_time.png"

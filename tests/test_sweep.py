@@ -189,8 +189,12 @@ def test_process_backend_equals_serial(moac_serial, tmp_path):
 
 
 @pytest.mark.slow
-def test_ray_backend_equals_serial_and_records_failures(moac_serial, tmp_path):
+def test_ray_backend_equals_serial_and_records_failures(moac_serial, tmp_path, monkeypatch):
     pytest.importorskip("ray")
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))  # Ray's token must not land in the home directory
+    monkeypatch.delenv("RAY_AUTH_TOKEN_PATH", raising=False)
     specs, reference = moac_serial
     # A third run that cannot succeed (its checkpoint is corrupt): retried, then recorded.
     doomed = RunSpec(**MOAC, seed=2)
@@ -202,6 +206,7 @@ def test_ray_backend_equals_serial_and_records_failures(moac_serial, tmp_path):
     assert rows[2]["status"] == "failed" and rows[2]["attempts"] == 2
     assert "checkpoint.npz is corrupt" in rows[2]["error"]
     assert load_results(tmp_path)[2]["status"] == "failed"
+    assert list(home.iterdir()) == []
     import ray
 
     assert not ray.is_initialized()  # the sweep shut down the Ray it started

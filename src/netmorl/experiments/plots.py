@@ -764,12 +764,35 @@ def plot_sweep(sweep_dir: str | os.PathLike[str], fmt: str = "png") -> list[Path
     if not run_dirs:
         raise ValueError(f"sweep {str(sweep_dir)!r} has no finished run to plot")
     grouped = group_runs(run_dirs)
+    first_spec: dict[str, Any] = {}
+    for run_dir in run_dirs:
+        spec, _ = load_curves(run_dir)
+        first_spec.setdefault(env_label(spec.env_id, spec.env_kwargs), spec)
     paths: list[Path] = []
     for env, groups in grouped.items():
         prefix = "" if len(grouped) == 1 else re.sub(r"[^A-Za-z0-9.=,-]+", "_", env) + "_"
+        references = central_references(groups) or computed_central_reference(first_spec[env])
         paths += method_figures(groups, sweep_dir / "plots", prefix=prefix, title=env, fmt=fmt,
-                                references=central_references(groups))
+                                references=references)
     return paths
+
+
+def computed_central_reference(spec: Any) -> dict[str, np.ndarray]:
+    """Exact central MGDA from θ = 0 for as many iterations as ``spec`` runs, on its
+    environment, for a sweep that has no central run: ``{label: J [M]}`` (its final exact
+    objectives), or ``{}`` where the environment has no exact evaluator."""
+    import jax
+
+    from netmorl import exact
+    from netmorl.algos import central
+    from netmorl.envs import make
+
+    env = make(spec.env_id, **spec.env_kwargs)
+    if not exact.supports(env):
+        return {}
+    _, rows = central.train(jax.random.key(0), env, central.PRESETS["default"], spec.iterations)
+    label = f"exact central MGDA, {spec.iterations} iterations (computed for this plot)"
+    return {label: np.asarray(rows[-1]["J_exact"], np.float64)}
 
 
 def central_references(groups: Mapping[str, Sequence[RunCurves]]) -> dict[str, np.ndarray]:

@@ -50,8 +50,10 @@ import json
 import multiprocessing
 import os
 import re
+import secrets
 import signal
 import sys
+import tempfile
 import threading
 import time
 import warnings
@@ -554,6 +556,7 @@ def _start_ray(workers: int | None, address: str | None) -> bool:
             if address is not None:
                 ray.init(address=address, log_to_driver=False)
             else:
+                _local_ray_token()
                 ray.init(
                     num_cpus=workers or os.cpu_count() or 1,
                     include_dashboard=False,
@@ -566,6 +569,25 @@ def _start_ray(workers: int | None, address: str | None) -> bool:
             reason = " ".join(f"{type(err).__name__}: {err}".split())[:300]
             raise _NoRay(f"could not {where} ({reason}); nothing was written") from None
     return True
+
+
+def _local_ray_token() -> None:
+    """Keep a local Ray's authentication token out of the home directory.
+
+    A bare ``ray.init()`` writes ``~/.ray/auth_token`` when no token exists. Unless the user
+    has one (``RAY_AUTH_TOKEN_PATH``, or that file), the token of the throwaway local
+    cluster goes to Ray's own temporary folder (``$RAY_TMPDIR`` or the system's, then
+    ``ray/``), readable by the user only, and ``RAY_AUTH_TOKEN_PATH`` points there.
+    """
+    if "RAY_AUTH_TOKEN_PATH" in os.environ or (Path.home() / ".ray" / "auth_token").exists():
+        return
+    folder = Path(os.environ.get("RAY_TMPDIR") or tempfile.gettempdir()) / "ray"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"netmorl-auth-token-{os.getpid()}"
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as handle:
+        handle.write(secrets.token_hex(32))
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(path)
 
 
 def _receive_files(run_dir: Path, files: Mapping[str, bytes]) -> None:
