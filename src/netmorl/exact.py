@@ -55,6 +55,7 @@ __all__ = [
     "enumeration_size",
     "evaluate",
     "evaluator",
+    "global_states_and_actions",
     "gradients",
     "objectives",
     "pareto_stationarity",
@@ -414,20 +415,8 @@ class _RobotPathsObjective:
 
 def _enumeration_evaluator(env: NetworkedEnv) -> Evaluator:
     """Forward recursion over the distribution on global states (docs/method.md eq. (E.2))."""
-    size = enumeration_size(env)
-    if size > MAX_ENUMERATION_SIZE:
-        raise ValueError(
-            f"{env!r} is too large to enumerate: its transition tensor |S|·|A|·|S| has "
-            f"{_size_text(env)} entries, the limit is {MAX_ENUMERATION_SIZE}"
-        )
     spec = env.spec
-    counts = tuple(int(c) for c in spec.state_counts)
-    # [G, n] and [GA, n]: every valid global state and every global action, row-major.
-    global_states = np.stack(np.unravel_index(np.arange(math.prod(counts)), counts), axis=-1)
-    action_counts = (spec.num_actions,) * spec.n
-    global_actions = np.stack(
-        np.unravel_index(np.arange(math.prod(action_counts)), action_counts), axis=-1
-    )
+    global_states, global_actions = global_states_and_actions(env)
     initial = _global_initial(env, global_states)
     transition = _global_transitions(env, global_states, global_actions)
     rewards = _expected_rewards(env, global_states, global_actions, transition)
@@ -447,6 +436,28 @@ def _enumeration_evaluator(env: NetworkedEnv) -> Evaluator:
         shape=(spec.n, spec.num_states, spec.num_actions),
         num_objectives=spec.num_objectives,
     )
+
+
+def global_states_and_actions(env: NetworkedEnv) -> tuple[np.ndarray, np.ndarray]:
+    """``([G, n], [GA, n])``: every valid global state and every global action, row-major.
+
+    Raises:
+        ValueError: the dense transition tensor would exceed :data:`MAX_ENUMERATION_SIZE`.
+    """
+    size = enumeration_size(env)
+    if size > MAX_ENUMERATION_SIZE:
+        raise ValueError(
+            f"{env!r} is too large to enumerate: its transition tensor |S|·|A|·|S| has "
+            f"{_size_text(env)} entries, the limit is {MAX_ENUMERATION_SIZE}"
+        )
+    spec = env.spec
+    counts = tuple(int(c) for c in spec.state_counts)
+    states = np.stack(np.unravel_index(np.arange(math.prod(counts)), counts), axis=-1)
+    action_counts = (spec.num_actions,) * spec.n
+    actions = np.stack(
+        np.unravel_index(np.arange(math.prod(action_counts)), action_counts), axis=-1
+    )
+    return states, actions
 
 
 def _global_initial(env: NetworkedEnv, global_states: np.ndarray) -> np.ndarray:

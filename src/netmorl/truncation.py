@@ -25,7 +25,6 @@ All float64, under ``jax.enable_x64(True)``.
 
 from __future__ import annotations
 
-import math
 from typing import Any, NamedTuple
 
 import jax
@@ -150,19 +149,8 @@ class EnumeratedModel(NamedTuple):
 
 def enumerate_model(env: NetworkedEnv) -> EnumeratedModel:
     """The :class:`EnumeratedModel` of ``env``; a clear error above the enumeration limit."""
-    size = exact.enumeration_size(env)
-    if size > exact.MAX_ENUMERATION_SIZE:
-        raise ValueError(
-            f"{env!r} is too large to enumerate: |S|·|A|·|S| = {size:.3e} > "
-            f"{exact.MAX_ENUMERATION_SIZE}; use a smaller instance"
-        )
     spec = env.spec
-    counts = tuple(int(c) for c in spec.state_counts)
-    states = np.stack(np.unravel_index(np.arange(math.prod(counts)), counts), axis=-1)
-    action_counts = (spec.num_actions,) * spec.n
-    actions = np.stack(
-        np.unravel_index(np.arange(math.prod(action_counts)), action_counts), axis=-1
-    )
+    states, actions = exact.global_states_and_actions(env)
     initial = exact._global_initial(env, states)
     transition = exact._global_transitions(env, states, actions)
     rewards = exact._expected_rewards(env, states, actions, transition, per_agent=True)
