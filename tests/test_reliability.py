@@ -588,3 +588,21 @@ def test_ray_retries_a_failing_run_once_and_records_it_while_the_others_finish(t
     reference = sweep(good, tmp_path / "serial", progress=False)
     for a, b in zip(rows[:2], reference, strict=True):
         assert a["J_health"] == b["J_health"] and a["J_economy"] == b["J_economy"]
+
+
+@pytest.mark.skipif(not hasattr(os, "fchmod"), reason="POSIX permissions")
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_pictures_honor_the_umask(umask, tmp_path):
+    """`show`'s pictures (PNG and SVG) are created like any other file: 0666 less the umask."""
+    pytest.importorskip("matplotlib")
+    from netmorl.envs.render import save_picture
+
+    env = netmorl.make("robot-paths-v0", network="2-2")
+    old = os.umask(umask)
+    try:
+        paths = [save_picture(env, tmp_path / f"net.{fmt}") for fmt in ("png", "svg")]
+    finally:
+        os.umask(old)
+    for path in paths:
+        assert stat.S_IMODE(os.stat(path).st_mode) == 0o666 & ~umask
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["net.png", "net.svg"]  # no leftovers

@@ -15,8 +15,8 @@ global state and works without a display.
 from __future__ import annotations
 
 import os
-import tempfile
-from collections.abc import Sequence
+import secrets
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -271,16 +271,7 @@ def save_png(
 
     image = env.render_rgb(None if states is None else np.asarray(states))
     target = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(target))
-    fd, tmp = tempfile.mkstemp(prefix=".netmorl-", suffix=".png", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            imsave(handle, image, format="png")
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    _write_atomically(target, lambda handle: imsave(handle, image, format="png"))
     return target
 
 
@@ -307,17 +298,31 @@ def save_picture(
         fig, _ = robot_paths_figure(env, states)
     else:
         fig, _ = graph_states_figure(env, states, state_names=STATE_NAMES.get(env.env_id or ""))
-    directory = os.path.dirname(os.path.abspath(target))
-    fd, tmp = tempfile.mkstemp(prefix=".netmorl-", suffix=f".{fmt}", dir=directory)
-    try:
-        import matplotlib
+    import matplotlib
 
-        with os.fdopen(fd, "wb") as handle, matplotlib.rc_context({"svg.hashsalt": "netmorl"}):
+    def write(handle: Any) -> None:
+        with matplotlib.rc_context({"svg.hashsalt": "netmorl"}):
             fig.savefig(handle, format=fmt, bbox_inches="tight",
                         metadata={"Date": None} if fmt == "svg" else {"CreationDate": None})
+
+    _write_atomically(target, write)
+    return target
+
+
+def _write_atomically(target: str, write: Callable[[Any], None]) -> None:
+    """``write(handle)`` into a hidden file beside ``target``, then rename it over ``target``.
+
+    The file is created with mode 0666 less the user's umask, as ``open`` would (a
+    ``tempfile.mkstemp`` file would be 0600 whatever the umask).
+    """
+    directory = os.path.dirname(os.path.abspath(target))
+    tmp = os.path.join(directory, f".netmorl-{os.getpid()}-{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            write(handle)
         os.replace(tmp, target)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    return target
