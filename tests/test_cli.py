@@ -285,11 +285,14 @@ def test_python_dash_m_netmorl():
 
 
 def test_envs_prints_plain_text_and_explains_none_defaults():
-    # A wide console: in 80 columns a long default wraps across the table's rows.
-    result = RUNNER.invoke(app, ["envs"], env={"COLUMNS": "240"})
+    from netmorl.cli import arguments_text
+
+    result = invoke("envs")
     ok(result)
-    text = " ".join(result.stdout.replace("│", " ").split())
     assert "``" not in result.stdout and ":class:" not in result.stdout
+    assert "robot-paths-v0" in result.stdout and "wireless-access-v0" in result.stdout
+    # The table wraps its cells to the console's width: the cell's text is checked whole.
+    text = arguments_text("robot-paths-v0")
     assert "objectives=None (all three)" in text and "horizon=None (5·(K−1))" in text
     page = invoke("envs", "epidemic-v0")
     ok(page)

@@ -404,7 +404,7 @@ def envs(
     """
     import inspect
 
-    from netmorl.envs import env_arguments, registry
+    from netmorl.envs import registry
 
     environments = registry()
     if env_id is not None:
@@ -418,14 +418,23 @@ def envs(
     table.add_column("description")
     for name, constructor in sorted(environments.items()):
         doc = inspect.cleandoc(constructor.__doc__ or "")
-        notes = default_notes(doc)
-        args = ", ".join(
-            f"{k}={v!r}" + (f" ({notes[k]})" if v is None and k in notes else "")
-            for k, v in env_arguments(name).items()
-        )
         first = plain_text(doc).splitlines()
-        table.add_row(name, escape(args), escape(first[0] if first else ""))
+        table.add_row(name, escape(arguments_text(name)), escape(first[0] if first else ""))
     _OUT.print(table)
+
+
+def arguments_text(env_id: str) -> str:
+    """``"network='3-3-2', objectives=None (all three), …"``: an environment's arguments with
+    their defaults, each None followed by what its documentation says None means."""
+    import inspect
+
+    from netmorl.envs import env_arguments, registry
+
+    notes = default_notes(inspect.cleandoc(registry()[env_id].__doc__ or ""))
+    return ", ".join(
+        f"{k}={v!r}" + (f" ({notes[k]})" if v is None and k in notes else "")
+        for k, v in env_arguments(env_id).items()
+    )
 
 
 FormatOption = Annotated[
