@@ -35,38 +35,47 @@ def one_hot(position: int, size: int) -> np.ndarray:
 
 
 def dense_phi(spec, kappa, name, step_features, states, actions, t, num_features):
-    """φ_i for every agent, written block by block from docs/method.md eq. (G.6): ``[n, D]``."""
+    """φ_i for every agent, written block by block from docs/method.md eq. (G.6): ``[n, D]``.
+    A ``-t`` map is its base map with every block crossed with the step: ``e_t ⊗ block``."""
+    crossed = name.endswith("-t")
+    base = name[:-2] if crossed else name
     nbh = spec.graph.neighbourhoods(kappa)
-    S, A = spec.num_states, spec.num_actions
+    S, A, H = spec.num_states, spec.num_actions, spec.horizon
     rows = []
     for i in range(spec.n):
         slots = [int(j) if ok else None for j, ok in zip(nbh.index[i], nbh.mask[i], strict=True)]
         s_i, a_i = int(states[i]), int(actions[i])
-        parts = []
-        if name == "additive":
-            parts += [one_hot(states[j], S) if j is not None else np.zeros(S) for j in slots]
-            parts.append(one_hot(a_i, A))
-        elif name == "local":
-            parts += [one_hot(states[j], S) if j is not None else np.zeros(S) for j in slots[1:]]
-            parts.append(one_hot(s_i * A + a_i, S * A))
-        elif name == "pairwise":
-            for j in slots[1:]:
-                size = S * S * A
-                parts.append(
-                    one_hot((int(states[j]) * S + s_i) * A + a_i, size)
-                    if j is not None
-                    else np.zeros(size)
-                )
-            parts.append(one_hot(s_i * A + a_i, S * A))
+        blocks = []
+        if base == "additive":
+            blocks.append(np.concatenate(
+                [one_hot(states[j], S) if j is not None else np.zeros(S) for j in slots]))
+            blocks.append(one_hot(a_i, A))
+        elif base == "local":
+            blocks.append(np.concatenate(
+                [np.zeros(0)]
+                + [one_hot(states[j], S) if j is not None else np.zeros(S) for j in slots[1:]]))
+            blocks.append(one_hot(s_i * A + a_i, S * A))
+        elif base == "pairwise":
+            size = S * S * A
+            blocks.append(np.concatenate(
+                [np.zeros(0)]
+                + [one_hot((int(states[j]) * S + s_i) * A + a_i, size) if j is not None
+                   else np.zeros(size) for j in slots[1:]]))
+            blocks.append(one_hot(s_i * A + a_i, S * A))
         else:  # joint: the tuple of member states, slot 0 varying fastest, then a_i
             members = [j for j in slots if j is not None]
             dims = [int(spec.state_counts[j]) for j in members]
             context = np.ravel_multi_index([int(states[j]) for j in members][::-1], dims[::-1])
-            size = num_features - (spec.horizon if step_features else 0)
-            parts.append(one_hot(int(context) * A + a_i, size))
-        if step_features:
-            parts.append(one_hot(t, spec.horizon))
-        rows.append(np.concatenate(parts))
+            if crossed:
+                size = num_features // H
+            else:
+                size = num_features - (H if step_features else 0)
+            blocks.append(one_hot(int(context) * A + a_i, size))
+        if crossed:
+            blocks = [np.kron(one_hot(t, H), b) for b in blocks if b.size]
+        elif step_features:
+            blocks.append(one_hot(t, H))
+        rows.append(np.concatenate(blocks))
     return np.stack(rows)
 
 
@@ -94,6 +103,10 @@ CASES = [
     ("epidemic", "joint", 3, True),
     ("big_ring", "local", 10, True),
     ("big_ring", "additive", 10, False),
+    ("robots", "local-t", 1, True),
+    ("robots", "pairwise-t", 2, False),
+    ("robots", "additive-t", 0, True),
+    ("epidemic", "joint-t", 2, True),
 ]
 
 
@@ -195,7 +208,8 @@ def slow_td_update(spec, kappa, name, step, weights, states, actions, rewards, g
     ("env_name", "name", "kappa", "step"),
     [("robots", "local", 1, True), ("robots", "additive", 1, False),
      ("epidemic", "pairwise", 1, False), ("epidemic", "joint", 2, True),
-     ("big_ring", "local", 10, False)],
+     ("big_ring", "local", 10, False), ("robots", "pairwise-t", 1, True),
+     ("epidemic", "joint-t", 1, False)],
 )
 def test_td_update_matches_slow_one_hot_reference(request, env_name, name, kappa, step):
     env = request.getfixturevalue(env_name)

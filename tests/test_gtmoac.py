@@ -325,7 +325,9 @@ def test_sampled_actor_gradient_with_perfect_critic_matches_exact_gradient(
             assert np.linalg.norm(mean - true) < 0.05 * np.linalg.norm(true)
 
 
-@pytest.mark.parametrize("name", ["pairwise", "local", "additive", "joint"])
+@pytest.mark.parametrize(
+    "name", ["pairwise", "local", "additive", "joint", "local-t", "pairwise-t"]
+)
 def test_actor_gradient_is_the_policy_gradient_of_the_critic_coefficients(
     line4, monkeypatch, name
 ):

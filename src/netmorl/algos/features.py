@@ -411,10 +411,12 @@ def _step_slab(table: jax.Array, fmap: FeatureMap, column: int, t: Any) -> jax.A
 
 
 def _is_step_column(fmap: FeatureMap) -> np.ndarray:
-    """``[F]`` bool: the step block's columns, whose position depends on t alone (stride 1 in
-    t and no action term; static, so it also holds for maps sliced inside compiled code).
-    Columns of a map crossed with t step by a whole block's width, not by 1."""
-    return (np.asarray(fmap.step_stride) == 1) & (np.asarray(fmap.action_stride) == 0)
+    """``[F]`` bool: the step block's columns, whose position depends on t alone (static, so
+    it also holds for maps sliced inside compiled code). A map crossed with t (``-t``) has
+    no step block: its columns step by a whole block's width and are gathered like the rest."""
+    if fmap.name.endswith("-t"):
+        return np.zeros(len(fmap.step_stride), bool)
+    return np.asarray(fmap.step_stride) != 0
 
 
 def _step_columns(fmap: FeatureMap) -> np.ndarray:
