@@ -215,3 +215,36 @@ def test_bad_adjacency() -> None:
 def test_bad_geometric_radius() -> None:
     with pytest.raises(ValueError, match="radius"):
         graphs.random_geometric(5, 0.0, seed=0)
+
+
+def _relay_by_simulation(graph, hops):
+    """Send every agent's number to its ``hops``-ball link by link: breadth-first from each
+    source, each newly reached agent taking it from its lowest-id neighbour one hop nearer;
+    count what each agent sends."""
+    neighbours = {i: sorted(int(j) for j in graph.indices[graph.indptr[i]:graph.indptr[i + 1]])
+                  for i in range(graph.n)}
+    sent = np.zeros(graph.n, np.int64)
+    for source in range(graph.n):
+        distance = {source: 0}
+        frontier = [source]
+        for d in range(1, hops + 1):
+            reached = sorted({k for u in frontier for k in neighbours[u] if k not in distance})
+            for k in reached:
+                distance[k] = d
+            for k in reached:
+                sender = min(u for u in neighbours[k] if distance.get(u) == d - 1)
+                sent[sender] += 1
+            frontier = reached
+    return sent
+
+
+@pytest.mark.parametrize("make", [lambda: graphs.line(6), lambda: graphs.star(5),
+                                  lambda: graphs.ring(7), lambda: graphs.grid(3, 4),
+                                  lambda: graphs.random_geometric(15, 0.4, seed=2)])
+def test_relay_counts_match_a_link_by_link_simulation(make):
+    graph = make()
+    for hops in range(4):
+        sent = graph.relay_counts(hops)
+        np.testing.assert_array_equal(sent, _relay_by_simulation(graph, hops))
+        # Each agent receives each number of its ball once: the totals agree.
+        assert sent.sum() == (graph.neighbourhoods(hops).sizes - 1).sum()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import platform
 from collections import defaultdict
@@ -421,6 +422,17 @@ def test_consensus_lambda_approaches_central_lambda_as_rounds_grow():
     lam, _, lam_central = gtmoac.pareto_weights(grads, lam0, cfg, consensus)
     np.testing.assert_allclose(lam_central, central, atol=1e-4)
     np.testing.assert_allclose(lam, 0.5 * lam0 + 0.5 * consensus_lambda(8)[1], atol=1e-5)
+    # The recorded error is the largest distance of an agent's λ̂ to the central one.
+    error = gtmoac.consensus_error(lam, lam0, lam_central, cfg)
+    np.testing.assert_allclose(error, np.abs(consensus_lambda(8)[1] - lam_central).max(),
+                               atol=2e-5)
+    assert float(error) > 1e-3  # 8 rounds on a ring of 12 do not agree yet
+    many = dataclasses.replace(cfg, consensus_rounds=2000)
+    lam, _, lam_central = gtmoac.pareto_weights(grads, lam0, many, consensus)
+    assert float(gtmoac.consensus_error(lam, lam0, lam_central, many)) < 1e-4
+    central_cfg = dataclasses.replace(cfg, lambda_mode="central")
+    lam, _, lam_central = gtmoac.pareto_weights(grads, lam0, central_cfg)
+    assert float(gtmoac.consensus_error(lam, lam0, lam_central, central_cfg)) == 0.0
 
 
 def test_fixed_mode_keeps_the_preference_and_central_mode_uses_momentum():
@@ -459,19 +471,24 @@ def test_central_gram_by_product_or_local_blocks_is_the_gram(monkeypatch, from_l
 
 # ---- communication -------------------------------------------------------------------------
 def test_communication_counts_by_hand():
-    env = netmorl.make("epidemic-v0", n=5, topology="line", horizon=4)  # degrees 1,2,2,2,1
+    """Line 0-1-2-3-4 (degrees 1,2,2,2,1). States, κ = 1: each agent sends its own state to
+    each neighbour. Rewards, κ_r = 2: agent 0's reward reaches 1 from 0 and 2 from 1; agent
+    1's reaches 0 and 2 from 1 and 3 from 2; … so agents relay 1, 4, 4, 4, 1 numbers per
+    objective and step while each receives |N_i^2| − 1 = 2, 3, 4, 3, 2."""
+    env = netmorl.make("epidemic-v0", n=5, topology="line", horizon=4)
     cfg = gtmoac.Config(kappa=1, reward_hop=2, batch_size=3, lambda_mode="consensus",
                         consensus_rounds=7)
     comm = gtmoac.communication(env, cfg)
     steps, m = 3 * 4, 2
-    others_1 = np.array([1, 2, 2, 2, 1])
-    others_2 = np.array([2, 3, 4, 3, 2])
+    degree = np.array([1, 2, 2, 2, 1])
     block = 3  # distinct entries of a symmetric 2×2 Gram block
-    per_agent = steps * others_1 + steps * m * others_2 + 7 * others_1 * block
-    assert comm["comm_sent_mean"] == comm["comm_received_mean"] == per_agent.mean()
-    assert comm["comm_received_max"] == per_agent.max()
-    assert comm["comm_total"] == per_agent.sum()
-    assert comm["comm_states"] == (steps * others_1).mean()
+    sent = steps * degree + steps * m * np.array([1, 4, 4, 4, 1]) + 7 * degree * block
+    received = steps * degree + steps * m * np.array([2, 3, 4, 3, 2]) + 7 * degree * block
+    assert comm["comm_sent_mean"] == sent.mean() and comm["comm_sent_max"] == sent.max()
+    assert comm["comm_received_mean"] == received.mean()
+    assert comm["comm_received_max"] == received.max()
+    assert comm["comm_total"] == received.sum() == sent.sum()
+    assert comm["comm_states"] == (steps * degree).mean()
     central = gtmoac.communication(env, gtmoac.Config(kappa=0, batch_size=3))
     assert central["comm_sent_mean"] == block and central["comm_received_mean"] == m
     assert central["comm_total"] == 5 * (block + m)

@@ -157,6 +157,39 @@ class InteractionGraph:
         mask = np.arange(width)[None, :] < sizes[:, None]
         return Neighbourhoods(index=index, mask=mask, kappa=kappa)
 
+    def relay_counts(self, hops: int) -> np.ndarray:
+        """``[n]`` numbers each agent sends when every agent's number reaches its ``hops``-ball.
+
+        Routing: the number of source ``j`` reaches each ``k`` at distance ``d ≤ hops`` from
+        its *parent* for ``j``, the lowest-id neighbour of ``k`` at distance ``d − 1`` from
+        ``j`` (a shortest-path tree per source). Every agent then receives each number it
+        needs exactly once, ``|N_k^hops| − 1`` in all, and relaying agents send the numbers
+        of the sources behind them too: ``sent[l]`` counts the pairs ``(j, k)`` whose parent is
+        ``l``, so ``sent.sum() == received.sum()``. Vectorized over all pairs at once.
+        """
+        reach = [sp.identity(self.n, format="csr", dtype=bool)]
+        step = (self.adjacency() + sp.identity(self.n, format="csr", dtype=np.int8)).astype(bool)
+        adjacency = self.adjacency().tocsr()
+        adjacency.sort_indices()
+        sent = np.zeros(self.n, np.int64)
+        for _ in range(hops):
+            nxt = (reach[-1] @ step).astype(bool).tocsr()
+            ring = (nxt.astype(np.int8) - reach[-1].astype(np.int8)).tocoo()  # distance d
+            ring_j, ring_k = ring.row[ring.data > 0], ring.col[ring.data > 0]
+            if ring_j.size:
+                # Every (j, k, l) with l a neighbour of k, in k's sorted neighbour order.
+                degree = np.diff(adjacency.indptr)[ring_k]
+                pair = np.repeat(np.arange(ring_j.size), degree)
+                starts = np.repeat(adjacency.indptr[ring_k], degree)
+                offset = np.arange(pair.size) - np.repeat(np.cumsum(degree) - degree, degree)
+                cand = adjacency.indices[starts + offset]
+                closer = np.asarray(reach[-1][ring_j[pair], cand]).ravel().astype(bool)
+                parent = np.full(ring_j.size, self.n, np.int64)
+                np.minimum.at(parent, pair[closer], cand[closer])
+                sent += np.bincount(parent, minlength=self.n + 1)[: self.n]
+            reach.append(nxt)
+        return sent
+
     def _ball(self, i: int, radius: int) -> list[int]:
         """Agent i first, then the others within ``radius`` hops in increasing id order (the
         slow, obvious form; the tests check :meth:`neighbourhoods` against it)."""

@@ -119,8 +119,8 @@ def make_update(env: NetworkedEnv, cfg: Config) -> Update:
     Metrics, in the GT-MOAC form but exact, all at the θ the step starts from:
     ``J_sample [M]`` the exact J(θ); ``ps_sample`` the exact PS(θ); ``lambda [M]`` the
     momentum weights used for the step; ``lambda_hat [M]`` this iteration's min-norm weights;
-    ``lambda_disagreement`` 0 (one learner); ``td_error`` NaN (no critic); ``agent_steps`` 0
-    (no samples are drawn).
+    ``lambda_disagreement`` and ``lambda_consensus_error`` 0 (one learner); ``td_error`` NaN
+    (no critic); ``agent_steps`` 0 (no samples are drawn).
     """
     evaluator = _check(env, cfg)
     actor_step = cfg.actor_lr * env.spec.n
@@ -137,6 +137,7 @@ def make_update(env: NetworkedEnv, cfg: Config) -> Update:
             "lambda": lam,
             "lambda_hat": result.weights,
             "lambda_disagreement": np.float64(0.0),
+            "lambda_consensus_error": np.float64(0.0),
             "td_error": np.float64(np.nan),
             "agent_steps": np.int64(0),
         }

@@ -54,6 +54,7 @@ __all__ = [
     "actor_gradients",
     "communication",
     "consensus_average",
+    "consensus_error",
     "estimate_gradients",
     "fit_critic",
     "init",
@@ -619,6 +620,20 @@ def pareto_weights(
     return (1.0 - eta) * lam + eta * lam_hat, ps, lam_central
 
 
+def consensus_error(lam: jax.Array, lam_prev: jax.Array, lam_central: jax.Array,
+                    cfg: Config) -> jax.Array:
+    """``max_i ‖λ̂_i − λ̂‖_∞``: how far the weights the agents found this iteration (before
+    momentum, recovered from :func:`pareto_weights`' output as
+    ``λ̂_i = (λ_i − (1 − η_λ) λ_prev,i) / η_λ``) are from the central min-norm weights of the
+    same gradients. 0 in ``central`` mode by construction; in ``consensus`` mode it is what
+    K rounds of averaging leave; not reported (0) in ``fixed`` mode."""
+    if cfg.lambda_mode != "consensus":
+        return jnp.zeros((), lam.dtype)
+    eta = cfg.lambda_momentum
+    lam_hat = (lam - (1.0 - eta) * lam_prev) / eta
+    return jnp.max(jnp.abs(lam_hat - lam_central[None, :]))
+
+
 #: Gradient size (numbers per objective) from which the central Gram is summed from the
 #: local blocks rather than computed by a product.
 _LOCAL_GRAM_SIZE = 2**19
@@ -628,20 +643,23 @@ _LOCAL_GRAM_SIZE = 2**19
 def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
     """Numbers each agent sends and receives per iteration (docs/method.md, section 2.6).
 
-    Counted end to end (a number relayed over several hops counts once):
+    Counted as sent, on every link a number crosses:
 
     * critic states: agent i needs ``s_j(t)`` of every ``j ∈ N_i^κ \\ {i}`` at each of the
       ``B·H`` steps. No neighbour *actions* are needed: the critic is action-averaged (G.3).
-    * rewards: ``r_j^m(t)`` of every ``j ∈ N_i^{κ_r} \\ {i}``, ``B·H·M`` per neighbour.
+      A number travels from its source along a shortest-path tree
+      (:meth:`~netmorl.graphs.InteractionGraph.relay_counts`): agent i receives
+      ``|N_i^κ| − 1`` per step and sends its own and those it relays;
+    * rewards: ``r_j^m(t)`` of every ``j ∈ N_i^{κ_r} \\ {i}``, ``B·H·M`` per source, routed
+      the same way;
     * λ: ``consensus`` sends ``K·deg_i·M(M+1)/2`` (the distinct entries of one symmetric
       M×M block per neighbour per round, what :func:`pareto_weights` averages); ``central``
       sends its block's ``M(M+1)/2`` up to a coordinator and receives ``M`` back; ``fixed``
       nothing.
 
-    Neighbourhoods are symmetric, so what an agent sends equals what it receives, except in
-    central mode. Returns ``comm_{sent,received}_{mean,max}``, ``comm_total`` (every number
-    on every link, the coordinator's included) and the per-agent means ``comm_states``,
-    ``comm_rewards``, ``comm_lambda`` (received).
+    Returns ``comm_{sent,received}_{mean,max}``, ``comm_total`` (every number on every link,
+    the coordinator's included) and the per-agent means ``comm_states``, ``comm_rewards``,
+    ``comm_lambda`` (received).
     """
     spec = env.spec
     m, steps = spec.num_objectives, cfg.batch_size * spec.horizon
@@ -649,8 +667,8 @@ def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
     graph = spec.graph
     others_k = graph.neighbourhoods(cfg.kappa).sizes - 1
     others_r = graph.neighbourhoods(cfg.reward_radius).sizes - 1
-    states = steps * others_k
-    rewards = steps * m * others_r
+    states, states_sent = steps * others_k, steps * graph.relay_counts(cfg.kappa)
+    rewards, rewards_sent = steps * m * others_r, steps * m * graph.relay_counts(cfg.reward_radius)
     if cfg.lambda_mode == "consensus":
         lam_sent = lam_recv = cfg.consensus_rounds * graph.degrees() * block
         coordinator = 0
@@ -660,7 +678,7 @@ def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
     else:
         lam_sent = lam_recv = np.zeros(spec.n, np.int64)
         coordinator = 0
-    sent = states + rewards + lam_sent
+    sent = states_sent + rewards_sent + lam_sent
     received = states + rewards + lam_recv
     return {
         "comm_sent_mean": float(sent.mean()),
@@ -760,7 +778,8 @@ def _update_fn(
         grads = actor_gradients(state.theta, critic, fmap, states, actions, gamma, cfg.baseline,
                                 idx)
         consensus = (tables.neighbours, tables.weights)
-        lam, ps, _ = pareto_weights(grads, state.lam, cfg, consensus, tables.preference)
+        lam, ps, lam_central = pareto_weights(grads, state.lam, cfg, consensus,
+                                              tables.preference)
         theta = state.theta + actor_step * jnp.einsum("nm,mnsa->nsa", lam, grads)
         lam_mean = lam.mean(axis=0)
         metrics = {
@@ -768,6 +787,7 @@ def _update_fn(
             "ps_sample": ps,
             "lambda": lam_mean,
             "lambda_disagreement": jnp.max(jnp.abs(lam - lam_mean)),
+            "lambda_consensus_error": consensus_error(lam, state.lam, lam_central, cfg),
             "td_error": td_rms,
             "agent_steps": jnp.asarray(agent_steps, jnp.int32),
         }
@@ -782,7 +802,8 @@ def make_update(env: NetworkedEnv, cfg: Config, *, donate: bool = False) -> Upda
     ``key`` drives the rollout. Metrics: ``J_sample [M]`` (batch mean of
     ``Σ_t γ_m^t (1/n) Σ_i r_i^m``), ``ps_sample`` (Pareto-stationarity of the *sampled*
     gradients, an estimate biased upwards by their noise), ``lambda [M]`` (mean over agents),
-    ``lambda_disagreement`` (``max_i ‖λ_i − mean λ‖_∞``, 0 unless consensus), ``td_error [M]``
+    ``lambda_disagreement`` (``max_i ‖λ_i − mean λ‖_∞``, 0 unless consensus),
+    ``lambda_consensus_error`` (:func:`consensus_error`), ``td_error [M]``
     (RMS TD error of the last critic pass; r̄ carries the 1/n of (G.1)), ``agent_steps``
     (B·H·n), and the ``comm_*`` counts of :func:`communication` (constants, added outside
     the compiled function so that they are exact integers at any n).

@@ -444,6 +444,7 @@ def _update_fn(env: NetworkedEnv, cfg: Config) -> Update:
             "ps_sample": ps,
             "lambda": lam,
             "lambda_disagreement": jnp.zeros((), jnp.float32),
+            "lambda_consensus_error": jnp.zeros((), jnp.float32),
             "td_error": jnp.sqrt(jnp.mean(delta**2, axis=(0, 1))),
             "agent_steps": jnp.asarray(agent_steps, jnp.int32),
         }
@@ -465,8 +466,9 @@ def make_update(env: NetworkedEnv, cfg: Config) -> Update:
     Metrics, of the GT-MOAC form: ``J_sample [M]`` (batch mean of
     ``Σ_t γ_m^t (1/n) Σ_i r_i^m``), ``ps_sample`` (Pareto-stationarity of the *sampled*
     gradients, an estimate biased upwards by their noise), ``lambda [M]`` (the weights the
-    actor used), ``lambda_disagreement`` (0: one centre), ``td_error [M]`` (RMS of the δ the
-    actor used, after the critic fit), ``agent_steps`` (B·H·n), and the ``comm_*`` counts of
+    actor used), ``lambda_disagreement`` and ``lambda_consensus_error`` (0: one centre),
+    ``td_error [M]`` (RMS of the δ the actor used, after the critic fit), ``agent_steps``
+    (B·H·n), and the ``comm_*`` counts of
     :func:`communication` (constants, added outside the compiled function so that they are
     exact integers at any n).
     """
