@@ -23,7 +23,7 @@ For each number of agents n, in a fresh subprocess (so that peak memory is per n
 
 Every time is the median over ``--repeats`` repeats; each repeat averages enough calls to
 last ``min_time_s``. At the top level: ``scaling_exponent``, the least-squares slope of
-log(iteration time) against log(n) over 10^3 ≤ n ≤ 10^5, the issue's targets with the
+log(iteration time) against log(n) over 10^3 ≤ n ≤ 10^5, the benchmark's targets with the
 measured value beside each, and the machine.
 
     python benchmarks/throughput.py                                    # 10^2 .. 10^5 agents
@@ -36,7 +36,6 @@ GT-MOAC is B·H·n agent-steps.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import inspect
 import json
@@ -65,7 +64,7 @@ BATCH_SIZE = 8
 FIT_RANGE: tuple[float, float] = (1e3, 1e5)
 #: The worker prints its result on one stdout line after this marker.
 RESULT_MARK = "BENCH-RESULT "
-#: The issue's targets on the 2-core CPU.
+#: The benchmark's targets on the 2-core CPU.
 TARGETS = {
     "train_agent_steps_per_s_at_1e4": (">=", 1e7),
     "env_agent_steps_per_s_at_1e4": (">=", 5e7),
@@ -138,38 +137,12 @@ def time_calls(fn: Callable[[], Any], settings: Settings) -> list[float]:
     return samples
 
 
-#: The JAX monitoring events whose durations add up to a compilation (trace, lowering,
-#: XLA compile).
-COMPILE_EVENTS = (
-    "/jax/core/compile/jaxpr_trace_duration",
-    "/jax/core/compile/jaxpr_to_mlir_module_duration",
-    "/jax/core/compile/backend_compile_duration",
-)
-_compile_seconds: list[float] = []
-_listening = False
+def compile_clock() -> Any:
+    """:func:`netmorl.experiments.timing.compile_clock`, imported when first used (a worker
+    sets its XLA flags before anything imports JAX)."""
+    from netmorl.experiments.timing import compile_clock as clock
 
-
-@contextlib.contextmanager
-def compile_clock() -> Iterator[list[float]]:
-    """Collect the durations of every compilation inside the block (from JAX's monitoring
-    events, so compile time is measured exactly, apart from run time); ``sum()`` the list
-    afterwards."""
-    global _listening
-    import jax
-
-    if not _listening:
-        def listen(event: str, duration_secs: float, **_: str | int) -> None:
-            if event in COMPILE_EVENTS:
-                _compile_seconds.append(duration_secs)
-
-        jax.monitoring.register_event_duration_secs_listener(listen)
-        _listening = True
-    start = len(_compile_seconds)
-    collected: list[float] = []
-    try:
-        yield collected
-    finally:
-        collected.extend(_compile_seconds[start:])
+    return clock()
 
 
 def _make_update(module: Any, env: Any, cfg: Any) -> Any:
@@ -632,7 +605,7 @@ def _at(results: list[dict[str, Any]], n: int, key: str) -> float | None:
 
 
 def evaluate_targets(results: list[dict[str, Any]], exponent: float | None) -> dict[str, Any]:
-    """Each target of the issue with its measured value and whether it is met (None when
+    """Each target of the benchmark with its measured value and whether it is met (None when
     the benchmark did not measure it). The Pareto share is the largest over n ≥ 10^3."""
     shares = [row["pareto"]["pareto_consensus_share"] for row in results
               if row["n"] >= 1e3 and row.get("pareto")]
