@@ -16,10 +16,9 @@ import pytest
 
 import netmorl
 from netmorl import exact, graphs
-from netmorl.algos.policy import discounted_returns, rollout
 from netmorl.envs import LocalEnv
 from netmorl.envs.epidemic import Epidemic
-from netmorl.testing import check_env
+from netmorl.testing import check_env, sampled_objectives
 
 
 def _slow_infection(env, states, actions):
@@ -148,13 +147,7 @@ def test_defaults_are_the_first_release_model():
 def test_exact_objectives_match_monte_carlo():
     env = netmorl.make("epidemic-v0", **{**FULL, "graph": nx.path_graph(4)})
     theta = np.random.default_rng(5).normal(0.0, 0.8, (4, 2, 3))
-    traj = jax.jit(rollout, static_argnums=(0, 3))(
-        env, jnp.asarray(theta, jnp.float32), jax.random.key(3), 10_000
-    )
-    returns = np.asarray(discounted_returns(traj.rewards.mean(axis=2),
-                                            jnp.asarray(env.spec.gamma)), np.float64)
-    mean = returns.mean(axis=0)
-    stderr = returns.std(axis=0, ddof=1) / np.sqrt(returns.shape[0])
+    mean, stderr = sampled_objectives(env, theta, jax.random.key(3), 10_000)
     got = exact.objectives(env, theta)
     assert np.all(stderr > 0)
     assert np.all(np.abs(got - mean) <= 4 * stderr + 1e-5), (got, mean, stderr)

@@ -7,8 +7,8 @@ import pytest
 
 import netmorl
 from netmorl import exact
-from netmorl.algos.policy import discounted_returns, rollout
 from netmorl.mo import min_norm_weights_np, random_simplex
+from netmorl.testing import sampled_objectives
 
 
 def _robots(network, robots_per_start=1, **kwargs):
@@ -161,18 +161,6 @@ def test_auto_method_picks_evaluator():
 # ---- Monte Carlo from the environment itself ---------------------------------------------------
 
 
-def _monte_carlo(env, theta, batch_size, seed):
-    """Per-episode ``Σ_t γ_m^t (1/n) Σ_i r_i^m(t)`` from ``rollout``: mean and standard error."""
-    traj = jax.jit(rollout, static_argnums=(0, 3))(
-        env, jax.numpy.asarray(theta, jax.numpy.float32), jax.random.key(seed), batch_size
-    )
-    returns = np.asarray(
-        discounted_returns(traj.rewards.mean(axis=2), jax.numpy.asarray(env.spec.gamma)),
-        np.float64,
-    )  # [B, M]
-    return returns.mean(axis=0), returns.std(axis=0, ddof=1) / np.sqrt(batch_size)
-
-
 @pytest.mark.parametrize(
     ("make", "scale"),
     [
@@ -184,7 +172,7 @@ def _monte_carlo(env, theta, batch_size, seed):
 def test_objectives_match_monte_carlo(make, scale):
     env = make()
     theta = _random_theta(env, seed=11, scale=scale)
-    mean, stderr = _monte_carlo(env, theta, batch_size=10_000, seed=5)
+    mean, stderr = sampled_objectives(env, theta, jax.random.key(5), 10_000)
     got = exact.objectives(env, theta)
     assert np.all(stderr > 0)
     # 4 standard errors, plus float32 rounding of the sampled sums.

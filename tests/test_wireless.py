@@ -15,9 +15,8 @@ import pytest
 
 import netmorl
 from netmorl import exact
-from netmorl.algos.policy import discounted_returns, rollout
 from netmorl.envs.wireless import WirelessAccess
-from netmorl.testing import check_env
+from netmorl.testing import check_env, sampled_objectives
 
 
 # ---- a slow, obvious model, one user at a time -----------------------------------------------
@@ -195,13 +194,7 @@ def test_exact_objectives_match_monte_carlo():
                        arrival_prob=0.7, ap_seed=2)
     theta = np.random.default_rng(3).normal(0.0, 1.0, (env.spec.n, env.spec.num_states,
                                                        env.spec.num_actions))
-    traj = jax.jit(rollout, static_argnums=(0, 3))(
-        env, jnp.asarray(theta, jnp.float32), jax.random.key(8), 10_000
-    )
-    returns = np.asarray(discounted_returns(traj.rewards.mean(axis=2),
-                                            jnp.asarray(env.spec.gamma)), np.float64)
-    mean = returns.mean(axis=0)
-    stderr = returns.std(axis=0, ddof=1) / np.sqrt(returns.shape[0])
+    mean, stderr = sampled_objectives(env, theta, jax.random.key(8), 10_000)
     got = exact.objectives(env, theta)
     assert np.all(stderr > 0)
     assert np.all(np.abs(got - mean) <= 4 * stderr + 1e-5), (got, mean, stderr)

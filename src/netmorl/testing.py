@@ -40,7 +40,7 @@ import numpy as np
 
 from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv
 
-__all__ = ["check_env"]
+__all__ = ["check_env", "sampled_objectives"]
 
 #: keys per frequency check of a stochastic transition (``transition_probs`` vs ``step``).
 _FREQUENCY_SAMPLES = 2000
@@ -447,3 +447,19 @@ def _parallel_episode(env: NetworkedEnv, seed: int) -> list[Any]:
 def _require(condition: bool, message: str) -> None:
     if not condition:
         raise AssertionError(message)
+
+
+def sampled_objectives(env: NetworkedEnv, theta: Any, key: jax.Array,
+                       episodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean [M], standard error [M])`` of ``Σ_t γ_m^t (1/n) Σ_i r_i^m(t)`` over
+    ``episodes`` episodes sampled under θ ``[n, S, A]``: what an exact evaluator's J must match
+    within a few standard errors (float64 from the float32 rollout)."""
+    from netmorl.algos.policy import discounted_returns, rollout
+
+    traj = jax.jit(rollout, static_argnums=(0, 3))(
+        env, jnp.asarray(theta, jnp.float32), key, episodes
+    )
+    returns = np.asarray(
+        discounted_returns(traj.rewards.mean(axis=2), jnp.asarray(env.spec.gamma)), np.float64
+    )  # [B, M]
+    return returns.mean(axis=0), returns.std(axis=0, ddof=1) / np.sqrt(episodes)
