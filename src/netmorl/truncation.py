@@ -50,12 +50,13 @@ __all__ = [
 
 
 # ---- per-agent returns and the reward-truncated gradient --------------------------------------
-def _per_agent_fn(env: NetworkedEnv) -> tuple[Any, Any]:
-    """``(fn(theta, tables) -> [n, M], tables)``: every agent's own discounted return."""
+def _per_agent_fn(env: NetworkedEnv, model: EnumeratedModel | None = None) -> tuple[Any, Any]:
+    """``(fn(theta, tables) -> [n, M], tables)``: every agent's own discounted return (the
+    factorised evaluator's, else by enumeration of ``model``, built if not given)."""
     ev = exact.evaluator(env)
     if ev.method == "factorised":
         return ev.objective_fn.per_agent, ev.tables  # type: ignore[attr-defined]
-    model = enumerate_model(env)
+    model = enumerate_model(env) if model is None else model
     with jax.enable_x64(True):
         tables = {name: jnp.asarray(value) for name, value in model._asdict().items()
                   if name != "horizon"}
@@ -76,18 +77,22 @@ def _per_agent_fn(env: NetworkedEnv) -> tuple[Any, Any]:
     return per_agent, tables
 
 
-def agent_objectives(env: NetworkedEnv, theta: Any) -> np.ndarray:
+def agent_objectives(env: NetworkedEnv, theta: Any,
+                     model: EnumeratedModel | None = None) -> np.ndarray:
     """``[n, M]`` every agent's own return ``J^{(i),m} = E[Σ_t γ_m^t r_i^m(t)]``; their mean
-    over agents is :func:`netmorl.exact.objectives`."""
-    fn, tables = _per_agent_fn(env)
+    over agents is :func:`netmorl.exact.objectives`. ``model``: the enumerated model, if
+    already built (environments without a factorised evaluator)."""
+    fn, tables = _per_agent_fn(env, model)
     with jax.enable_x64(True):
         value = jax.jit(fn)(jnp.asarray(_theta(env, theta)), tables)
     return np.asarray(value, np.float64)
 
 
-def agent_jacobian(env: NetworkedEnv, theta: Any) -> np.ndarray:
-    """``[n, M, n, S, A]``: ``∂J^{(j),m} / ∂θ_i`` at θ, agent j first."""
-    fn, tables = _per_agent_fn(env)
+def agent_jacobian(env: NetworkedEnv, theta: Any,
+                   model: EnumeratedModel | None = None) -> np.ndarray:
+    """``[n, M, n, S, A]``: ``∂J^{(j),m} / ∂θ_i`` at θ, agent j first (``model`` as for
+    :func:`agent_objectives`)."""
+    fn, tables = _per_agent_fn(env, model)
     with jax.enable_x64(True):
         jac = jax.jit(jax.jacrev(fn))(jnp.asarray(_theta(env, theta)), tables)
     return np.asarray(jac, np.float64)

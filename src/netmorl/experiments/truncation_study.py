@@ -134,7 +134,7 @@ def _gradient_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
     model = tr.enumerate_model(env) if enumerable else None
     thetas = _thetas(env, budget.random_thetas)
     references = {label: exact.gradients(env, theta) for label, theta in thetas}
-    jacobians = {label: tr.agent_jacobian(env, theta) for label, theta in thetas}
+    jacobians = {label: tr.agent_jacobian(env, theta, model) for label, theta in thetas}
     central_q = ({label: tr.action_averaged_q(env, theta, model=model) for label, theta in thetas}
                  if model is not None else {})
     rows = []
