@@ -564,8 +564,15 @@ def test_a_ray_that_cannot_start_exits_2_and_writes_nothing(tmp_path, monkeypatc
 
 
 @pytest.mark.slow  # a real Ray cluster: its workers import JAX and compile (~20 s)
-def test_ray_retries_a_failing_run_once_and_records_it_while_the_others_finish(tmp_path):
+def test_ray_retries_a_failing_run_once_and_records_it_while_the_others_finish(
+    tmp_path, monkeypatch
+):
     ray = pytest.importorskip("ray")
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))  # Ray's token must not land in the home directory
+    monkeypatch.delenv("RAY_AUTH_TOKEN_PATH", raising=False)
+    sweeps._local_ray_token()  # the token this process's local clusters all share
     good = [RunSpec(**{**MOAC, "seed": s}) for s in (1, 2)]
     doomed = RunSpec(**{**MOAC, "seed": 5})
     doomed_dir = tmp_path / "runs" / doomed.run_name()

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import itertools
 import json
 import multiprocessing
@@ -578,6 +579,8 @@ def _local_ray_token() -> None:
     has one (``RAY_AUTH_TOKEN_PATH``, or that file), the token of the throwaway local
     cluster goes to Ray's own temporary folder (``$RAY_TMPDIR`` or the system's, then
     ``ray/``), readable by the user only, and ``RAY_AUTH_TOKEN_PATH`` points there.
+    The token is made once per process: Ray's driver keeps the first token it read, so a
+    second local cluster of the same process must be started with that same token.
     """
     if "RAY_AUTH_TOKEN_PATH" in os.environ or (Path.home() / ".ray" / "auth_token").exists():
         return
@@ -586,8 +589,14 @@ def _local_ray_token() -> None:
     path = folder / f"netmorl-auth-token-{os.getpid()}"
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as handle:
-        handle.write(secrets.token_hex(32))
+        handle.write(_process_token())
     os.environ["RAY_AUTH_TOKEN_PATH"] = str(path)
+
+
+@functools.cache
+def _process_token() -> str:
+    """This process's token for the local Ray clusters it starts (made on first use)."""
+    return secrets.token_hex(32)
 
 
 def _receive_files(run_dir: Path, files: Mapping[str, bytes]) -> None:
