@@ -24,6 +24,7 @@ nav:
   - Getting started: index.md
   - The method: method.md
   - Truncation, measured: truncation.md
+  - Success measures: measures.md
   - GT-MOAC implementation: gtmoac.md
   - Environments:
       - robot-paths-v0: envs/robot-paths.md

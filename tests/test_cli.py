@@ -178,13 +178,16 @@ def test_reproduce_calls_the_study(monkeypatch, tmp_path):
 def test_front_calls_trace_front(monkeypatch, tmp_path):
     """The wiring only: trace_front itself is tested in tests/test_front.py."""
     result = types.SimpleNamespace(nondominated=[[0, 1], [1, 0]], hypervolume=0.75,
-                                   reference_point=[-1.0, -1.0])  # fmt: skip
+                                   reference_point=[-1.0, -1.0], reference_rule="J(θ = 0), exact",
+                                   reference_gap=[0.5, 0.0, 0.25],
+                                   is_nondominated=[False, True, True])  # fmt: skip
     calls = fake_module(monkeypatch, "front", trace_front=lambda *a, **k: result)
     out = tmp_path / "front"
     run = invoke("front", "--env", "epidemic-v0", "--preferences", "1,0;0.5,0.5",
                  "--starts", "3", "--iterations", "7", "--seed", "2", "--out", out)  # fmt: skip
     ok(run)
     assert "2 non-dominated points; hypervolume 0.75" in run.stdout
+    assert "median 0.125, largest 0.25" in run.stdout  # of the non-dominated points only
     args, kwargs = calls[0]
     assert args == ("epidemic-v0", {})
     assert kwargs == {"preferences": [(1.0, 0.0), (0.5, 0.5)], "starts": 3, "iterations": 7,

@@ -38,12 +38,19 @@ def test_preference_vectors() -> None:
         front.preference_vectors(0, 2)
 
 
-def test_reference_point_is_nadir_minus_a_tenth_of_the_range() -> None:
-    points = np.array([[0.0, 5.0], [2.0, 1.0], [1.0, 1.0]])
-    ref = front.reference_point(points)
-    np.testing.assert_allclose(ref, [0.0 - 0.2, 1.0 - 0.4])
-    assert np.all(points > ref)
-    np.testing.assert_allclose(front.reference_point(np.array([[3.0, 3.0]])), [2.9, 2.9])
+def test_hypervolume_reference_is_the_uniform_policys_exact_j() -> None:
+    from netmorl import exact
+
+    env = netmorl.make(ENV, **TWO)
+    ref, rule = front.zero_reference(env)
+    zero = np.zeros((env.spec.n, env.spec.num_states, env.spec.num_actions))
+    np.testing.assert_allclose(ref, exact.objectives(env, zero))
+    assert rule == "J(θ = 0), exact"
+    big = netmorl.make("epidemic-v0", n=30)  # no exact evaluator: a fixed sampled estimate
+    ref1, rule1 = front.zero_reference(big)
+    ref2, _ = front.zero_reference(big)
+    np.testing.assert_array_equal(ref1, ref2)
+    assert "sampled from 4096 episodes" in rule1
 
 
 def test_scaled_rewards_scale_the_critic_and_the_gradients() -> None:
@@ -103,9 +110,9 @@ def test_front_hypervolume_matches_mo_and_brute_force(tiny_front: front.FrontRes
     r = tiny_front
     assert r.hypervolume == pytest.approx(hypervolume(r.nondominated, r.reference_point))
     assert r.hypervolume == pytest.approx(_hypervolume_2d(r.nondominated, r.reference_point))
-    everything = np.concatenate([r.points, r.start_points])
-    np.testing.assert_allclose(r.reference_point, front.reference_point(everything))
-    assert np.all(r.points > r.reference_point) and r.hypervolume > 0
+    env = netmorl.make(ENV, **TWO)
+    np.testing.assert_allclose(r.reference_point, front.zero_reference(env)[0])
+    assert r.hypervolume > 0 and r.reference_gap is None  # no exact front for two objectives
 
 
 @pytest.mark.slow

@@ -62,11 +62,12 @@ def test_paper_specs_are_the_study() -> None:
         assert methods == expected
 
 
-def _fake(J, ps, lam, wall, steps, J0=(-3.0, -2.0), ps0=1e-2):
+def _fake(J, ps, lam, wall, steps, J0=(-3.0, -2.0), ps0=1e-2, rows=None):
     summary = {"J": list(J), "J_exact": True, "pareto_stationarity": ps, "lambda": list(lam),
                "wall_time_s": wall, "agent_steps": steps, "J_initial": list(J0),
-               "pareto_stationarity_initial": ps0}
-    return SimpleNamespace(summary=summary)
+               "pareto_stationarity_initial": ps0, "iterations": 5, "n_agents": 2,
+               "env_kwargs": {"horizon": 5}}
+    return SimpleNamespace(summary=summary, rows=rows or [])
 
 
 def test_after_first_iteration_wall_time() -> None:
@@ -75,29 +76,67 @@ def test_after_first_iteration_wall_time() -> None:
     assert study._after_first(SimpleNamespace(rows=rows)) == 0.75
 
 
+#: A hand-made exact front of two objectives and its MGDA point.
+FRONT = SimpleNamespace(points=np.array([[-1.0, -1.0], [-0.5, -3.0]]),
+                        mgda_point=np.array([-1.0, -1.0]))
+
+
 def test_summary_table_numbers() -> None:
     runs = [_fake((-1.0, -2.0), 1e-4, (0.2, 0.8), 2.0, 100),
-            _fake((-2.0, -1.0), 1e-3, (0.4, 0.6), 4.0, 100)]
-    table = study.summary_table({"method": runs}, ("time", "congestion"))
+            _fake((-2.0, -0.5), 1e-3, (0.4, 0.6), 4.0, 100)]
+    table = study.summary_table({"method": runs}, ("time", "congestion"), FRONT)
     lines = table.splitlines()
-    assert lines[0].startswith("| method | runs | J[time] | J[congestion] | PS (exact)")
-    start = lines[2].split(" | ")
-    assert start[2:5] == ["-3.000", "-2.000", "1.00e-02"]
+    assert lines[0] == ("| method | runs | J[time] | J[congestion] | gap to exact front | "
+                        "dominated by exact MGDA | better than θ = 0 (time · congestion) | "
+                        "HV vs J(θ = 0) | PS (exact) |")
+    start = [c.strip() for c in lines[2].strip("|").split("|")]
+    # θ = 0 at (-3, -2): the front point (-1, -1) is better by min(2, 1) = 1.
+    assert start[2:6] == ["-3.000", "-2.000", "1.000", "—"] and start[-1] == "1.00e-02"
     cells = [c.strip() for c in lines[3].strip("|").split("|")]
     assert cells[0] == "method" and cells[1] == "2"
     assert cells[2] == f"{-1.5:.3f} ± {np.std([-1.0, -2.0]):.3f}"
-    assert cells[4] == f"{np.mean([1e-4, 1e-3]):.2e} ± {np.std([1e-4, 1e-3]):.2e}"
-    # PS fall: geometric mean of 1e-2/1e-4 = 100 and 1e-2/1e-3 = 10.
-    assert float(cells[5]) == pytest.approx(np.sqrt(1000.0), rel=1e-3)
-    assert cells[6] == "(0.30, 0.70)"
-    assert cells[7] == "3 [2–4]"  # median [min–max] of the wall times
-    assert cells[8] == cells[9] == "—"  # no compile time, no metrics rows in these fakes
-    assert cells[10] == "100"
-    timed = [_fake((-1.0, -2.0), 1e-4, (0.2, 0.8), 2.0, 100) for _ in range(3)]
+    # gaps: (-1, -2) is on the front's corner (0); (-2, -0.5) lies beyond it (-0.5).
+    assert cells[4] == "-0.250 [-0.500–0.000]"
+    assert cells[5] == "1 / 2"  # (-1, -1) dominates (-1, -2) only
+    assert cells[6] == "2 · 1 of 2"  # both beat -3 on time; only the second beats -2
+    assert cells[7] == "0.750 ± 0.750"  # HV: 2·0 and 1·1.5
+    assert cells[8] == f"{np.mean([1e-4, 1e-3]):.2e} ± {np.std([1e-4, 1e-3]):.2e}"
+    bare = study.summary_table({"method": runs}, ("time", "congestion"))  # no front
+    assert [c.strip() for c in bare.splitlines()[3].strip("|").split("|")][4:6] == ["—", "—"]
+
+
+def test_cost_table_numbers() -> None:
+    comm = [{"iteration": 4, "comm_sent_mean": 30.0, "comm_received_mean": 12.0}]
+    timed = [_fake((-1.0, -2.0), 1e-4, (0.2, 0.8), 2.0, 100, rows=comm) for _ in range(3)]
     for run, (total, comp) in zip(timed, ((9.0, 6.0), (3.0, 1.0), (4.0, 0.5)), strict=True):
         run.summary.update(total_s=total, compile_s=comp, run_s=total - comp - 0.5)
-    cells = study.summary_table({"m": timed}, ("time", "congestion")).splitlines()[3].split("|")
-    assert [c.strip() for c in cells[8:11]] == ["4 [3–9]", "1 [0.5–6]", "2.5 [1.5–3]"]
+    exact = [_fake((-1.0, -2.0), 1e-4, (0.5, 0.5), 1.0, 0)]
+    lines = study.cost_table({"m": timed, "central": exact}).splitlines()
+    cells = [c.strip() for c in lines[2].strip("|").split("|")]
+    # 100 agent-steps over 5 iterations of n = 2 robots and H = 5: 2 episodes per iteration.
+    assert cells[1:5] == ["2", "100", "42", "(0.20, 0.80)"]
+    assert cells[5:8] == ["4 [3–9]", "1 [0.5–6]", "2.5 [1.5–3]"]
+    central = [c.strip() for c in lines[3].strip("|").split("|")]
+    assert central[1] == "0 (exact gradients)" and central[3] == "— (central)"
+
+
+def test_compare_methods_by_epsilon_and_dominated_pairs() -> None:
+    a = np.array([[-1.0, -1.0], [-1.0, -1.2]])
+    b = np.array([[-2.0, -1.5], [-0.5, -3.0]])
+    c = study.compare_methods(a, b)
+    # A must shift by 0.5 to cover (-0.5, -3); B by 1.0 to cover (-1, -1) from (-2, -1.5)
+    # or (0.5, 2) from (-0.5, -3): min over B of max, then max over A.
+    assert c["eps_ab"] == pytest.approx(0.5) and c["eps_ba"] == pytest.approx(1.0)
+    assert (c["a_dominates"], c["b_dominates"], c["pairs"]) == (2, 0, 4)
+    assert c["verdict"] == "A" and study.compare_methods(b, a)["verdict"] == "B"
+    tie = study.compare_methods(np.array([[0.0, 1.0]]), np.array([[1.0, 0.0]]))
+    assert tie["verdict"] == "mixed" and tie["eps_ab"] == tie["eps_ba"] == 1.0
+
+
+def test_studies_give_moac_the_episodes_of_gtmoac() -> None:
+    from netmorl.algos import gtmoac
+
+    assert study.MOAC.overrides == {"batch_size": gtmoac.PRESETS["default"].batch_size}
 
 
 def _curve_run(J_by_update: dict[int, tuple[float, float]], iterations: int, seed: int = 0,
@@ -123,34 +162,39 @@ def test_has_converged_by_the_stated_criterion() -> None:
 
 
 def test_interpret_says_what_the_numbers_show() -> None:
-    # A dominates B on the means; A and C trade off; seed 1 of A is not better than θ = 0
-    # on every objective; B has not converged.
+    # A is ahead of B by ε and dominated pairs; A and C trade off; seed 1 of A is not better
+    # than θ = 0 on every objective; B has not converged.
     a = [_curve_run({0: (-3.0, -2.0), 90: (-1.0, -1.0), 100: (-1.0, -1.0)}, 100, seed=0),
          _curve_run({0: (-3.0, -2.0), 90: (-1.0, -2.5), 100: (-1.0, -2.5)}, 100, seed=1)]
     b = [_curve_run({0: (-3.0, -2.0), 90: (-2.5, -2.2), 100: (-1.5, -2.0)}, 100, seed=0)]
     c = [_curve_run({0: (-3.0, -2.0), 90: (-2.9, -0.5), 100: (-2.9, -0.5)}, 100, seed=0)]
-    text = study.interpret({"A": a, "B": b, "C": c}, ("time", "congestion"))
-    assert text[0] == ("A dominates B: its mean objectives are at least as good on every "
-                       "objective and better on at least one.")
-    assert len([t for t in text if t.endswith("better on at least one.")]) == 1  # none else
-    assert ("No method dominates the others among A, C: each is better on some objective "
-            "(A best on time; C best on congestion).") in text
+    text = study.interpret({"A": a, "B": b, "C": c}, ("time", "congestion"), FRONT)
+    # I_ε+(A, B): B's (-1.5, -2) is covered by A's (-1, -1) with room 0.5 to spare; B needs
+    # a shift of 1 to cover A's (-1, -1).
+    assert text[0] == ("A is ahead of B (I_ε+(A, B) = -0.500, I_ε+(B, A) = 1.000; A dominates "
+                       "1 and B 0 of the 2 seed pairs).")
+    # C's (-2.9, -0.5): A's (-1, -1) needs 0.5 more congestion; C needs 1.9 more time.
+    assert text[1] == ("Neither of A and C is ahead (I_ε+(A, C) = 0.500, I_ε+(C, A) = 1.900; "
+                       "A dominates 0 and C 0 of the 2 seed pairs).")
+    # Against FRONT: neither of A's points is dominated by a front point with a margin
+    # (gap 0); MGDA's (-1, -1) dominates (-1, -2.5) only.
+    assert ("A: gap to the exact front 0.000; exact MGDA's point from θ = 0 "
+            "dominates 1 of 2 run(s).") in text
     assert "A: 1 of 2 run(s) (seed 0) better than θ = 0 on every objective." in text
     assert "B: 0 of 1 run(s) better than θ = 0 on every objective." in text
-    d = [_curve_run({0: (-3.0, -2.0), 90: (-1.5, -0.8), 100: (-1.5, -0.8)}, 100)]  # between
-    middle = " ".join(study.interpret({"A": a[:1], "C": c, "D": d}, ("time", "congestion")))
-    assert "(A best on time; C best on congestion; D best on no single objective)." in middle
     assert text[-1].startswith("Converged (no objective moved by more than 1% of the largest")
     assert text[-1].endswith(": 3 of 4 runs; not converged: B.")
+    assert not any("dominates" in t and "ahead" not in t and "MGDA" not in t for t in text)
 
 
 def _table_rows(report: str, heading: str) -> dict[str, list[str]]:
+    """The rows of the first table (the outcome table) under ``heading``, by method."""
     section = report.split(heading, 1)[1].split("\n## ", 1)[0]
+    table = section.split("| method", 1)[1].split("\n\n", 1)[0]
     rows = {}
-    for line in section.splitlines():
-        if line.startswith("| ") and not line.startswith("| method"):
-            cells = [c.strip() for c in line.strip("|").split("|")]
-            rows[cells[0]] = cells
+    for line in table.splitlines()[2:]:  # past the header's rest and the rule
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        rows[cells[0]] = cells
     return rows
 
 
@@ -184,9 +228,9 @@ def test_reproduce_paper_tiny(
             cells = rows[method.label]
             assert cells[2:5] == [f"{result[f'J_{m}']:.3f}"
                                   for m in ("time", "congestion", "energy")]
-            assert cells[5] == f"{result['pareto_stationarity']:.2e}"
+            assert cells[9] == f"{result['pareto_stationarity']:.2e}"
         prefix = network.replace("-", "_")
-        for kind in ("objectives", "pareto_stationarity", "lambda", "wall_time"):
+        for kind in ("seeds", "objectives", "pareto_stationarity", "lambda", "wall_time"):
             png = tmp_path / "plots" / f"{prefix}_{kind}.png"
             assert png.read_bytes()[:4] == b"\x89PNG"
             assert f"(plots/{png.name})" in report

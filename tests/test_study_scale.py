@@ -15,12 +15,13 @@ TINY = study.Budget(iterations=2, seeds=1, eval_every=1, robots=(2, 4))
 
 
 def _table_rows(report: str, heading: str) -> dict[str, list[str]]:
+    """The rows of the first table (the outcome table) under ``heading``, by method."""
     section = report.split(heading, 1)[1].split("\n## ", 1)[0]
+    table = section.split("| method", 1)[1].split("\n\n", 1)[0]
     rows = {}
-    for line in section.splitlines():
-        if line.startswith("| ") and not line.startswith("| method"):
-            cells = [c.strip() for c in line.strip("|").split("|")]
-            rows[cells[0]] = cells
+    for line in table.splitlines()[2:]:  # past the header's rest and the rule
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        rows[cells[0]] = cells
     return rows
 
 

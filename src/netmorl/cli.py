@@ -917,13 +917,84 @@ def front(
     points = len(result.nondominated)
     _OUT.print(
         f"{points} non-dominated points; hypervolume {result.hypervolume:.6g} against the "
-        f"reference point ({', '.join(f'{v:.4g}' for v in result.reference_point)})",
+        f"reference point ({', '.join(f'{v:.4g}' for v in result.reference_point)}), "
+        f"{result.reference_rule}",
         markup=False,
     )
+    if result.reference_gap is not None:
+        import statistics
+
+        gaps = [float(g) for g, keep in zip(result.reference_gap, result.is_nondominated,
+                                            strict=True) if keep]
+        _OUT.print(f"gap to the exact reference front of the non-dominated points (> 0: "
+                   f"dominated by it): median {statistics.median(gaps):.3g}, largest "
+                   f"{max(gaps):.3g}", markup=False)
     typer.echo(f"wrote {out}")
 
 
 # ---- plot --------------------------------------------------------------------------------
+@app.command("reference-front")
+def reference_front(
+    network: Annotated[
+        list[str] | None,
+        typer.Option("--network", help="A robot-paths network (repeatable); default: "
+                     "3-3-2, 4-3-1 and 5-5-5-3, the fronts that ship with netmorl."),
+    ] = None,
+    env: EnvOption = "robot-paths-v0",
+    env_arg: EnvArgOption = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Folder of the front files (default: the user's cache "
+                     "folder, $XDG_CACHE_HOME/netmorl/fronts, where run summaries look first)."),
+    ] = None,
+    preferences: Annotated[int, typer.Option("--preferences", help="Preference vectors.")] = 15,
+    starts: Annotated[int, typer.Option("--starts", help="Starts: θ = 0 and random ones.")] = 4,
+    iterations: Annotated[int, typer.Option("--iterations", help="Exact steps per ascent.")] = 1000,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the random starts.")] = 0,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing front file.")] = False,
+    progress: ProgressOption = True,
+) -> None:
+    """Build the exact reference front of small networks (exact central MGDA and
+    exact-gradient scalarizations from many starts), against which every run's final J is
+    measured: its gap to the front, and whether exact MGDA dominates it.
+    """
+    from netmorl.envs import make
+    from netmorl.experiments import reference as refs
+
+    settings = refs.ReferenceSettings(preferences=preferences, starts=starts,
+                                      iterations=iterations, seed=seed)
+    folder = out if out is not None else refs.user_dir()
+    networks: list[str | None] = list(network or [])
+    if not networks:
+        networks = list(refs.REFERENCE_NETWORKS) if env == "robot-paths-v0" else [None]
+    jobs = []
+    for net in networks:
+        kwargs = _env_kwargs(net, env_arg)
+        resolved = make(env, **kwargs).kwargs
+        path = folder / refs.reference_filename(env, resolved)
+        if path.exists() and not force:
+            raise ValueError(f"{path} exists; give --force to replace it")
+        jobs.append((net, kwargs, path))
+    for net, kwargs, _ in jobs:
+        name = net or env
+        if progress:
+            from netmorl.experiments.progress import UnitProgress
+
+            total = refs.ascent_count(settings, make(env, **kwargs).spec.num_objectives)
+            with UnitProgress("ascents", total, title=f"reference {name}",
+                              every=max(1, total // 10)) as bar:
+                front_ = refs.build_reference(
+                    env, kwargs, settings, progress=lambda done, _: bar.update(done)
+                )
+        else:
+            front_ = refs.build_reference(env, kwargs, settings)
+        written = refs.write_reference(front_, folder)
+        mgda = ", ".join(f"{v:.4g}" for v in front_.mgda_point)
+        _OUT.print(f"{name}: {len(front_.points)} non-dominated of {front_.candidates} exact "
+                   f"points; exact MGDA from θ = 0 at ({mgda})", markup=False)
+        typer.echo(f"wrote {written}")
+
+
 @app.command()
 def plot(
     directory: Annotated[Path, typer.Argument(help="A run directory or a sweep directory.")],

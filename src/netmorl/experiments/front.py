@@ -26,10 +26,14 @@ exactly where the environment has an exact evaluator (:mod:`netmorl.exact`), els
 last sampled estimate.
 
 Front and hypervolume: the non-dominated final points (:func:`netmorl.mo.non_dominated`,
-maximisation) and their hypervolume (:func:`netmorl.mo.hypervolume`, moocore) against the
-reference point ``nadir − 0.1 · range``: per objective the worst value over every final point
-and every start, minus 10 % of that objective's range over the same points (1 where the range
-is 0). It is stored with the result.
+maximisation) and their hypervolume (:func:`netmorl.mo.hypervolume`, moocore) against a fixed
+reference point, ``J(θ = 0)``: the objectives of the uniform policy, exact where the
+environment has an exact evaluator, else estimated from :data:`ZERO_EPISODES` episodes with
+key 0. It depends on the environment only, so hypervolumes of two fronts of one
+environment compare; a point that is not better than the uniform policy on every objective
+adds nothing. Where an exact reference front of the environment exists
+(:mod:`netmorl.experiments.reference`), each final point's gap to it
+(:func:`netmorl.experiments.measures.front_gap`) is stored too.
 
 Files in ``out_dir``: ``front.json`` (everything), ``front.csv`` (one row per run) and
 ``front.png`` (or ``.svg``, ``.pdf``: a 2-D scatter, or pairwise panels for M ≥ 3 that ring
@@ -53,14 +57,16 @@ import numpy as np
 
 from netmorl.envs.base import EnvState, NetworkedEnv
 from netmorl.experiments import store
+from netmorl.experiments.reference import random_starts as _random_starts
+from netmorl.mo.pareto import preference_vectors
 
 __all__ = [
     "MODES",
     "FrontResult",
     "ScaledRewards",
     "preference_vectors",
-    "reference_point",
     "trace_front",
+    "zero_reference",
 ]
 
 #: The weighting modes of :func:`trace_front`.
@@ -72,8 +78,8 @@ MODE_NOTES = {
 }
 #: Mixing weight δ that pulls the preferences of ``scaled_min_norm`` into the interior.
 INTERIOR_MIX = 0.2
-#: Reference point margin, as a fraction of each objective's range.
-REFERENCE_MARGIN = 0.1
+#: Episodes of the sampled J(θ = 0) where no exact evaluator exists.
+ZERO_EPISODES = 4096
 
 
 # ---- preference-scaled rewards ---------------------------------------------------------------
@@ -134,41 +140,18 @@ class ScaledRewards(NetworkedEnv):
 
 
 # ---- preferences and the reference point -----------------------------------------------------
-def preference_vectors(count: int, num_objectives: int) -> np.ndarray:
-    """``count`` preference vectors spread over the simplex Δ_M, ``[count, M]``.
+def zero_reference(env: NetworkedEnv) -> tuple[np.ndarray, str]:
+    """``(J(θ = 0) [M], how it was computed)``: the fixed hypervolume reference point
+    (module docstring)."""
+    from netmorl import exact
+    from netmorl.testing import sampled_objectives
 
-    The rows of the coarsest :func:`netmorl.mo.simplex_grid` with at least ``count`` points;
-    when it has more, a deterministic farthest-point subset that starts from the vertices
-    (so 3 vectors for M = 2 are (1, 0), (½, ½), (0, 1)), in the grid's order.
-    """
-    from netmorl.mo import simplex_grid
-
-    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-        raise ValueError(f"the number of preferences must be a positive integer, got {count!r}")
-    if num_objectives == 1:
-        return np.ones((1, 1))
-    divisions = 1
-    while math.comb(divisions + num_objectives - 1, num_objectives - 1) < count:
-        divisions += 1
-    grid = simplex_grid(num_objectives, divisions)
-    if len(grid) == count:
-        return grid
-    vertices = [int(np.flatnonzero(np.all(np.isclose(grid, e), axis=1))[0])
-                for e in np.eye(num_objectives)]
-    chosen = vertices[:count]
-    while len(chosen) < count:
-        dist = np.min(np.linalg.norm(grid[:, None] - grid[chosen][None], axis=-1), axis=1)
-        chosen.append(int(np.argmax(dist)))
-    return grid[sorted(chosen)]
-
-
-def reference_point(points: np.ndarray, margin: float = REFERENCE_MARGIN) -> np.ndarray:
-    """``nadir − margin · range`` per objective (maximisation), ``[M]``: worse than every
-    point of ``points [P, M]`` (a range of 0 counts as 1)."""
-    points = np.asarray(points, dtype=np.float64)
-    low, high = points.min(axis=0), points.max(axis=0)
-    spread = np.where(high - low > 0, high - low, 1.0)
-    return low - margin * spread
+    spec = env.spec
+    zero = np.zeros((spec.n, spec.num_states, spec.num_actions))
+    if exact.supports(env):
+        return np.asarray(exact.objectives(env, zero), dtype=np.float64), "J(θ = 0), exact"
+    mean, _ = sampled_objectives(env, zero, jax.random.key(0), ZERO_EPISODES)
+    return mean, f"J(θ = 0), sampled from {ZERO_EPISODES} episodes with key 0"
 
 
 # ---- the result ------------------------------------------------------------------------------
@@ -182,7 +165,11 @@ class FrontResult:
         is_nondominated: ``[P]`` bool, the run's point is on the traced front.
         nondominated: ``[K, M]`` the non-dominated points (``points[is_nondominated]``).
         hypervolume: hypervolume of ``nondominated`` against ``reference_point``.
-        reference_point: ``[M]`` the hypervolume reference (module docstring).
+        reference_point: ``[M]`` the hypervolume reference, ``J(θ = 0)`` (module docstring).
+        reference_rule: how ``reference_point`` was computed.
+        reference_gap: ``[P]`` each point's gap to the exact reference front
+            (:func:`netmorl.experiments.measures.front_gap`), or None without one.
+        reference_front: the exact reference front's points ``[K, M]``, or None.
         modes: ``[P]`` weighting mode of each run.
         preferences: ``[P, M]`` preference vector ``w`` of each run (as given; the scaled
             mode uses its interior version, ``scales``).
@@ -201,6 +188,9 @@ class FrontResult:
     nondominated: np.ndarray
     hypervolume: float
     reference_point: np.ndarray
+    reference_rule: str
+    reference_gap: np.ndarray | None
+    reference_front: np.ndarray | None
     modes: tuple[str, ...]
     preferences: np.ndarray
     scales: np.ndarray
@@ -212,19 +202,12 @@ class FrontResult:
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able form (what ``front.json`` holds)."""
-        data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name != "reference_front"}  # the reference front has its own file
         return store.json_safe({**data, "out_dir": str(self.out_dir)})
 
 
 # ---- tracing ---------------------------------------------------------------------------------
-def _random_starts(env: NetworkedEnv, starts: int, seed: int, init_scale: float) -> np.ndarray:
-    """``[R, n, S, A]`` float32 logits ``init_scale · N(0, 1)``, from ``seed``."""
-    spec = env.spec
-    key = jax.random.fold_in(jax.random.key(seed), 10_000)  # apart from the runs' keys
-    shape = (starts, spec.n, spec.num_states, spec.num_actions)
-    return np.asarray(init_scale * jax.random.normal(key, shape, jnp.float32))
-
-
 def _evaluate(env: NetworkedEnv, theta: np.ndarray) -> tuple[np.ndarray, float] | None:
     """Exact ``(J [M], PS)`` at θ, or None without an exact evaluator."""
     from netmorl import exact
@@ -279,7 +262,9 @@ def trace_front(
     from netmorl.algos import gtmoac
     from netmorl.algos.runner import train_loop
     from netmorl.envs import make
+    from netmorl.experiments.measures import front_gap
     from netmorl.experiments.plots import check_format
+    from netmorl.experiments.reference import find_reference
     from netmorl.mo import hypervolume, non_dominated
 
     check_format(fmt)
@@ -352,7 +337,9 @@ def trace_front(
     else:
         start_points = np.zeros((0, num_obj))
     mask = non_dominated(points)
-    ref = reference_point(np.concatenate([points, start_points]))
+    ref, rule = zero_reference(env)
+    known = find_reference(env_id, env.kwargs)
+    gaps = None if known is None else np.asarray([front_gap(p, known.points) for p in points])
     result = FrontResult(
         objectives=tuple(env.spec.objectives),
         points=points,
@@ -360,6 +347,9 @@ def trace_front(
         nondominated=points[mask],
         hypervolume=hypervolume(points[mask], ref),
         reference_point=ref,
+        reference_rule=rule,
+        reference_gap=gaps,
+        reference_front=None if known is None else known.points,
         modes=tuple(rec["mode"] for rec in records),
         preferences=np.stack([rec["preference"] for rec in records]),
         scales=np.stack([rec["scale"] for rec in records]),
@@ -431,9 +421,6 @@ def _write(
             "iterations": iterations,
             "seed": seed,
             "init_scale": init_scale,
-            "reference_point_rule": (
-                f"nadir - {REFERENCE_MARGIN} * range over final points and starts"
-            ),
             **result.to_json(),
         },
     )
@@ -445,6 +432,8 @@ def _write(
         row.update({f"scale_{m}": float(result.scales[k, j]) for j, m in enumerate(names)})
         row.update({f"J_{m}": float(result.points[k, j]) for j, m in enumerate(names)})
         row["pareto_stationarity"] = float(result.pareto_stationarity[k])
+        if result.reference_gap is not None:
+            row["gap_to_exact_front"] = float(result.reference_gap[k])
         row["nondominated"] = bool(result.is_nondominated[k])
         rows.append(row)
     store.atomic_write_csv(out / "front.csv", rows, list(rows[0]))
@@ -458,6 +447,7 @@ def _write(
         mode_notes=MODE_NOTES,
         reference_point=result.reference_point,
         start_points=result.start_points,
+        exact_front=result.reference_front,
         title=f"{plots.env_label(env_id, env_kwargs)}: {kind}, hypervolume "
         f"{result.hypervolume:.4g}",
     )

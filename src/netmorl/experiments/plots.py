@@ -547,6 +547,7 @@ def plot_front(
     mode_notes: Mapping[str, str] | None = None,
     reference_point: np.ndarray | None = None,
     start_points: np.ndarray | None = None,
+    exact_front: np.ndarray | None = None,
     title: str = "",
 ) -> Path:
     """Scatter of final objective vectors; non-dominated points bold, dominated ones faded.
@@ -566,6 +567,7 @@ def plot_front(
         mode_notes: mode → a few words on what it is, shown in the legend.
         reference_point: ``[M]`` hypervolume reference point, drawn as a cross.
         start_points: ``[R, M]`` objectives at the starts θ₀, drawn as grey stars.
+        exact_front: ``[K, M]`` an exact reference front, drawn as small grey dots behind.
     """
     from netmorl.mo import non_dominated
 
@@ -587,6 +589,10 @@ def plot_front(
     handles: dict[str, Any] = {}
     for k, (a, b) in enumerate(pairs):
         ax = axes[0, k]
+        if exact_front is not None and len(exact_front):
+            ef = np.asarray(exact_front)
+            handles["exact reference front"] = ax.scatter(ef[:, a], ef[:, b], s=4,
+                                                          color="0.8", zorder=0)
         if start_points is not None and len(start_points):
             sp = np.asarray(start_points)
             handles["starts θ₀"] = ax.scatter(sp[:, a], sp[:, b], marker="*", s=60,

@@ -49,7 +49,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from netmorl.experiments import store
+from netmorl.experiments import measures, store
 from netmorl.experiments.spec import RunSpec
 
 __all__ = [
@@ -457,6 +457,7 @@ def summarize(spec: RunSpec, env: Any, rows: Sequence[dict[str, Any]]) -> dict[s
         "lambda": results["lambda"],
         "J_initial": first.get("J_exact"),
         "pareto_stationarity_initial": first.get("ps_exact"),
+        **measures.run_measures(env, spec.env_id, results["J"] if results["J_exact"] else None),
         "wall_time_s": float(sum(r.get("wall_time_s", 0.0) for r in steps)),
         # Iteration 0 includes compiling the update and the exact evaluator.
         "wall_time_first_s": float(steps[0].get("wall_time_s", 0.0)) if steps else 0.0,

@@ -131,7 +131,10 @@ class Method:
 GTMOAC_PAPER = Method("GT-MOAC κ=1 (paper: no baseline)", "gtmoac", "paper", {"kappa": 1})
 GTMOAC_DEFAULT = Method("GT-MOAC κ=1 (default: baseline)", "gtmoac", "default", {"kappa": 1})
 CENTRAL = Method("exact central MGDA", "central", deterministic=True)
-MOAC = Method("MOAC (centralized critic)", "moac")
+#: GT-MOAC's episodes per iteration in its ``default`` preset; MOAC samples as many in the
+#: studies, so that the two spend equal samples per iteration (the cost table shows it).
+EQUAL_BATCH = 16
+MOAC = Method("MOAC (centralized critic)", "moac", overrides={"batch_size": EQUAL_BATCH})
 
 
 def paper_methods(network: str) -> tuple[Method, ...]:
@@ -235,11 +238,12 @@ def _mean_std(values: Sequence[float | None] | np.ndarray, fmt: str) -> str:
 
 
 def _median_range(values: Sequence[float | None], fmt: str) -> str:
-    """``median [min–max]`` of the values given (one value alone; ``—`` without any)."""
+    """``median [min–max]`` of the values given (one value alone, or where all are equal;
+    ``—`` without any)."""
     arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
     if arr.size == 0:
         return "—"
-    if arr.size == 1:
+    if arr.size == 1 or arr.min() == arr.max():
         return format(float(arr[0]), fmt)
     return (f"{format(float(np.median(arr)), fmt)} [{format(float(arr.min()), fmt)}–"
             f"{format(float(arr.max()), fmt)}]")
@@ -255,82 +259,180 @@ def run_times(result: Any) -> tuple[float | None, float | None, float | None]:
     return summary.get("wall_time_s"), summary.get("wall_time_first_s"), _after_first(result)
 
 
-def summary_table(
-    by_method: Mapping[str, Sequence[Any]], objectives: Sequence[str]
-) -> str:
-    """The Markdown table of one network: one row per method, plus θ₀.
+def _front_of(runs: Sequence[Any]) -> Any:
+    """The exact reference front of the runs' environment, or None."""
+    from netmorl.experiments.reference import find_reference
 
-    Columns: runs; exact final ``J[m]`` (mean ± std over seeds); exact final PS (mean ± std)
-    and its fall from θ₀ (geometric mean of PS(θ₀)/PS over seeds); the final λ (mean); the
-    seconds per run (:func:`run_times`: whole, JAX compilation, running), each as median
-    [min–max] over seeds; agent-steps per run.
+    summary = runs[0].summary
+    return find_reference(summary.get("env", ENV_ID), summary.get("env_kwargs") or {})
+
+
+def _zero_point(runs: Sequence[Any]) -> np.ndarray | None:
+    """``J(θ = 0) [M]``: every run of a study starts at θ = 0, so its initial exact J."""
+    summary = runs[0].summary
+    zero = summary.get("J_zero") or summary.get("J_initial")
+    return None if zero is None else np.asarray(zero, dtype=np.float64)
+
+
+def _count(flags: Sequence[bool]) -> str:
+    return f"{sum(bool(f) for f in flags)} / {len(flags)}"
+
+
+def summary_table(
+    by_method: Mapping[str, Sequence[Any]], objectives: Sequence[str], front: Any = None
+) -> str:
+    """The outcome table of one network: one row per method, plus θ = 0.
+
+    Columns (docs/measures.md): runs; exact final ``J[m]`` (mean ± std over seeds); the gap
+    to the exact reference front (median [min–max] over seeds; > 0: the front is better by
+    that much on every objective); how many runs exact central MGDA's point from θ = 0
+    dominates; per objective, how many runs beat θ = 0; the hypervolume against the fixed
+    reference J(θ = 0) (mean ± std); exact final PS (mean ± std), which alone cannot tell
+    success from failure.
 
     Args:
         by_method: method label → the :class:`~netmorl.experiments.run.RunResult` of its runs.
         objectives: the objective names.
+        front: the exact :class:`~netmorl.experiments.reference.ReferenceFront`, or None
+            (its columns then show ``—``).
     """
+    from netmorl.experiments.measures import better_than, front_gap, point_hypervolume
+    from netmorl.mo import dominates
+
     header = (
         ["method", "runs"]
         + [f"J[{name}]" for name in objectives]
-        + [
-            "PS (exact)",
-            "PS fall ×",
-            "final λ",
-            "time / run (s)",
-            "compile (s)",
-            "run (s)",
-            "agent-steps / run",
-        ]
+        + ["gap to exact front", "dominated by exact MGDA", "better than θ = 0 ("
+           + " · ".join(objectives) + ")", "HV vs J(θ = 0)", "PS (exact)"]
     )
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    first = next(iter(by_method.values()))[0].summary
-    start = first.get("J_initial") or [math.nan] * len(objectives)
-    start_ps = first.get("pareto_stationarity_initial")
+    first_runs = next(iter(by_method.values()))
+    zero = _zero_point(first_runs)
+    start_ps = first_runs[0].summary.get("pareto_stationarity_initial")
+    gap0 = "—" if front is None or zero is None else f"{front_gap(zero, front.points):.3f}"
     start_cells = (
         ["θ = 0 (uniform start)", "—"]
-        + [f"{v:.3f}" for v in start]
-        + [f"{start_ps:.2e}" if start_ps is not None else "—", "1", "—", "—", "—", "—", "—"]
+        + ([f"{v:.3f}" for v in zero] if zero is not None else ["—"] * len(objectives))
+        + [gap0, "—", "—", "0" if zero is not None else "—",
+           f"{start_ps:.2e}" if start_ps is not None else "—"]
     )
     lines.append("| " + " | ".join(start_cells) + " |")
     for label, runs in by_method.items():
         summaries = [r.summary for r in runs]
         J = np.asarray([s["J"] for s in summaries], dtype=np.float64)
-        ps = [s["pareto_stationarity"] for s in summaries]
-        falls = [
-            s["pareto_stationarity_initial"] / s["pareto_stationarity"]
-            for s in summaries
-            if s.get("pareto_stationarity_initial") and s.get("pareto_stationarity")
-        ]
-        fall = f"{math.exp(float(np.mean(np.log(falls)))):.3g}" if falls else "—"
-        lam = np.asarray([s["lambda"] for s in summaries], dtype=np.float64).mean(axis=0)
         exact = all(s.get("J_exact") for s in summaries)
+        if front is not None and exact:
+            gaps = _median_range([front_gap(j, front.points) for j in J], ".3f")
+            dominated = _count([dominates(front.mgda_point, j) for j in J])
+        else:
+            gaps = dominated = "—"
+        if zero is not None and exact:
+            better = np.asarray([better_than(j, zero) for j in J])
+            beats = " · ".join(str(int(better[:, m].sum())) for m in range(len(objectives)))
+            beats += f" of {len(J)}"
+            hv = _mean_std([point_hypervolume(j, zero) for j in J], ".3f")
+        else:
+            beats = hv = "—"
         cells = (
             [label + ("" if exact else " (sampled J)"), str(len(runs))]
             + [_mean_std(J[:, m], ".3f") for m in range(len(objectives))]
-            + [
-                _mean_std(ps, ".2e"),
-                fall,
-                "(" + ", ".join(f"{v:.2f}" for v in lam) + ")",
-                *(
-                    _median_range([run_times(r)[k] for r in runs], ".3g")
-                    for k in range(3)
-                ),
-                f"{int(np.mean([s['agent_steps'] for s in summaries])):,}",
-            ]
+            + [gaps, dominated, beats, hv,
+               _mean_std([s["pareto_stationarity"] for s in summaries], ".2e")]
         )
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _episodes_per_iteration(summary: Mapping[str, Any]) -> float | None:
+    """Episodes sampled per iteration: agent-steps ÷ (iterations · n · H)."""
+    horizon = (summary.get("env_kwargs") or {}).get("horizon")
+    iterations, n = summary.get("iterations"), summary.get("n_agents")
+    if not horizon or not iterations or not n:
+        return None
+    return float(summary["agent_steps"]) / (iterations * n * horizon)
+
+
+def _communication_per_agent(run: Any) -> float | None:
+    """Numbers one agent sends and receives per iteration (mean over agents), from the
+    last metrics row; None where the algorithm communicates nothing it counts."""
+    rows = [r for r in (getattr(run, "rows", None) or []) if r.get("comm_sent_mean") is not None]
+    if not rows:
+        return None
+    return float(rows[-1]["comm_sent_mean"]) + float(rows[-1].get("comm_received_mean") or 0.0)
+
+
+def cost_table(by_method: Mapping[str, Sequence[Any]]) -> str:
+    """What each method spends, one row per method: episodes per iteration, agent-steps per
+    run, numbers each agent sends and receives per iteration, the final λ (mean over
+    seeds), and the seconds per run (:func:`run_times`: whole, JAX compilation, running),
+    each as median [min–max] over seeds."""
+    header = ["method", "episodes / iteration", "agent-steps / run", "comm / agent / iteration",
+              "final λ", "time / run (s)", "compile (s)", "run (s)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for label, runs in by_method.items():
+        summaries = [r.summary for r in runs]
+        episodes = [_episodes_per_iteration(s) for s in summaries]
+        comm = [_communication_per_agent(r) for r in runs]
+        lam = np.asarray([s["lambda"] for s in summaries], dtype=np.float64).mean(axis=0)
+        cells = [
+            label,
+            "0 (exact gradients)" if all(e == 0 for e in episodes) else _median_range(
+                episodes, ".3g"),
+            f"{int(np.mean([s['agent_steps'] for s in summaries])):,}",
+            _median_range(comm, ",.0f") if any(c is not None for c in comm) else "— (central)",
+            "(" + ", ".join(f"{v:.2f}" for v in lam) + ")",
+            *(_median_range([run_times(r)[k] for r in runs], ".3g") for k in range(3)),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def compare_methods(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
+    """Two methods' final points compared as sets (maximisation).
+
+    Args:
+        a, b: ``[N_a, M]`` and ``[N_b, M]`` per-seed final objectives.
+
+    Returns:
+        ``eps_ab = I_ε+(A, B)`` (the shift A needs to weakly dominate every point of B; the
+        smaller of ``eps_ab`` and ``eps_ba`` belongs to the set that covers the other
+        better), ``eps_ba``, ``a_dominates`` / ``b_dominates`` (how many of the
+        ``N_a · N_b`` seed pairs one side dominates), ``pairs``, and ``verdict``: ``"A"``
+        when ``eps_ab < eps_ba`` and A dominates more pairs than B, ``"B"`` the other way
+        round, else ``"mixed"`` (a smaller ε alone, with no more dominated pairs, is a
+        trade-off, not a win).
+    """
+    from netmorl.mo import dominates, epsilon_additive
+
+    eps_ab, eps_ba = epsilon_additive(a, b), epsilon_additive(b, a)
+    ab = sum(dominates(x, y) for x in a for y in b)
+    ba = sum(dominates(y, x) for x in a for y in b)
+    verdict = "A" if eps_ab < eps_ba and ab > ba else "B" if eps_ba < eps_ab and ba > ab else (
+        "mixed")
+    return {"eps_ab": eps_ab, "eps_ba": eps_ba, "a_dominates": ab, "b_dominates": ba,
+            "pairs": len(a) * len(b), "verdict": verdict}
+
+
+def comparison_table(by_method: Mapping[str, Sequence[Any]]) -> str:
+    """Every pair of methods compared by :func:`compare_methods`, one row per pair."""
+    labels = list(by_method)
+    points = {k: np.asarray([r.summary["J"] for r in v], dtype=np.float64)
+              for k, v in by_method.items()}
+    header = ["A", "B", "I_ε+(A, B)", "I_ε+(B, A)", "pairs A ≻ B", "pairs B ≻ A", "ahead"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for i, a in enumerate(labels):
+        for b in labels[i + 1:]:
+            c = compare_methods(points[a], points[b])
+            ahead = {"A": a, "B": b}.get(c["verdict"], "mixed")
+            lines.append(f"| {a} | {b} | {c['eps_ab']:.3f} | {c['eps_ba']:.3f} | "
+                         f"{c['a_dominates']} / {c['pairs']} | {c['b_dominates']} / "
+                         f"{c['pairs']} | {ahead} |")
     return "\n".join(lines)
 
 
 #: A run has converged when no objective moved by more than this fraction of the largest
 #: |J| between the exact evaluation nearest 90 % of the run and the final one.
 CONVERGED_RTOL = 0.01
-
-
-def dominates(a: Sequence[float], b: Sequence[float]) -> bool:
-    """``a`` Pareto-dominates ``b`` (maximisation): ≥ on every objective, > on one."""
-    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return bool(np.all(x >= y) and np.any(x > y))
 
 
 def has_converged(updates: np.ndarray, J: np.ndarray, iterations: int) -> bool | None:
@@ -362,36 +464,50 @@ def _converged_runs(runs: Sequence[Any]) -> list[bool | None]:
     return out
 
 
-def interpret(by_method: Mapping[str, Sequence[Any]], objectives: Sequence[str]) -> list[str]:
-    """Sentences that say what a network's table shows, each derived from its numbers:
-    which method's mean objectives dominate which (Pareto dominance of the means over
-    seeds), how many seeds of each method beat θ = 0 on every objective, and how many runs
-    have converged by the criterion of :func:`has_converged`.
+def interpret(
+    by_method: Mapping[str, Sequence[Any]], objectives: Sequence[str], front: Any = None
+) -> list[str]:
+    """Sentences that say what a network's tables show, each derived from its numbers: which
+    method is ahead of which by the set comparison of :func:`compare_methods` (ε-indicator
+    and dominated seed pairs, not PS), how far each method's runs are from the exact
+    reference front and how many exact central MGDA dominates (with ``front``), how many
+    seeds of each method beat θ = 0 on every objective, and how many runs have converged by
+    the criterion of :func:`has_converged`.
 
     Args:
         by_method: method label → its runs (each with ``summary`` and, for the convergence
             check, ``per_objective``; :class:`~netmorl.experiments.run.RunResult`).
         objectives: the objective names.
+        front: the exact reference front (:mod:`netmorl.experiments.reference`), or None.
     """
-    means = {label: np.mean([r.summary["J"] for r in runs], axis=0)
-             for label, runs in by_method.items()}
+    from netmorl.experiments.measures import front_gap
+    from netmorl.mo import dominates
+
+    points = {label: np.asarray([r.summary["J"] for r in runs], dtype=np.float64)
+              for label, runs in by_method.items()}
+    labels = list(points)
     sentences: list[str] = []
-    labels = list(means)
-    pairs = [(a, b) for a in labels for b in labels if a != b and dominates(means[a], means[b])]
-    for a, b in pairs:
-        sentences.append(f"{a} dominates {b}: its mean objectives are at least as good on "
-                         f"every objective and better on at least one.")
-    undominated = [a for a in labels if not any(dominates(means[b], means[a]) for b in labels)]
-    best = {a: [name for m, name in enumerate(objectives)
-                if means[a][m] >= max(means[b][m] for b in undominated)] for a in undominated}
-    if len(undominated) > 1:
-        sentences.append(
-            "No method dominates the others among " + ", ".join(undominated) + ": each is "
-            "better on some objective (" + "; ".join(
-                f"{a} " + (("best on " + ", ".join(best[a])) if best[a]
-                           else "best on no single objective")
-                for a in undominated) + ")."
-        )
+    for i, a in enumerate(labels):
+        for b in labels[i + 1:]:
+            c = compare_methods(points[a], points[b])
+            numbers = (f"I_ε+({a}, {b}) = {c['eps_ab']:.3f}, I_ε+({b}, {a}) = "
+                       f"{c['eps_ba']:.3f}; {a} dominates {c['a_dominates']} and {b} "
+                       f"{c['b_dominates']} of the {c['pairs']} seed pairs")
+            if c["verdict"] == "mixed":
+                sentences.append(f"Neither of {a} and {b} is ahead ({numbers}).")
+            else:
+                win, lose = (a, b) if c["verdict"] == "A" else (b, a)
+                sentences.append(f"{win} is ahead of {lose} ({numbers}).")
+    if front is not None:
+        for label, runs in by_method.items():
+            if not all(r.summary.get("J_exact") for r in runs):
+                continue
+            gaps = [front_gap(j, front.points) for j in points[label]]
+            dominated = sum(dominates(front.mgda_point, j) for j in points[label])
+            sentences.append(
+                f"{label}: gap to the exact front {_median_range(gaps, '.3f')}; exact MGDA's "
+                f"point from θ = 0 dominates {dominated} of {len(gaps)} run(s)."
+            )
     for label, runs in by_method.items():
         start = runs[0].summary.get("J_initial")
         if start is not None:
@@ -450,24 +566,40 @@ def _network_section(
     heading: str,
     fmt: str = "png",
 ) -> tuple[str, str]:
-    """``(markdown section, table)`` of one network, writing its four plots."""
+    """``(markdown section, tables)`` of one network, writing its plots."""
+    from netmorl.experiments.seed_plots import plot_seed_strips
+
     some = next(iter(by_method.values()))[0]
     objectives = some.objectives
     n = some.summary.get("n_agents")
-    table = summary_table(by_method, objectives)
+    front = _front_of(next(iter(by_method.values())))
+    table = summary_table(by_method, objectives, front)
+    costs = cost_table(by_method)
+    compared = comparison_table(by_method)
     prefix = network.replace("-", "_") + "_"
     title = f"{network} ({n} robots)"
     figures = plots.method_figures(
         _curves(by_method), out_dir / PLOTS_DIR, prefix=prefix, title=title, fmt=fmt
     )
-    images = "\n\n".join(
-        f"![{p.stem.replace('_', ' ')}]({PLOTS_DIR}/{p.name})" for p in figures
+    references: dict[str, Any] = {}
+    zero = _zero_point(next(iter(by_method.values())))
+    if zero is not None:
+        references["θ = 0"] = zero
+    if front is not None:
+        references["exact MGDA from θ = 0"] = front.mgda_point
+    strips = plot_seed_strips(
+        {label: np.asarray([r.summary["J"] for r in runs]) for label, runs in by_method.items()},
+        objectives, out_dir / PLOTS_DIR / f"{prefix}seeds.{plots.check_format(fmt)}",
+        references=references, title=f"{title}: final J of every seed",
     )
-    reading = " ".join(interpret(by_method, objectives))
-    reading += (" A small PS is not success: it says where a run stopped, not that the point is"
-                " a good trade-off; read it with the J columns.")
-    section = f"## {heading}\n\n{table}\n\n**What the table shows.** {reading}\n\n{images}\n"
-    return section, f"{heading}\n\n{table}\n"
+    images = "\n\n".join(
+        f"![{p.stem.replace('_', ' ')}]({PLOTS_DIR}/{p.name})" for p in [strips, *figures]
+    )
+    reading = " ".join(interpret(by_method, objectives, front))
+    section = (f"## {heading}\n\n{table}\n\n**Cost.**\n\n{costs}\n\n**Method against "
+               f"method** (final points of all seeds as sets).\n\n{compared}\n\n"
+               f"**What the tables show.** {reading}\n\n{images}\n")
+    return section, f"{heading}\n\n{table}\n\n{compared}\n"
 
 
 def _header(title: str, command: str, budget: Budget, mode: str) -> str:
@@ -491,20 +623,38 @@ def _header(title: str, command: str, budget: Budget, mode: str) -> str:
 
 
 _COLUMNS_NOTE = (
-    "**Columns.** `J[m]`: exact objective at the final θ, the expected discounted sum of the "
-    "rewards, which are negative costs, so every value is negative and the one closer to 0 is "
-    "better; mean ± std over seeds. `PS (exact)`: exact Pareto-stationarity "
-    "min_λ ‖Σ_m λ_m ∇J^m‖² at the final θ; `PS fall ×`: PS(θ₀)/PS, geometric mean over seeds. "
-    "A small PS is not success: it says the run stopped near *some* Pareto-stationary point, "
-    "which may trade one objective away for another or be worse than another method's on "
-    "every objective; read it together with the J columns. `final λ`: the Pareto weights of "
-    "the last iteration (mean over seeds). `time / run`: seconds of the whole run (building "
-    "the environment and the update, JAX compilation, the iterations and the exact "
-    "evaluations; a persistent compilation cache shares compilations between the seeds of a "
-    "method, so the first seed of each method pays most of it); `compile`: the part spent in "
-    "JAX compilation, measured from JAX's own compile events; `run`: the iterations and "
-    "evaluations without it; each as median [min–max] over seeds. `agent-steps`: B·H·n per "
-    "iteration, summed (0 for exact central MGDA, which samples nothing).\n"
+    "**Outcome columns** (docs/measures.md). `J[m]`: exact objective at the final θ, the "
+    "expected discounted sum of the rewards, which are negative costs, so every value is "
+    "negative and the one closer to 0 is better; mean ± std over seeds (the per-seed points "
+    "are in the first plot of each network: outcomes that split into groups show there). "
+    "`gap to exact front`: max over the exact reference front's points f of min_m (f_m − J_m), "
+    "median [min–max] over seeds; > 0 means some exactly computed policy is better by that "
+    "much on every objective, ≤ 0 that none is (the front is built by exact central solvers "
+    "from many starts and preferences: `netmorl reference-front`). `dominated by exact MGDA`: "
+    "runs whose final J the exact central MGDA point reached from θ = 0 dominates. `better "
+    "than θ = 0`: per objective, the runs whose final J beats the uniform start. `HV vs "
+    "J(θ = 0)`: hypervolume of the final J against the fixed reference point J(θ = 0), "
+    "Π_m max(J_m − J_m(0), 0): 0 unless the run beats the start on every objective, and "
+    "comparable between runs and methods. `PS (exact)`: exact Pareto-stationarity "
+    "min_λ ‖Σ_m λ_m ∇J^m‖² at the final θ; a small PS alone is not success (saturated "
+    "policies worse than θ = 0 on every objective reach 1e-12): read it with the columns "
+    "before it.\n\n"
+    "**Cost columns.** `episodes / iteration` and `agent-steps` (B·H·n per iteration, "
+    "summed; 0 for exact central MGDA, which samples nothing): the samples each method spends; "
+    "the studies give GT-MOAC and MOAC the same episodes per iteration. `comm / agent / "
+    "iteration`: numbers one agent sends and receives per iteration (mean over agents; for "
+    "MOAC, to and from its centre). `final λ`: the Pareto weights of the last iteration (mean "
+    "over seeds). `time / run`: seconds of the whole run (building the environment and the "
+    "update, JAX compilation, the iterations and the exact evaluations; a persistent "
+    "compilation cache shares compilations between the seeds of a method, so the first seed "
+    "of each method pays most of it); `compile`: the part spent in JAX compilation, measured "
+    "from JAX's own compile events; `run`: the iterations and evaluations without it; each as "
+    "median [min–max] over seeds.\n\n"
+    "**Method against method.** The seeds' final points of two methods compared as sets: "
+    "I_ε+(A, B) is the smallest shift that makes A's points weakly dominate every point of B "
+    "(smaller is better for A); `pairs A ≻ B` counts the seed pairs in which A's point "
+    "dominates B's. A method is `ahead` when its ε is the smaller and it dominates more "
+    "pairs; else `mixed` (a smaller ε without more dominated pairs is a trade-off).\n"
 )
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 
 import jax
 import moocore
@@ -18,10 +19,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 __all__ = [
+    "dominates",
+    "epsilon_additive",
     "hypervolume",
     "igd",
     "non_dominated",
     "pareto_front",
+    "preference_vectors",
     "random_simplex",
     "simplex_grid",
 ]
@@ -132,6 +136,46 @@ def igd(points: ArrayLike, reference_front: ArrayLike) -> float:
     return float(moocore.igd(array, ref=reference))
 
 
+def dominates(a: ArrayLike, b: ArrayLike, maximize: bool = True) -> bool:
+    """``a`` Pareto-dominates ``b``: at least as good in every coordinate, better in one.
+
+    ``a, b``: ``[d]`` objective vectors (maximised unless ``maximize=False``).
+    """
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"dominates needs two vectors of one shape, got {x.shape} and {y.shape}")
+    if not maximize:
+        x, y = -x, -y
+    return bool(np.all(x >= y) and np.any(x > y))
+
+
+def epsilon_additive(points: ArrayLike, reference_set: ArrayLike, maximize: bool = True) -> float:
+    """The additive ε-indicator ``I_ε+(A, R)``, by ``moocore.epsilon_additive``.
+
+    Under maximisation, the smallest ε such that every ``r ∈ R`` is weakly dominated by some
+    ``a + ε·1`` with ``a ∈ A``::
+
+        I_ε+(A, R) = max_{r ∈ R} min_{a ∈ A} max_m (r_m − a_m)
+
+    (``a_m − r_m`` under minimisation). ``I_ε+(A, R) ≤ 0`` iff A weakly dominates R.
+
+    points (A): ``[N, d]``, N ≥ 1; reference_set (R): ``[K, d]``, K ≥ 1.
+    """
+    array = _as_points(points)
+    reference = _as_points(reference_set, name="reference_set")
+    if array.shape[0] == 0 or reference.shape[0] == 0:
+        raise ValueError(
+            f"epsilon_additive needs non-empty sets, got points {array.shape} and "
+            f"reference_set {reference.shape}"
+        )
+    if reference.shape[1] != array.shape[1]:
+        raise ValueError(
+            f"reference_set must have {array.shape[1]} columns like points, "
+            f"got shape {reference.shape}"
+        )
+    return float(moocore.epsilon_additive(array, ref=reference, maximise=maximize))
+
+
 def simplex_grid(num_objectives: int, divisions: int) -> np.ndarray:
     """All weight vectors with entries k / divisions summing to 1.
 
@@ -152,6 +196,32 @@ def simplex_grid(num_objectives: int, divisions: int) -> np.ndarray:
         edges = (-1, *bars, slots)
         rows.append([edges[k + 1] - edges[k] - 1 for k in range(num_objectives)])
     return np.array(rows, dtype=np.float64) / divisions
+
+
+def preference_vectors(count: int, num_objectives: int) -> np.ndarray:
+    """``count`` preference vectors spread over the simplex Δ_M, ``[count, M]``.
+
+    The rows of the coarsest :func:`simplex_grid` with at least ``count`` points; when it has
+    more, a deterministic farthest-point subset that starts from the vertices (so 3 vectors
+    for M = 2 are (1, 0), (½, ½), (0, 1)), in the grid's order.
+    """
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
+        raise ValueError(f"the number of preferences must be a positive integer, got {count!r}")
+    if num_objectives == 1:
+        return np.ones((1, 1))
+    divisions = 1
+    while math.comb(divisions + num_objectives - 1, num_objectives - 1) < count:
+        divisions += 1
+    grid = simplex_grid(num_objectives, divisions)
+    if len(grid) == count:
+        return grid
+    vertices = [int(np.flatnonzero(np.all(np.isclose(grid, e), axis=1))[0])
+                for e in np.eye(num_objectives)]
+    chosen = vertices[:count]
+    while len(chosen) < count:
+        dist = np.min(np.linalg.norm(grid[:, None] - grid[chosen][None], axis=-1), axis=1)
+        chosen.append(int(np.argmax(dist)))
+    return grid[sorted(chosen)]
 
 
 @functools.partial(jax.jit, static_argnums=(1, 2))

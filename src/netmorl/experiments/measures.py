@@ -1,0 +1,99 @@
+"""Success measures that can fail (docs/measures.md).
+
+Pareto-stationarity alone cannot tell success from failure: a saturated policy that is worse
+than the uniform start on every objective can have a PS of 1e-8. Beside PS, every run summary
+and study table carries measures of where the final ``J [M]`` lies:
+
+* ``better_than_zero [M]``: ``J_m > J_m(θ = 0)`` per objective (the uniform policy every run
+  starts from);
+* ``hypervolume``: the hypervolume of ``{J}`` against the fixed reference point
+  ``J(θ = 0)``, i.e. ``Π_m max(J_m − J_m(0), 0)``: 0 unless ``J`` beats the start on every
+  objective, and comparable between runs of one environment (the reference does not move);
+* ``front_gap``: the additive ε by which the exact reference front
+  (:mod:`netmorl.experiments.reference`) dominates ``J``,
+  ``gap(J) = max_{f ∈ F} min_m (f_m − J_m) = −I_ε+(F, {J})``: > 0 when some front point is
+  better by ``gap`` on every objective, ≤ 0 when none is (``J`` lies on or beyond the
+  front). It is not ``I_ε+({J}, F)``: for a single point that is its distance to the ideal
+  point, large for every point of a front with real trade-offs.
+* ``dominated_by_mgda``: the exact central MGDA point from θ = 0 dominates ``J``.
+
+The last two exist where a reference front of the environment is found
+(:func:`netmorl.experiments.reference.find_reference`); the first two wherever ``J`` and
+``J(θ = 0)`` are exact.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from netmorl.mo import dominates, epsilon_additive
+
+__all__ = [
+    "better_than",
+    "front_gap",
+    "point_hypervolume",
+    "run_measures",
+]
+
+
+def better_than(J: ArrayLike, start: ArrayLike) -> list[bool]:
+    """``[M]``: ``J_m > start_m`` for each objective (maximisation)."""
+    x, y = np.asarray(J, dtype=np.float64), np.asarray(start, dtype=np.float64)
+    return [bool(v) for v in x > y]
+
+
+def point_hypervolume(J: ArrayLike, ref: ArrayLike) -> float:
+    """Hypervolume of the single point ``J [M]`` against ``ref [M]`` (maximisation):
+    ``Π_m max(J_m − ref_m, 0)``."""
+    gain = np.asarray(J, dtype=np.float64) - np.asarray(ref, dtype=np.float64)
+    return float(np.prod(np.maximum(gain, 0.0)))
+
+
+def front_gap(J: ArrayLike, front: np.ndarray) -> float:
+    """``max_{f ∈ F} min_m (f_m − J_m)`` (module docstring), by moocore's additive ε:
+    ``−I_ε+(F, {J})``.
+
+    J: ``[M]``; front: ``[K, M]`` with K ≥ 1 (maximised objectives).
+    """
+    point = np.asarray(J, dtype=np.float64)[None, :]
+    return 0.0 - epsilon_additive(front, point)  # 0.0 - x: no "-0.000" in tables
+
+
+def run_measures(env: Any, env_id: str, J: ArrayLike | None) -> dict[str, Any]:
+    """The measures of a final ``J`` (module docstring) for a run summary.
+
+    Args:
+        env: the run's environment (its exact evaluator gives ``J(θ = 0)``).
+        env_id: its id (with ``env.kwargs``, the key of its reference front).
+        J: the run's final exact objectives ``[M]``; None (no exact J) gives ``{}``.
+
+    Returns:
+        ``J_zero``, ``better_than_zero``, ``hypervolume`` and, where a reference front
+        exists, ``front_gap``, ``dominated_by_mgda`` and ``reference_front`` (its file name).
+    """
+    from netmorl import exact
+    from netmorl.experiments.reference import find_reference, reference_filename
+
+    if J is None or not exact.supports(env):
+        return {}
+    spec = env.spec
+    zero = np.asarray(
+        exact.objectives(env, np.zeros((spec.n, spec.num_states, spec.num_actions))),
+        dtype=np.float64,
+    )
+    out: dict[str, Any] = {
+        "J_zero": zero.tolist(),
+        "better_than_zero": better_than(J, zero),
+        "hypervolume": point_hypervolume(J, zero),
+    }
+    kwargs: Mapping[str, Any] = getattr(env, "kwargs", {})
+    front = find_reference(env_id, kwargs)
+    if front is not None:
+        out["front_gap"] = front_gap(J, front.points)
+        out["dominated_by_mgda"] = dominates(front.mgda_point, J)
+        out["reference_front"] = reference_filename(env_id, kwargs)
+    return out

@@ -1,0 +1,207 @@
+"""Success measures that can fail: the ε-indicator, the front gap, dominance, the fixed-reference
+hypervolume, and the exact reference fronts they are measured against."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+import netmorl
+from netmorl import exact
+from netmorl.algos import central
+from netmorl.experiments import reference as ref
+from netmorl.experiments.measures import better_than, front_gap, point_hypervolume, run_measures
+from netmorl.mo import dominates, epsilon_additive, hypervolume, non_dominated
+
+TINY = ref.ReferenceSettings(preferences=3, starts=2, iterations=30, record_every=10)
+
+
+def _epsilon_brute(points, reference, maximize=True):
+    """``max_r min_a max_m (r_m − a_m)`` (maximisation), written as the definition reads."""
+    sign = 1.0 if maximize else -1.0
+    return max(min(max(sign * (r - a)) for a in points) for r in reference)
+
+
+@pytest.mark.parametrize("maximize", [True, False])
+def test_epsilon_additive_is_the_definition(maximize):
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        a = rng.normal(size=(rng.integers(1, 6), 3))
+        r = rng.normal(size=(rng.integers(1, 6), 3))
+        want = _epsilon_brute(a, r, maximize)
+        assert epsilon_additive(a, r, maximize=maximize) == pytest.approx(want, abs=1e-12)
+
+
+def test_epsilon_additive_refuses_empty_and_mismatched_sets():
+    with pytest.raises(ValueError, match="non-empty"):
+        epsilon_additive(np.zeros((0, 2)), np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="columns"):
+        epsilon_additive(np.zeros((1, 2)), np.zeros((1, 3)))
+
+
+def test_dominates_by_hand():
+    assert dominates([1, 2], [1, 1]) and not dominates([1, 1], [1, 1])
+    assert not dominates([2, 0], [1, 1]) and dominates([0, 0], [1, 1], maximize=False)
+    with pytest.raises(ValueError, match="shape"):
+        dominates([1, 2], [1, 2, 3])
+
+
+def test_front_gap_is_zero_on_the_front_and_the_margin_below_it():
+    rng = np.random.default_rng(0)
+    cloud = rng.normal(size=(60, 3))
+    front = cloud[non_dominated(cloud)]
+    for f in front:  # no front point dominates another by a uniform margin
+        assert front_gap(f, front) == pytest.approx(0.0, abs=1e-15)
+    for f, delta in itertools.product(front[:5], (0.1, 0.7)):
+        assert front_gap(f - delta, front) >= delta - 1e-12
+    beyond = front.max(axis=0) + 1.0  # better than the whole front: a negative gap
+    brute = max(min(f - beyond) for f in front)
+    assert front_gap(beyond, front) == pytest.approx(brute, abs=1e-12) and brute <= -1.0
+
+
+def test_point_hypervolume_is_moocores_and_zero_unless_better_everywhere():
+    zero = np.array([-3.0, -2.0, -1.0])
+    for J in ([-2.0, -1.5, -0.5], [-1.0, -1.0, -0.9]):
+        assert point_hypervolume(J, zero) == pytest.approx(hypervolume([J], zero))
+    assert point_hypervolume([-2.0, -2.5, -0.5], zero) == 0.0
+    assert better_than([-2.0, -2.5, -0.5], zero) == [True, False, True]
+
+
+# ---- reference fronts ------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def tiny_front():
+    return ref.build_reference("robot-paths-v0", {"network": "3-3-2"}, TINY)
+
+
+def test_reference_front_is_non_dominated_and_its_mgda_point_is_central_mgdas(tiny_front):
+    front = tiny_front
+    assert front.points.shape[1] == 3 and len(front.points) == len(front.solvers)
+    assert non_dominated(front.points).all()
+    assert front.candidates == 2 * (1 + 3 + 3) * 4  # starts × ascents × (3 records + end)
+    env = netmorl.make("robot-paths-v0", network="3-3-2")
+    zero = np.zeros((env.spec.n, env.spec.num_states, env.spec.num_actions))
+    np.testing.assert_allclose(front.zero_point, exact.objectives(env, zero), rtol=1e-12)
+    import jax
+
+    state, _ = central.train(jax.random.key(0), env, central.Config(), TINY.iterations)
+    np.testing.assert_allclose(
+        front.mgda_point, exact.objectives(env, np.asarray(state.theta)), rtol=1e-9
+    )
+    # Every front point is achievable, so MGDA's end point is not beyond the front.
+    assert front_gap(front.mgda_point, front.points) >= -1e-12
+
+
+def test_reference_front_files_round_trip_and_follow_the_environment(tiny_front, tmp_path,
+                                                                     monkeypatch):
+    monkeypatch.setenv("NETMORL_FRONTS_DIR", str(tmp_path))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    path = ref.write_reference(tiny_front, tmp_path)
+    assert path.name.startswith("robot-paths-v0-3-3-2-")
+    got = ref.find_reference("robot-paths-v0", tiny_front.env_kwargs)
+    assert got is not None
+    np.testing.assert_array_equal(got.points, tiny_front.points)
+    assert got.settings == TINY and got.solvers == tiny_front.solvers
+    other = {**tiny_front.env_kwargs, "hover_cost": 0.25}  # another model: another file
+    assert ref.reference_filename("robot-paths-v0", other) != path.name
+    data = json.loads(path.read_text())
+    data["format_version"] = 0
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="rebuild it"):
+        ref.find_reference("robot-paths-v0", tiny_front.env_kwargs)
+
+
+def test_reference_refuses_an_environment_without_an_exact_evaluator():
+    with pytest.raises(ValueError, match="no exact evaluator"):
+        ref.build_reference("epidemic-v0", {"n": 30}, TINY)
+
+
+def test_bad_reference_settings_name_the_value():
+    with pytest.raises(ValueError, match="preferences.*0"):
+        ref.ReferenceSettings(preferences=0)
+    with pytest.raises(ValueError, match="interior_mix"):
+        ref.ReferenceSettings(interior_mix=1.0)
+
+
+@pytest.mark.parametrize("network", ref.REFERENCE_NETWORKS)
+def test_shipped_fronts_exist_for_the_study_networks(network, monkeypatch, tmp_path):
+    monkeypatch.delenv("NETMORL_FRONTS_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))  # only the packaged ones
+    env = netmorl.make("robot-paths-v0", network=network)
+    front = ref.find_reference("robot-paths-v0", env.kwargs)
+    assert front is not None, f"no shipped reference front for {network}"
+    assert non_dominated(front.points).all() and len(front.points) >= 10
+    zero = np.zeros((env.spec.n, env.spec.num_states, env.spec.num_actions))
+    np.testing.assert_allclose(front.zero_point, exact.objectives(env, zero), rtol=1e-12)
+    # The front beats the uniform start: MGDA from θ = 0 improves every objective.
+    assert all(better_than(front.mgda_point, front.zero_point))
+
+
+# ---- the measures fail where PS does not -----------------------------------------------------
+def _saturated_policies(env):
+    spec = env.spec
+    shape = (spec.n, spec.num_states, spec.num_actions)
+    random = 30.0 * np.random.default_rng(0).normal(size=shape)
+    stay = np.zeros(shape)
+    stay[:, :, spec.num_actions - 1] = 30.0  # the last action stays
+    return {"random ×30": random, "always stay": stay}
+
+
+def test_saturated_policies_have_a_tiny_ps_and_fail_every_other_measure(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    env = netmorl.make("robot-paths-v0", network="3-3-2")
+    for name, theta in _saturated_policies(env).items():
+        result = exact.evaluate(env, theta)
+        assert result.pareto_stationarity < 1e-7, name  # PS calls it converged ...
+        got = run_measures(env, "robot-paths-v0", result.objectives.tolist())
+        assert got["better_than_zero"] == [False, False, False], name  # ... it is not
+        assert got["hypervolume"] == 0.0
+        assert got["dominated_by_mgda"] is True
+        assert got["front_gap"] > 0.1, (name, got["front_gap"])
+    assert run_measures(env, "robot-paths-v0", None) == {}
+
+
+def test_every_run_summary_carries_the_measures(tmp_path, monkeypatch):
+    from netmorl.experiments.run import run
+    from netmorl.experiments.spec import RunSpec
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # the shipped fronts only
+    spec = RunSpec(env_id="robot-paths-v0", env_kwargs={"network": "3-3-2"}, algo="gtmoac",
+                   iterations=2)
+    summary = run(spec, tmp_path / "run", progress=False)
+    env = netmorl.make("robot-paths-v0", network="3-3-2")
+    front = ref.find_reference("robot-paths-v0", env.kwargs)
+    J = summary["J"]
+    assert summary["front_gap"] == pytest.approx(front_gap(J, front.points), abs=1e-12)
+    assert summary["dominated_by_mgda"] == dominates(front.mgda_point, J)
+    assert summary["better_than_zero"] == better_than(J, front.zero_point)
+    assert summary["hypervolume"] == pytest.approx(point_hypervolume(J, front.zero_point))
+    assert summary["reference_front"] == ref.reference_filename("robot-paths-v0", env.kwargs)
+    # Two iterations from θ = 0 have moved little: exact MGDA's point dominates the run.
+    assert summary["dominated_by_mgda"] is True and summary["front_gap"] > 0
+
+
+@pytest.mark.slow
+def test_reference_front_command_builds_refuses_to_overwrite_and_replaces_with_force(tmp_path):
+    import subprocess
+    import sys
+
+    args = [sys.executable, "-m", "netmorl", "reference-front", "--network", "2-2-1",
+            "--preferences", "2", "--starts", "1", "--iterations", "10", "--out",
+            str(tmp_path), "--no-progress"]  # fmt: skip
+    first = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr
+    (path,) = tmp_path.glob("robot-paths-v0-2-2-1-*.json")
+    built = ref.build_reference("robot-paths-v0", {"network": "2-2-1"}, ref.ReferenceSettings(
+        preferences=2, starts=1, iterations=10))
+    saved = ref.ReferenceFront.from_json(json.loads(path.read_text()))
+    np.testing.assert_array_equal(saved.points, built.points)  # same settings, same front
+    assert f"{len(built.points)} non-dominated of {built.candidates}" in first.stdout
+    before = path.read_bytes()
+    again = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 2 and "give --force" in again.stderr
+    assert len(again.stderr.strip().splitlines()) == 1 and path.read_bytes() == before
+    forced = subprocess.run([*args, "--force"], capture_output=True, text=True, timeout=300)
+    assert forced.returncode == 0, forced.stderr
