@@ -35,6 +35,9 @@ from netmorl import exact
 from netmorl import truncation as tr
 from netmorl.algos import central, features, gtmoac
 from netmorl.envs.base import NetworkedEnv
+from netmorl.experiments.measures import front_gap
+from netmorl.experiments.reference import find_reference
+from netmorl.mo import dominates
 
 __all__ = ["CASES", "MAPS", "TruncationBudget", "count_units", "reproduce_truncation",
            "truncation_budget"]
@@ -184,6 +187,7 @@ def _training_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
     reference = np.asarray(ref_rows[-1]["J_exact"], np.float64)
     start_j = exact.objectives(env, np.zeros((env.spec.n, env.spec.num_states,
                                               env.spec.num_actions)))
+    front = find_reference(env.env_id, env.kwargs)  # None for instances without one
     rows = []
     variants = [("local", 16), (budget.train_map, 16), (budget.train_map, budget.train_batch)]
     for name, batch in variants:
@@ -203,6 +207,9 @@ def _training_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
                 "agent_steps": budget.iterations * batch * env.spec.horizon * env.spec.n,
                 "J": [j.tolist() for j in finals], "distance": distances,
                 "better_than_start": int(sum(bool(np.all(j > start_j)) for j in finals)),
+                "dominated_by_central": int(sum(dominates(reference, j) for j in finals)),
+                "front_gap": None if front is None else [front_gap(j, front.points)
+                                                         for j in finals],
                 "central_J": reference.tolist(),
             })
             log(f"{case} · train {name} B={batch} κ={kappa}: distance to central MGDA "
@@ -259,13 +266,17 @@ def _train_table(train_rows: Sequence[dict[str, Any]], case: str) -> str:
     if not rows:
         return ""
     lines = ["| features | B | agent-steps / run | κ | distance to central MGDA: median "
-             "[min–max] | per seed | better than θ = 0 on every objective |",
-             "|---|---|---|---|---|---|---|"]
+             "[min–max] | per seed | gap to exact front: median [min–max] | dominated by "
+             "central MGDA | better than θ = 0 on every objective |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        d = r["distance"]
+        d, gap = r["distance"], r.get("front_gap")
+        gaps = "—" if gap is None else f"{np.median(gap):.3f} [{min(gap):.3f}–{max(gap):.3f}]"
+        dominated = r.get("dominated_by_central")
         lines.append(f"| `{r['features']}` | {r['batch_size']} | {r['agent_steps']:,} | "
                      f"{r['kappa']} | {np.median(d):.3f} "
                      f"[{min(d):.3f}–{max(d):.3f}] | {', '.join(f'{x:.3f}' for x in d)} | "
+                     f"{gaps} | {'—' if dominated is None else dominated}/{r['seeds']} | "
                      f"{r['better_than_start']}/{r['seeds']} |")
     return "\n".join(lines)
 
