@@ -29,7 +29,9 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
-from typer.core import TyperCommand, TyperGroup
+from typer.core import TyperGroup
+
+from netmorl.cli_config import ConfigOptionsCommand, given
 
 __all__ = ["app", "main"]
 
@@ -160,62 +162,6 @@ def _root(
     pass
 
 
-# ---- help texts generated from the algorithms' Config dataclasses ------------------------
-def _algorithm_fields() -> dict[str, tuple[list[str], list[Any]] | None]:
-    """``{algo: (preset names, ConfigField list)}``, ``None`` where it cannot be imported."""
-    import importlib
-
-    from netmorl.algos import ALGORITHMS
-    from netmorl.experiments.spec import config_fields
-
-    out: dict[str, tuple[list[str], list[Any]] | None] = {}
-    for name in ALGORITHMS:
-        try:
-            module = importlib.import_module(f"netmorl.algos.{name}")
-            out[name] = (sorted(module.PRESETS), list(config_fields(module.Config).values()))
-        except Exception:  # an algorithm that cannot be imported is listed as such
-            out[name] = None
-    return out
-
-
-def set_help() -> str:
-    """The help of ``--set``: what it takes (the fields themselves are in the epilog)."""
-    return escape(
-        "FIELD=VALUE: any config field of --algo, applied on top of --preset (repeatable). "
-        "Tuples take comma-separated values (preference=1,0,0); 'none' where None is allowed. "
-        "Every algorithm's fields are documented below."
-    )
-
-
-def config_help() -> str:
-    """Every algorithm's ``Config`` fields (type, value in the ``default`` preset, one-line
-    documentation) and presets: the epilog of ``train --help`` and ``sweep --help``."""
-    paragraphs = []
-    for name, entry in _algorithm_fields().items():
-        if entry is None:
-            paragraphs.append(f"{name}: not available")
-            continue
-        presets, fields = entry
-        lines = [f"{name} config fields (presets: {', '.join(presets)}):"]
-        lines += [
-            f"  {f.name} ({f.type_text} = {f.default!r}): {f.doc.replace('``', '')}" for f in fields
-        ]
-        paragraphs.append("\n".join(lines))
-    return escape("\n\n".join(paragraphs))
-
-
-class _ConfigHelpCommand(TyperCommand):
-    """A command whose help documents every ``Config`` field (``--set`` and the epilog),
-    generated when help is shown, so that the CLI starts without importing the algorithms."""
-
-    def format_help(self, ctx: Any, formatter: Any) -> None:
-        for param in self.params:
-            if param.name == "set_":
-                param.help = set_help()  # type: ignore[attr-defined]
-        self.epilog = config_help()
-        super().format_help(ctx, formatter)
-
-
 # ---- options shared by several commands --------------------------------------------------
 EnvOption = Annotated[str, typer.Option("--env", help="A registered environment id.")]
 NetworkOption = Annotated[
@@ -275,7 +221,7 @@ def _env_kwargs(network: str | None, env_args: list[str] | None) -> dict[str, An
 
 
 def _overrides(explicit: dict[str, Any], settings: list[str] | None) -> dict[str, Any]:
-    """Config overrides from the explicit options (those given) and ``--set field=value``."""
+    """Config overrides from the config options (those given) and ``--set field=value``."""
     from netmorl.experiments.spec import parse_assignment
 
     overrides = {name: value for name, value in explicit.items() if value is not None}
@@ -285,6 +231,21 @@ def _overrides(explicit: dict[str, Any], settings: list[str] | None) -> dict[str
             raise ValueError(f"config field {key} is given twice ({text!r})")
         overrides[key] = value
     return overrides
+
+
+def _with_implied(
+    overrides: dict[str, Any], implied: dict[str, Any], spec: dict[str, Any]
+) -> dict[str, Any]:
+    """``overrides`` plus the fields that the options given imply (``--preference``:
+    ``lambda_mode=fixed``), where not given and not already so in the preset of ``spec``
+    (``env_id``, ``algo``, ``preset``)."""
+    from netmorl.experiments.spec import RunSpec
+
+    missing = {k: v for k, v in implied.items() if k not in overrides}
+    if not missing:
+        return overrides
+    preset_cfg = RunSpec(env_id=spec["env_id"], algo=spec["algo"], preset=spec["preset"]).config()
+    return {**overrides, **{k: v for k, v in missing.items() if getattr(preset_cfg, k, v) != v}}
 
 
 def _preference(text: str | None) -> tuple[float, ...] | None:
@@ -491,15 +452,7 @@ def show(
 
 
 # ---- train -------------------------------------------------------------------------------
-#: The options of ``train`` that make up its run spec (compared on ``--resume``).
-_SPEC_OPTIONS = (
-    "env", "network", "env_arg", "algo", "preset", "kappa", "reward_hop", "batch_size",
-    "critic_lr", "actor_lr", "lambda_momentum", "features", "lambda_mode",
-    "consensus_rounds", "preference", "baseline", "set_", "iterations", "seed", "eval_every",
-)  # fmt: skip
-
-
-@app.command(cls=_ConfigHelpCommand)
+@app.command(cls=ConfigOptionsCommand)
 def train(
     ctx: typer.Context,
     env: EnvOption = "robot-paths-v0",
@@ -507,48 +460,6 @@ def train(
     env_arg: EnvArgOption = None,
     algo: AlgoOption = "gtmoac",
     preset: PresetOption = "default",
-    kappa: Annotated[
-        int | None, typer.Option("--kappa", help="κ, critic neighbourhood radius (gtmoac).")
-    ] = None,
-    reward_hop: Annotated[
-        int | None, typer.Option("--reward-hop", help="κ_r, reward neighbourhood (gtmoac).")
-    ] = None,
-    batch_size: Annotated[
-        int | None, typer.Option("--batch-size", help="B, episodes per iteration.")
-    ] = None,
-    critic_lr: Annotated[
-        float | None, typer.Option("--critic-lr", help="α_w ∈ (0, 1], critic step.")
-    ] = None,
-    actor_lr: Annotated[
-        float | None, typer.Option("--actor-lr", help="Actor step (applied × n).")
-    ] = None,
-    lambda_momentum: Annotated[
-        float | None,
-        typer.Option("--lambda-momentum", help="η_λ ∈ (0, 1], momentum of λ (1: plain MGDA)."),
-    ] = None,
-    features: Annotated[
-        str | None,
-        typer.Option("--features", help="Critic features: additive, local, pairwise, joint."),
-    ] = None,
-    lambda_mode: Annotated[
-        str | None,
-        typer.Option("--lambda-mode", help="Pareto weights: central, consensus, fixed."),
-    ] = None,
-    consensus_rounds: Annotated[
-        int | None, typer.Option("--consensus-rounds", help="K, consensus rounds (gtmoac).")
-    ] = None,
-    preference: Annotated[
-        str | None,
-        typer.Option(
-            "--preference",
-            help="Fixed weights, one per objective: 1,0,0 (gtmoac); implies --lambda-mode "
-            "fixed (another --lambda-mode with it is an error).",
-        ),
-    ] = None,
-    baseline: Annotated[
-        bool | None,
-        typer.Option("--baseline/--no-baseline", help="Subtract the state baseline (gtmoac)."),
-    ] = None,
     set_: SetOption = None,
     iterations: Annotated[int, typer.Option("--iterations", help="Updates in the run.")] = 500,
     seed: Annotated[int, typer.Option("--seed", help="The run's seed.")] = 0,
@@ -573,8 +484,9 @@ def train(
 ) -> None:
     """Train one algorithm on one environment into a run directory.
 
-    Options given explicitly (--kappa, ...) and --set FIELD=VALUE override the
-    preset; a field the algorithm does not have is an error.
+    The config options (--kappa, ...: one per field of every algorithm's Config,
+    listed below) and --set FIELD=VALUE override the preset; a field the algorithm
+    does not have is an error.
 
     --resume --out DIR continues DIR from its checkpoint with the spec saved in
     DIR/config.json (options repeated from the first command must agree).
@@ -583,19 +495,7 @@ def train(
     from netmorl.experiments.spec import RunSpec
     from netmorl.experiments.store import read_json
 
-    explicit = {
-        "kappa": kappa,
-        "reward_hop": reward_hop,
-        "batch_size": batch_size,
-        "critic_lr": critic_lr,
-        "actor_lr": actor_lr,
-        "lambda_momentum": lambda_momentum,
-        "features": features,
-        "lambda_mode": lambda_mode,
-        "consensus_rounds": consensus_rounds,
-        "preference": _preference(preference),
-        "baseline": baseline,
-    }
+    values, implied = given(ctx)
 
     def spec_from_options(base: dict[str, Any] | None) -> RunSpec:
         """The spec of the options; on top of ``base`` only those given explicitly."""
@@ -611,13 +511,8 @@ def train(
             if use(option):
                 data[key] = value
         data["env_kwargs"] = {**data.get("env_kwargs", {}), **_env_kwargs(network, env_arg)}
-        data["overrides"] = {**data.get("overrides", {}), **_overrides(explicit, set_)}
-        if preference is not None and "lambda_mode" not in data["overrides"]:
-            preset_cfg = RunSpec(env_id=data["env_id"], algo=data["algo"],
-                                 preset=data["preset"]).config()  # fmt: skip
-            preset_mode = getattr(preset_cfg, "lambda_mode", "fixed")
-            if preset_mode != "fixed":  # --preference means fixed weights
-                data["overrides"]["lambda_mode"] = "fixed"
+        overrides = {**data.get("overrides", {}), **_overrides(values, set_)}
+        data["overrides"] = _with_implied(overrides, implied, data)
         return RunSpec.from_dict(data)
 
     if resume and out is not None:
@@ -683,8 +578,9 @@ def _tracked_run(
 
 
 # ---- sweep -------------------------------------------------------------------------------
-@app.command(cls=_ConfigHelpCommand)
+@app.command(cls=ConfigOptionsCommand)
 def sweep(
+    ctx: typer.Context,
     out: Annotated[Path, typer.Option("--out", help="The sweep directory.")],
     env: EnvOption = "robot-paths-v0",
     network: NetworkOption = None,
@@ -723,12 +619,15 @@ def sweep(
     from netmorl.experiments import sweep as sweeps
     from netmorl.experiments.spec import RunSpec
 
+    options, implied = given(ctx)
+    overrides = _overrides(options, set_)
     base = RunSpec(
         env_id=env,
         env_kwargs=_env_kwargs(network, env_arg),
         algo=algo,
         preset=preset,
-        overrides=_overrides({}, set_),
+        overrides=_with_implied(overrides, implied, {"env_id": env, "algo": algo,
+                                                     "preset": preset}),  # fmt: skip
         iterations=iterations,
         seed=0,
         eval_every=eval_every,

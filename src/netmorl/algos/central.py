@@ -34,6 +34,7 @@ import numpy as np
 
 from netmorl import exact
 from netmorl.algos.runner import train_from_key
+from netmorl.config import documented
 from netmorl.envs.base import NetworkedEnv
 
 __all__ = ["PRESETS", "Config", "State", "init", "make_update", "train"]
@@ -47,13 +48,15 @@ Update = Callable[["State", jax.Array], tuple["State", Metrics]]
 class Config:
     """Exact central MGDA hyper-parameters (module docstring for the steps)."""
 
-    #: Actor step; the applied step is η_θ = actor_lr · n (∇_{θ_i} J^m is O(1/n)).
-    actor_lr: float = 2.0
-    #: η_λ ∈ (0, 1], momentum of the min-norm weights. 1 (plain MGDA) is the default: exact
-    #: gradients carry no noise to smooth, and only the min-norm direction is sure to ascend
-    #: every objective; a lagging λ can descend one (on ``epidemic-v0`` n = 4, η_λ = 0.5
-    #: makes the first step worsen ``health``).
-    lambda_momentum: float = 1.0
+    actor_lr: float = documented(
+        2.0, "Actor step; the applied step is η_θ = actor_lr · n (∇_{θ_i} J^m is O(1/n))."
+    )
+    lambda_momentum: float = documented(
+        1.0, "η_λ ∈ (0, 1], momentum of the min-norm weights. 1 (plain MGDA) is the default: "
+        "exact gradients carry no noise to smooth, and only the min-norm direction is sure to "
+        "ascend every objective; a lagging λ can descend one (on ``epidemic-v0`` n = 4, "
+        "η_λ = 0.5 makes the first step worsen ``health``).",
+    )
 
     def __post_init__(self) -> None:
         if not _is_real(self.actor_lr) or not (np.isfinite(self.actor_lr) and self.actor_lr > 0):

@@ -30,7 +30,7 @@ import dataclasses
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -40,6 +40,7 @@ from netmorl.algos import features
 from netmorl.algos.policy import action_probs, discounted_returns, rollout
 from netmorl.algos.reduce import sum_last
 from netmorl.algos.runner import compile_first, scan_train, train_from_key
+from netmorl.config import check_choices, documented
 from netmorl.envs.base import NetworkedEnv
 from netmorl.mo import min_norm_weights
 
@@ -107,36 +108,53 @@ class Config:
     θ = 0 (``netmorl reproduce paper``; the tables are in ``docs/study/paper/report.md``).
     """
 
-    #: κ, critic neighbourhood radius: agent i's critic sees ``s_{N_i^κ}`` (G.3).
-    kappa: int = 1
-    #: κ_r, reward neighbourhood radius of ``r̄_i`` (G.1); None means κ_r = κ.
-    reward_hop: int | None = None
-    #: B, episodes sampled per iteration.
-    batch_size: int = 16
-    #: α_w ∈ (0, 1], critic step, normalised per weight by visits and active features (G.8).
-    critic_lr: float = 1.0
-    #: Actor step; the applied step is η_θ = actor_lr · n, because ∇_{θ_i} J^m shrinks like
-    #: 1/n (J averages over agents) and the same actor_lr then moves logits alike at any n.
-    actor_lr: float = 2.0
-    #: η_λ ∈ (0, 1], momentum of the min-norm weights (1 is plain MGDA).
-    lambda_momentum: float = 0.1
-    #: TD(0) passes over each iteration's batch (≥ 1).
-    critic_passes: int = 4
-    #: Critic feature map: ``additive``, ``local``, ``pairwise`` or ``joint`` (G.6).
-    features: str = "local"
-    #: Append a one-hot of the step t to the features (finite horizon: Q depends on t).
-    step_features: bool = True
-    #: Subtract the state baseline ``Σ_a π_i(a|s_i) Q̂_i(s_N, a)`` in the actor (G.10).
-    baseline: bool = True
-    #: How λ is found: ``central``, ``consensus`` or ``fixed`` (G.12)–(G.14).
-    lambda_mode: str = "central"
-    #: K, rounds of Metropolis average consensus per iteration (``consensus`` mode).
-    consensus_rounds: int = 10
-    #: Preference for ``fixed`` mode, one non-negative weight per objective (normalised to
-    #: the simplex); None is uniform. Its length is checked against the env at init.
-    preference: tuple[float, ...] | None = None
-    #: Standard deviation of the initial critic weights (0: start from zero).
-    critic_init_scale: float = 0.0
+    kappa: int = documented(
+        1, "κ, critic neighbourhood radius: agent i's critic sees ``s_{N_i^κ}`` (G.3)."
+    )
+    reward_hop: int | None = documented(
+        None, "κ_r, reward neighbourhood radius of ``r̄_i`` (G.1); None means κ_r = κ."
+    )
+    batch_size: int = documented(16, "B, episodes sampled per iteration.")
+    critic_lr: float = documented(
+        1.0, "α_w ∈ (0, 1], critic step, normalised per weight by visits and active features "
+        "(G.8).",
+    )
+    actor_lr: float = documented(
+        2.0, "Actor step; the applied step is η_θ = actor_lr · n, because ∇_{θ_i} J^m shrinks "
+        "like 1/n (J averages over agents) and the same actor_lr then moves logits alike at "
+        "any n.",
+    )
+    lambda_momentum: float = documented(
+        0.1, "η_λ ∈ (0, 1], momentum of the min-norm weights (1 is plain MGDA)."
+    )
+    critic_passes: int = documented(4, "TD(0) passes over each iteration's batch (≥ 1).")
+    features: Literal[
+        "additive", "local", "pairwise", "joint", "additive-t", "local-t", "pairwise-t", "joint-t"
+    ] = documented(
+        "local", "Critic feature map (G.6); in a ``-t`` map every block is one-hot in the step t "
+        "too.",
+    )
+    step_features: bool = documented(
+        True, "Append a one-hot of the step t to the features (finite horizon: Q depends on t)."
+    )
+    baseline: bool = documented(
+        True, "Subtract the state baseline ``Σ_a π_i(a|s_i) Q̂_i(s_N, a)`` in the actor (G.10)."
+    )
+    lambda_mode: Literal["central", "consensus", "fixed"] = documented(
+        "central", "How λ is found (G.12)–(G.14)."
+    )
+    consensus_rounds: int = documented(
+        10, "K, rounds of Metropolis average consensus per iteration (``consensus`` mode)."
+    )
+    preference: tuple[float, ...] | None = documented(
+        None, "Preference for ``fixed`` mode, one non-negative weight per objective "
+        "(normalised to the simplex); None is uniform. Its length is checked against the env "
+        "at init.",
+        implies={"lambda_mode": "fixed"},
+    )
+    critic_init_scale: float = documented(
+        0.0, "Standard deviation of the initial critic weights (0: start from zero)."
+    )
 
     def __post_init__(self) -> None:
         for name in ("kappa", "consensus_rounds"):
@@ -157,14 +175,7 @@ class Config:
             raise ValueError(
                 f"critic_init_scale must be a finite number >= 0, got {self.critic_init_scale!r}"
             )
-        if self.features not in features.FEATURE_MAPS:
-            raise ValueError(
-                f"unknown features {self.features!r}; choose one of {list(features.FEATURE_MAPS)}"
-            )
-        if self.lambda_mode not in LAMBDA_MODES:
-            raise ValueError(
-                f"unknown lambda_mode {self.lambda_mode!r}; choose one of {list(LAMBDA_MODES)}"
-            )
+        check_choices(self)  # features, lambda_mode
         for name in ("step_features", "baseline"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")

@@ -73,6 +73,7 @@ import numpy as np
 
 from netmorl.algos.policy import discounted_returns, policy_gradient, rollout
 from netmorl.algos.runner import scan_train, train_from_key
+from netmorl.config import documented
 from netmorl.envs.base import NetworkedEnv
 from netmorl.mo import pareto_stationarity
 
@@ -113,20 +114,24 @@ class Config:
     MOAC settles on 5-5-5-3 on slow, low-congestion routes, worse in time than θ = 0).
     """
 
-    #: B, episodes sampled per iteration.
-    batch_size: int = 32
-    #: Actor step; the applied step is η_θ = actor_lr · n when ``scale_actor_lr``.
-    actor_lr: float = 1.0
-    #: Multiply ``actor_lr`` by the number of agents n (``∇_{θ_i} J^m`` is O(1/n)).
-    scale_actor_lr: bool = True
-    #: α_w ∈ (0, 1], critic step, normalised per weight by visits and active features.
-    critic_lr: float = 1.0
-    #: TD(0) passes over each iteration's batch (≥ 1).
-    critic_passes: int = 4
-    #: η_λ ∈ (0, 1], momentum of the min-norm weights (1 is plain MGDA).
-    lambda_momentum: float = 0.1
-    #: Append a one-hot of the step t to the critic features (finite horizon: V depends on t).
-    step_features: bool = True
+    batch_size: int = documented(32, "B, episodes sampled per iteration.")
+    actor_lr: float = documented(
+        1.0, "Actor step; the applied step is η_θ = actor_lr · n when ``scale_actor_lr``."
+    )
+    scale_actor_lr: bool = documented(
+        True, "Multiply ``actor_lr`` by the number of agents n (``∇_{θ_i} J^m`` is O(1/n))."
+    )
+    critic_lr: float = documented(
+        1.0, "α_w ∈ (0, 1], critic step, normalised per weight by visits and active features."
+    )
+    critic_passes: int = documented(4, "TD(0) passes over each iteration's batch (≥ 1).")
+    lambda_momentum: float = documented(
+        0.1, "η_λ ∈ (0, 1], momentum of the min-norm weights (1 is plain MGDA)."
+    )
+    step_features: bool = documented(
+        True, "Append a one-hot of the step t to the critic features (finite horizon: V depends "
+        "on t).",
+    )
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "critic_passes"):

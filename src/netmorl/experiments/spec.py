@@ -7,29 +7,29 @@ given as text, as the command line does (``{"kappa": "2"}``); they are parsed wi
 the ``Config`` field (:func:`parse_field_value`), so ``{"kappa": "2"}`` and ``{"kappa": 2}``
 are the same spec with the same name.
 
-Also here, because the command line and the sweeps share them: the documentation of a
-``Config``'s fields (:func:`config_fields`), ``key=value`` parsing (:func:`parse_assignment`,
-:func:`parse_env_value`).
+Also here, because the command line and the sweeps share them: every registered algorithm's
+``Config`` (:func:`algorithm_configs`; its fields are read by :func:`config_fields`),
+``key=value`` parsing (:func:`parse_assignment`, :func:`parse_env_value`).
 """
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import functools
 import hashlib
-import inspect
 import json
 import re
-import textwrap
 import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any, Literal, Union
+from typing import Any, Union
+
+from netmorl.config import ConfigField, config_fields, json_or_text, parse_field_value
 
 __all__ = [
     "ConfigField",
     "RunSpec",
+    "algorithm_configs",
     "cached_env",
     "config_class",
     "config_fields",
@@ -39,30 +39,7 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True)
-class ConfigField:
-    """One field of an algorithm's ``Config``, for help texts and parsing.
-
-    Attributes:
-        name: the field name (``kappa``).
-        type: the resolved type annotation.
-        default: the value in the ``default`` preset.
-        doc: the field's one-line documentation (its ``#:`` comment or docstring).
-    """
-
-    name: str
-    type: Any
-    default: Any
-    doc: str
-
-    @property
-    def type_text(self) -> str:
-        """The annotation as a short string (``int``, ``tuple[float, ...] | None``)."""
-        text = self.type if isinstance(self.type, str) else _type_text(self.type)
-        return text.replace("typing.", "")
-
-
-# ---- the algorithm's Config --------------------------------------------------------------
+# ---- the algorithms' Config ------------------------------------------------------------
 def config_class(algo: str) -> type:
     """The ``Config`` dataclass of an algorithm (``ValueError`` for an unknown name)."""
     from netmorl import algos
@@ -70,181 +47,35 @@ def config_class(algo: str) -> type:
     return typing.cast(type, algos.get(algo).Config)
 
 
-def config_fields(config_cls: type) -> dict[str, ConfigField]:
-    """The fields of a ``Config`` dataclass with their types, defaults and documentation.
+def algorithm_configs() -> dict[str, tuple[type, tuple[str, ...]] | None]:
+    """``{algo: (Config class, preset names)}`` for every registered algorithm, in the
+    registry's order; ``None`` for one that cannot be imported (an extra not installed).
 
-    The documentation is read from the source: a ``#:`` comment block right above the field
-    (Sphinx style, as the algorithms write them), or a string right below it, or an entry of
-    an ``Attributes:`` section in the class docstring.
+    The command line's config options and help are generated from these: a registered
+    algorithm's fields reach ``train`` and ``sweep`` with no edit of the CLI.
     """
-    hints = typing.get_type_hints(config_cls)
-    docs = _field_docs(config_cls)
-    out: dict[str, ConfigField] = {}
-    for f in dataclasses.fields(config_cls):
-        if f.default is not dataclasses.MISSING:
-            default = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            default = f.default_factory()
-        else:
-            default = None
-        out[f.name] = ConfigField(f.name, hints.get(f.name, Any), default, docs.get(f.name, ""))
+    from netmorl import algos
+
+    out: dict[str, tuple[type, tuple[str, ...]] | None] = {}
+    for name in algos.ALGORITHMS:
+        try:
+            module = algos.get(name)
+        except ImportError:
+            out[name] = None
+            continue
+        out[name] = (module.Config, tuple(sorted(module.PRESETS)))
     return out
-
-
-def _field_docs(cls: type) -> dict[str, str]:
-    """``{field: one-line doc}`` from the class source and docstring (best effort)."""
-    docs: dict[str, str] = _attributes_section(inspect.getdoc(cls) or "")
-    try:
-        lines, _ = inspect.getsourcelines(cls)
-    except (OSError, TypeError):
-        return docs
-    source = textwrap.dedent("".join(lines))
-    lines = source.splitlines()
-    try:
-        tree = ast.parse(source)
-    except SyntaxError:
-        return docs
-    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
-    for pos, node in enumerate(body):
-        if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
-            continue
-        name = node.target.id
-        comment: list[str] = []
-        row = node.lineno - 2  # 0-based index of the line above
-        while row >= 0 and lines[row].strip().startswith("#:"):
-            comment.insert(0, lines[row].strip()[2:].strip())
-            row -= 1
-        if comment:
-            docs[name] = " ".join(comment)
-            continue
-        following = body[pos + 1] if pos + 1 < len(body) else None
-        if (
-            isinstance(following, ast.Expr)
-            and isinstance(following.value, ast.Constant)
-            and isinstance(following.value.value, str)
-        ):
-            docs[name] = " ".join(following.value.value.split())
-    return docs
-
-
-def _attributes_section(doc: str) -> dict[str, str]:
-    """Entries ``name: text`` of a Google-style ``Attributes:`` section."""
-    out: dict[str, str] = {}
-    inside = False
-    current = ""
-    for line in doc.splitlines():
-        if line.strip() == "Attributes:":
-            inside = True
-            continue
-        if not inside:
-            continue
-        if line and not line.startswith(" "):
-            break  # the next section
-        match = re.match(r"^\s{2,8}(\w+)(?:\s*\([^)]*\))?:\s*(.*)$", line)
-        if match:
-            current = match.group(1)
-            out[current] = match.group(2).strip()
-        elif current and line.strip():
-            out[current] = f"{out[current]} {line.strip()}"
-    return out
-
-
-def _type_text(tp: Any) -> str:
-    if isinstance(tp, type):
-        return tp.__name__
-    return str(tp)
 
 
 # ---- parsing values ----------------------------------------------------------------------
-_TRUE = {"true", "yes", "on", "1"}
-_FALSE = {"false", "no", "off", "0"}
-
-
-def parse_field_value(name: str, text: str, tp: Any) -> Any:
-    """Parse the text of a config value with the field's type.
-
-    ``bool`` takes true/false/yes/no/on/off/1/0; ``int`` and ``float`` the usual literals;
-    ``Literal[...]`` one of its values; ``tuple[...]`` / ``list[...]`` comma-separated items;
-    ``X | None`` also ``none``; anything else is read as JSON, or kept as text.
-
-    Raises:
-        ValueError: naming the field and the value when the text does not fit the type.
-    """
-    try:
-        return _parse(text.strip(), tp)
-    except (ValueError, TypeError):
-        raise ValueError(
-            f"bad value {text!r} for {name}: expected {_type_text(tp).replace('typing.', '')}"
-        ) from None
-
-
-def _parse(text: str, tp: Any) -> Any:
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if tp is Any:
-        return _json_or_text(text)
-    if origin in (Union, types.UnionType):
-        if type(None) in args and text.lower() in {"none", "null", ""}:
-            return None
-        for option in (a for a in args if a is not type(None)):
-            try:
-                return _parse(text, option)
-            except (ValueError, TypeError):
-                continue
-        raise ValueError(text)
-    if origin is Literal:
-        for option in args:
-            if isinstance(option, str):
-                if text == option:
-                    return option
-                continue
-            try:
-                if _parse(text, type(option)) == option:
-                    return option
-            except (ValueError, TypeError):
-                continue
-        raise ValueError(text)
-    if tp is bool:
-        if text.lower() in _TRUE:
-            return True
-        if text.lower() in _FALSE:
-            return False
-        raise ValueError(text)
-    if tp is int:
-        return int(text)
-    if tp is float:
-        return float(text)
-    if tp is str:
-        return text
-    if origin in (tuple, list) or tp in (tuple, list):
-        items = [item.strip() for item in text.strip("()[]").split(",") if item.strip()]
-        if args and not (len(args) == 2 and args[1] is Ellipsis) and len(args) != len(items):
-            raise ValueError(text)
-        if not args:
-            parsed = [_json_or_text(item) for item in items]
-        elif len(args) == 2 and args[1] is Ellipsis:
-            parsed = [_parse(item, args[0]) for item in items]
-        else:
-            parsed = [_parse(item, a) for item, a in zip(items, args, strict=True)]
-        return tuple(parsed) if (origin or tp) is tuple else parsed
-    return _json_or_text(text)
-
-
-def _json_or_text(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
 def parse_env_value(text: str) -> Any:
     """The value of an environment argument given as text: JSON where it parses (``3``,
     ``0.5``, ``true``, ``[1, 2]``), a list for comma-separated items (``time,energy``), else
     the text itself (``3-3-2``, ``ring``)."""
     text = text.strip()
-    value = _json_or_text(text)
+    value = json_or_text(text)
     if isinstance(value, str) and "," in value:
-        return [_json_or_text(item.strip()) for item in value.split(",") if item.strip()]
+        return [json_or_text(item.strip()) for item in value.split(",") if item.strip()]
     return value
 
 
