@@ -24,7 +24,13 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Union
 
-from netmorl.config import ConfigField, config_fields, json_or_text, parse_field_value
+from netmorl.config import (
+    ConfigField,
+    check_choices,
+    config_fields,
+    json_or_text,
+    parse_field_value,
+)
 
 __all__ = [
     "ConfigField",
@@ -167,7 +173,8 @@ class RunSpec:
         """The algorithm's ``Config``: ``PRESETS[preset]`` with the overrides applied.
 
         Raises:
-            ValueError: an unknown preset, or a value the ``Config`` rejects.
+            ValueError: an unknown preset, or a value the ``Config`` rejects (a ``Literal``
+                field's value not among its choices included).
         """
         from netmorl import algos
 
@@ -181,9 +188,11 @@ class RunSpec:
         fields = config_fields(type(base))
         values = {name: _as_field_type(v, fields[name].type) for name, v in self.overrides.items()}
         try:
-            return dataclasses.replace(base, **values)
+            config = dataclasses.replace(base, **values)
         except TypeError as err:  # a value of the wrong kind that __post_init__ trips over
             raise ValueError(f"bad config for {self.algo}: {err}") from None
+        check_choices(config)  # whether or not its own __post_init__ does
+        return config
 
     def make_env(self) -> Any:
         """The environment, ``netmorl.make(env_id, **env_kwargs)``."""
