@@ -5,6 +5,8 @@ Markers in the Markdown sources are replaced, so these pages can never drift fro
 * ``<!-- readme-commands -->``: the first ``bash`` block of README.md (install and run);
 * ``<!-- gtmoac-presets -->``: a table of the GT-MOAC presets (fields that differ from
   ``default``), from ``netmorl.algos.gtmoac.PRESETS``;
+* ``<!-- config-fields: ALGO -->``: a table of an algorithm's ``Config`` fields (type,
+  default, documentation), read from the dataclass;
 * ``<!-- cli-reference -->``: the ``--help`` text of ``netmorl`` and of every subcommand;
 * ``<!-- study-report: PATH -->``: the body of a ``report.md`` written by
   ``netmorl reproduce`` (PATH relative to docs/), its image links made relative to the page.
@@ -29,6 +31,9 @@ def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
         markdown = markdown.replace("<!-- gtmoac-presets -->", presets_table("gtmoac"))
     if "<!-- cli-reference -->" in markdown:
         markdown = markdown.replace("<!-- cli-reference -->", cli_reference())
+    markdown = re.sub(
+        r"<!-- config-fields: (\w+) -->", lambda match: config_table(match.group(1)), markdown
+    )
     page_dir = posixpath.dirname(page.file.src_uri)
     return re.sub(
         r"<!-- study-report: (\S+) -->",
@@ -67,6 +72,20 @@ def presets_table(algo: str) -> str:
             f"`{f}={getattr(cfg, f)!r}`" for f in fields if getattr(cfg, f) != getattr(default, f)
         ]
         rows.append(f"| `{name}` | {', '.join(diff) or '(same as default)'} |")
+    return "\n".join(rows)
+
+
+def config_table(algo: str) -> str:
+    """Markdown table of an algorithm's ``Config`` fields: option, type, default, meaning."""
+    from netmorl.algos import get
+    from netmorl.config import config_fields
+
+    rows = ["| field (`--set` / option) | type | default | meaning |", "| --- | --- | --- | --- |"]
+    for f in config_fields(get(algo).Config).values():
+        option = "--" + f.name.replace("_", "-")
+        kind = f.type_text.replace("|", "\\|")
+        doc = re.sub(r"``([^`]+)``", r"`\1`", f.doc).replace("|", "\\|")
+        rows.append(f"| `{f.name}` / `{option}` | `{kind}` | `{f.default!r}` | {doc} |")
     return "\n".join(rows)
 
 
