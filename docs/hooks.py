@@ -83,9 +83,11 @@ def config_table(algo: str) -> str:
     rows = ["| field (`--set` / option) | type | default | meaning |", "| --- | --- | --- | --- |"]
     for f in config_fields(get(algo).Config).values():
         option = "--" + f.name.replace("_", "-")
+        # A "|" inside a table cell must be escaped, and inside a code span the escape
+        # would show: spans holding one are written as plain text.
         kind = f.type_text.replace("|", "\\|")
-        doc = re.sub(r"``([^`]+)``", r"`\1`", f.doc).replace("|", "\\|")
-        rows.append(f"| `{f.name}` / `{option}` | `{kind}` | `{f.default!r}` | {doc} |")
+        doc = re.sub(r"``([^`|]+)``", r"`\1`", f.doc).replace("``", "").replace("|", "\\|")
+        rows.append(f"| `{f.name}` / `{option}` | {kind} | `{f.default!r}` | {doc} |")
     return "\n".join(rows)
 
 

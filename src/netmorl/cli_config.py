@@ -71,7 +71,7 @@ def config_options(configs: Mapping[str, type]) -> list[ConfigOption]:
             text += f" ({', '.join(algo for algo, _ in entries)})"
         if first.implies:
             implied = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in first.implies.items())
-            text += f"; implies {implied} (another value with it is an error)"
+            text += f"; implies {implied} unless that is given"
         options.append(ConfigOption(name, annotation, text, dict(first.implies)))
     return options
 
