@@ -172,14 +172,9 @@ EnvArgOption = Annotated[
     list[str] | None,
     typer.Option("--env-arg", "--arg", help="An environment argument KEY=VALUE (repeatable)."),
 ]
-AlgoOption = Annotated[str, typer.Option("--algo", help="gtmoac, moac or central.")]
-PresetOption = Annotated[
-    str,
-    typer.Option(
-        "--preset",
-        help="A preset of the algorithm (gtmoac: default, paper, independent, scalarized).",
-    ),
-]
+# The help of these two lists the registered algorithms and presets (ConfigOptionsCommand).
+AlgoOption = Annotated[str, typer.Option("--algo", help="A registered algorithm.")]
+PresetOption = Annotated[str, typer.Option("--preset", help="A preset of --algo.")]
 SetOption = Annotated[
     list[str] | None, typer.Option("--set", help="FIELD=VALUE (the fields are listed here).")
 ]

@@ -159,7 +159,7 @@ class ConfigOptionsCommand(TyperCommand):
     def get_params(self, ctx: Any) -> list[Any]:
         if self._config_options is None:
             configs = {k: v[0] for k, v in self._configs().items() if v is not None}
-            taken = {p.name for p in self.params}
+            taken = {"help", "--help", *(p.name for p in self.params)}
             taken |= {o for p in self.params for o in [*p.opts, *p.secondary_opts]}
             options = [
                 o for o in config_options(configs)
