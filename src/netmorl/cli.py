@@ -841,8 +841,8 @@ def reference_front(
         typer.Option("--out", help="Folder of the front files (default: the user's cache "
                      "folder, $XDG_CACHE_HOME/netmorl/fronts, where run summaries look first)."),
     ] = None,
-    preferences: Annotated[int, typer.Option("--preferences", help="Preference vectors.")] = 15,
-    starts: Annotated[int, typer.Option("--starts", help="Starts: θ = 0 and random ones.")] = 4,
+    preferences: Annotated[int, typer.Option("--preferences", help="Preference vectors.")] = 45,
+    starts: Annotated[int, typer.Option("--starts", help="Starts: θ = 0 and random ones.")] = 3,
     iterations: Annotated[int, typer.Option("--iterations", help="Exact steps per ascent.")] = 1000,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the random starts.")] = 0,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing front file.")] = False,

@@ -85,8 +85,8 @@ class ReferenceSettings:
         seed: seed of the random starts.
     """
 
-    preferences: int = 15
-    starts: int = 4
+    preferences: int = 45
+    starts: int = 3
     iterations: int = 1000
     record_every: int = 10
     init_scale: float = 1.0
