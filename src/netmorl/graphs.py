@@ -11,12 +11,14 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import networkx as nx
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import shortest_path
+
+if TYPE_CHECKING:  # networkx is imported where it is used: it costs 0.2 s at start-up
+    import networkx as nx
 
 __all__ = [
     "InteractionGraph",
@@ -103,6 +105,8 @@ class InteractionGraph:
 
     def to_networkx(self) -> nx.Graph:
         """The same graph as a :class:`networkx.Graph`."""
+        import networkx as nx
+
         g = nx.Graph()
         g.add_nodes_from(range(self.n))
         g.add_edges_from(map(tuple, self.edges().tolist()))
@@ -301,6 +305,8 @@ def random_geometric(n: int, radius: float, seed: int) -> InteractionGraph:
     _check_n(n)
     if not radius > 0:
         raise ValueError(f"radius must be > 0, got {radius}")
+    import networkx as nx
+
     pos = np.random.default_rng(seed).random((n, 2))
     g = nx.random_geometric_graph(n, radius, pos={i: tuple(p) for i, p in enumerate(pos)})
     return from_networkx(g)

@@ -8,17 +8,21 @@ problems as ``"momaland:mobeach_v0"`` and ``"momaland:mogem_mining_v0"``);
 
 from __future__ import annotations
 
+import importlib
 import inspect
 import re
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv
-from netmorl.envs.epidemic import Epidemic
-from netmorl.envs.local import LocalEnv
-from netmorl.envs.momaland import MOBeach, MOGemMining
-from netmorl.envs.robot_paths import RobotPaths
-from netmorl.envs.wireless import WirelessAccess
+from netmorl._lazy import lazy_attributes
+
+if TYPE_CHECKING:  # the lazily imported names, for type checkers and the import-cycle test
+    from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv
+    from netmorl.envs.epidemic import Epidemic
+    from netmorl.envs.local import LocalEnv
+    from netmorl.envs.momaland import MOBeach, MOGemMining
+    from netmorl.envs.robot_paths import RobotPaths
+    from netmorl.envs.wireless import WirelessAccess
 
 __all__ = [
     "EnvSpec",
@@ -35,7 +39,29 @@ __all__ = [
     "registry",
 ]
 
-_REGISTRY: dict[str, Callable[..., NetworkedEnv]] = {}
+__getattr__, __dir__ = lazy_attributes(__name__, {
+    "EnvSpec": "netmorl.envs.base",
+    "EnvState": "netmorl.envs.base",
+    "NetworkedEnv": "netmorl.envs.base",
+    "Epidemic": "netmorl.envs.epidemic",
+    "LocalEnv": "netmorl.envs.local",
+    "MOBeach": "netmorl.envs.momaland",
+    "MOGemMining": "netmorl.envs.momaland",
+    "RobotPaths": "netmorl.envs.robot_paths",
+    "WirelessAccess": "netmorl.envs.wireless",
+}, __all__)
+
+#: The built-in environments by id: ``(module, class)``, imported when first looked up (a
+#: test checks each id against its class's ``env_id``).
+_BUILT_IN: dict[str, tuple[str, str]] = {
+    "robot-paths-v0": ("netmorl.envs.robot_paths", "RobotPaths"),
+    "epidemic-v0": ("netmorl.envs.epidemic", "Epidemic"),
+    "wireless-access-v0": ("netmorl.envs.wireless", "WirelessAccess"),
+    "momaland:mobeach_v0": ("netmorl.envs.momaland", "MOBeach"),
+    "momaland:mogem_mining_v0": ("netmorl.envs.momaland", "MOGemMining"),
+}
+#: Every id and its constructor; None for a built-in one not imported yet.
+_REGISTRY: dict[str, Callable[..., NetworkedEnv] | None] = dict.fromkeys(_BUILT_IN)
 
 
 def register(env_id: str, constructor: Callable[..., NetworkedEnv]) -> None:
@@ -47,7 +73,7 @@ def register(env_id: str, constructor: Callable[..., NetworkedEnv]) -> None:
 
 def registry() -> dict[str, Callable[..., NetworkedEnv]]:
     """The registered ids and constructors (a copy)."""
-    return dict(_REGISTRY)
+    return {env_id: _lookup(env_id) for env_id in _REGISTRY}
 
 
 def env_arguments(env_id: str) -> dict[str, Any]:
@@ -74,11 +100,8 @@ def make(env_id: str, **kwargs: Any) -> NetworkedEnv:
 def _lookup(env_id: str) -> Callable[..., NetworkedEnv]:
     if env_id not in _REGISTRY:
         raise ValueError(f"unknown environment {env_id!r}; registered: {sorted(_REGISTRY)}")
-    return _REGISTRY[env_id]
-
-
-register(RobotPaths.env_id, RobotPaths)
-register(Epidemic.env_id, Epidemic)
-register(WirelessAccess.env_id, WirelessAccess)
-register(MOBeach.env_id, MOBeach)
-register(MOGemMining.env_id, MOGemMining)
+    constructor = _REGISTRY[env_id]
+    if constructor is None:  # the first use of a built-in environment
+        module, name = _BUILT_IN[env_id]
+        constructor = _REGISTRY[env_id] = getattr(importlib.import_module(module), name)
+    return constructor

@@ -56,7 +56,6 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import networkx as nx
 import numpy as np
 
 from netmorl import graphs
@@ -90,6 +89,8 @@ def make_graph(topology: str, n: int, seed: int = 0) -> graphs.InteractionGraph:
 def contact_graph(graph: Any, n: int | None) -> graphs.InteractionGraph:
     """The contact network from a ``networkx.Graph``, an ``InteractionGraph`` or an edge list
     on ``n`` agents (``n`` inferred from the largest endpoint when ``None``)."""
+    import networkx as nx  # here, not at the top: it costs 0.2 s at start-up
+
     if isinstance(graph, nx.Graph):
         built = graphs.from_networkx(graph)
     elif isinstance(graph, graphs.InteractionGraph):

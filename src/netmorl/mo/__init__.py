@@ -4,15 +4,22 @@ hypervolume, IGD and preference weights (docs/method.md eq. (G.12)).
 Convention: objectives are maximised unless a function takes ``maximize=False``.
 """
 
-from netmorl.mo.min_norm import min_norm_weights, min_norm_weights_np, pareto_stationarity
-from netmorl.mo.pareto import (
-    hypervolume,
-    igd,
-    non_dominated,
-    pareto_front,
-    random_simplex,
-    simplex_grid,
-)
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from netmorl._lazy import lazy_attributes
+
+if TYPE_CHECKING:  # the lazily imported names, for type checkers and the import-cycle test
+    from netmorl.mo.min_norm import min_norm_weights, min_norm_weights_np, pareto_stationarity
+    from netmorl.mo.pareto import (
+        hypervolume,
+        igd,
+        non_dominated,
+        pareto_front,
+        random_simplex,
+        simplex_grid,
+    )
 
 __all__ = [
     "hypervolume",
@@ -25,3 +32,11 @@ __all__ = [
     "random_simplex",
     "simplex_grid",
 ]
+
+_MIN_NORM = ("min_norm_weights", "min_norm_weights_np", "pareto_stationarity")
+__getattr__, __dir__ = lazy_attributes(
+    __name__,
+    {name: f"{__name__}.min_norm" if name in _MIN_NORM else f"{__name__}.pareto"
+     for name in __all__},
+    __all__,
+)
