@@ -16,6 +16,11 @@ Every error of the user's making (a bad option value, an unknown environment or 
 a preference of the wrong length, a missing or unreadable run directory) prints one line,
 ``netmorl <command>: error: ...``, on stderr and exits with status 2; everything is validated
 before any results directory is created. ``NETMORL_DEBUG=1`` shows the traceback instead.
+
+The commands that compile (train, sweep, front, reproduce, bench) use JAX's persistent
+compilation cache in the user's cache folder (:mod:`netmorl.experiments.cache`), so that a
+second run of the same program skips its compilation; ``netmorl --no-cache ...`` turns it
+off. The module imports JAX only inside the commands that need it.
 """
 
 from __future__ import annotations
@@ -148,16 +153,35 @@ def _show_version(value: bool) -> None:
         raise typer.Exit(0)
 
 
+#: The commands that compile JAX programs: they run with the persistent compilation cache.
+_COMPILING_COMMANDS = ("train", "sweep", "front", "reproduce", "bench")
+
+
 @app.callback()
 def _root(
+    ctx: typer.Context,
     version: Annotated[
         bool,
         typer.Option(
             "--version", is_eager=True, callback=_show_version, help="Print the version and exit."
         ),
     ] = False,
+    no_cache: Annotated[
+        bool,
+        typer.Option(
+            "--no-cache",
+            envvar="NETMORL_NO_CACHE",
+            help="Compile without JAX's persistent compilation cache (also NETMORL_NO_CACHE=1). "
+            "It is on by default for train, sweep, front, reproduce and bench, in "
+            "$JAX_COMPILATION_CACHE_DIR, else $XDG_CACHE_HOME/netmorl/jax or "
+            "~/.cache/netmorl/jax; an unusable folder is a warning and no cache.",
+        ),
+    ] = False,
 ) -> None:
-    pass
+    if ctx.invoked_subcommand in _COMPILING_COMMANDS:
+        from netmorl.experiments.cache import compilation_cache
+
+        ctx.with_resource(compilation_cache(enabled=not no_cache))
 
 
 # ---- help texts generated from the algorithms' Config dataclasses ------------------------

@@ -181,17 +181,14 @@ def scale_specs(budget: Budget) -> dict[str, list[tuple[Method, RunSpec]]]:
 
 
 # ---- running -------------------------------------------------------------------------------
-def enable_compilation_cache(out_dir: Path) -> str:
+def enable_compilation_cache(out_dir: Path) -> Path | None:
     """Turn on JAX's persistent compilation cache (here and in spawned workers).
 
     Uses ``$JAX_COMPILATION_CACHE_DIR`` when set, else ``out_dir/.jax_cache``. Returns the
-    directory."""
-    import jax
+    directory (None where the cache is off or unusable)."""
+    from netmorl.experiments.cache import enable_compilation_cache as enable
 
-    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(out_dir / ".jax_cache")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = cache  # inherited by process-backend workers
-    jax.config.update("jax_compilation_cache_dir", cache)
-    return cache
+    return enable(out_dir / ".jax_cache")
 
 
 def _run_all(
