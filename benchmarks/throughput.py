@@ -19,7 +19,15 @@ For each number of agents n, in a fresh subprocess (so that peak memory is per n
     ``peak_rss_mb``, the process's peak resident memory after building the environment and
     training (``peak_rss_total_mb`` at the end of every measurement);
 * **ring graph**: ``epidemic-v0`` on a ring of n agents, the same env-only and training
-  throughput.
+  throughput;
+* **start-up** (:mod:`benchmarks.startup`, once, before the sizes; skipped by ``--quick``,
+  which reports its fields as null): ``startup_import_s``, ``first_iteration_s``,
+  ``cached_first_iteration_s``, ``whole_command_s`` (cold and warm) and
+  ``small_n_train_agent_steps_per_s`` at the top level of the JSON, from the CLI run as
+  whole processes in a temporary cache folder.
+
+The workers run without the persistent compilation cache (``compile_s`` is a compilation,
+never a load from the cache).
 
 Every time is the median over ``--repeats`` repeats; each repeat averages enough calls to
 last ``min_time_s``. At the top level: ``scaling_exponent``, the least-squares slope of
@@ -58,7 +66,7 @@ QUICK_AGENTS: tuple[int, ...] = (100, 1_000)
 AGENTS_HELP = "100,1000,10000,100000; 100,1000 with --quick"
 QUICK_HELP = ("under 3 minutes on 2 cores: n = 100,1000 unless --agents says "
               "otherwise, fewer and shorter repeats, MOAC up to 10^4, vmap at 10^3 only, no "
-              "per-stage timing")
+              "per-stage timing, no start-up timing (its fields are null)")
 BATCH_SIZE = 8
 #: The range of n over which the scaling exponent is fitted.
 FIT_RANGE: tuple[float, float] = (1e3, 1e5)
@@ -99,6 +107,8 @@ class Settings:
     ring: bool = True
     #: Time the stages of a GT-MOAC iteration one by one.
     stages: bool = True
+    #: Measure the start-up of the CLI as whole processes (:mod:`benchmarks.startup`).
+    startup: bool = True
 
     def __post_init__(self) -> None:
         if self.repeats < 1:
@@ -115,6 +125,7 @@ QUICK = Settings(
     vmap_iterations=1,
     vmap_max_agents=1_000,
     stages=False,
+    startup=False,
 )
 
 
@@ -695,6 +706,7 @@ def _run_worker(n: int, settings: Settings, cores: bool = False,
 
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
+    env["JAX_ENABLE_COMPILATION_CACHE"] = "false"  # compile_s is a compilation, not a load
     flag = "--worker"
     if cores:
         flag = "--seeds-worker"
@@ -740,9 +752,13 @@ def _measure(n: int, settings: Settings, note: Callable[[str], None]) -> dict[st
 
 
 def build_report(results: list[dict[str, Any]], settings: Settings, agents: Sequence[int],
-                 command: str, checked: int, wall_time_s: float) -> dict[str, Any]:
+                 command: str, checked: int, wall_time_s: float,
+                 startup: dict[str, Any] | None = None) -> dict[str, Any]:
     """The JSON of the sizes measured so far: ``complete`` says whether every size of
-    ``agents`` is in ``results``."""
+    ``agents`` is in ``results``; the start-up fields of :mod:`benchmarks.startup` come from
+    ``startup`` (null where it is None: not measured yet, or ``--quick``)."""
+    from benchmarks.startup import empty_fields
+
     ns = [row["n"] for row in results]
     exponent = fit_exponent(ns, [row.get("iteration_s") for row in results])
     report: dict[str, Any] = {
@@ -761,6 +777,8 @@ def build_report(results: list[dict[str, Any]], settings: Settings, agents: Sequ
                                                    for r in results]),
         "fit_range": list(FIT_RANGE),
         "wall_time_s": wall_time_s,
+        **empty_fields(),
+        **(startup or {}),
         "results": results,
     }
     report["targets"] = evaluate_targets(results, exponent)
@@ -795,6 +813,8 @@ def run_benchmark(agents: Sequence[int], settings: Settings, *, json_path: Path 
     ``json_path`` with the sizes done so far (``"complete": false`` until the last), so an
     interrupted benchmark keeps what it measured. Returns the final report."""
     from benchmarks.reference_loop import check_against_jax
+    from benchmarks.startup import describe as describe_startup
+    from benchmarks.startup import measure as measure_startup
     from netmorl.envs import RobotPaths
     from netmorl.experiments.progress import UnitProgress
 
@@ -802,7 +822,15 @@ def run_benchmark(agents: Sequence[int], settings: Settings, *, json_path: Path 
     _log(f"reference loop = JAX step on {checked} agent-steps (5-5-5-3, 20-20-20-10)")
     started = time.perf_counter()
     results: list[dict[str, Any]] = []
-    report = build_report(results, settings, agents, command, checked, 0.0)
+    startup: dict[str, Any] | None = None
+    if settings.startup:
+        _log(f"start-up: the CLI as whole processes, {settings.repeats} repeats")
+        startup = measure_startup(settings.repeats, log=_log if progress else None)
+        _log("start-up: " + describe_startup(startup))
+    report = build_report(results, settings, agents, command, checked,
+                          time.perf_counter() - started, startup)
+    if json_path is not None and startup is not None:
+        _write_json(json_path, report)
     bar = UnitProgress("sizes", len(agents), title="bench",
                        terminal=None if progress else False)
     with bar:
@@ -811,7 +839,7 @@ def run_benchmark(agents: Sequence[int], settings: Settings, *, json_path: Path 
             row = _measure(n, settings, bar.note if progress else (lambda text: None))
             results.append(row)
             report = build_report(results, settings, agents, command, checked,
-                                  time.perf_counter() - started)
+                                  time.perf_counter() - started, startup)
             if json_path is not None:
                 _write_json(json_path, report)
             bar.advance(describe_size(row) + (f"; wrote {json_path}" if json_path else ""))

@@ -18,7 +18,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import netmorl  # noqa: E402
-from benchmarks import reference_loop, throughput  # noqa: E402
+from benchmarks import reference_loop, startup, throughput  # noqa: E402
 
 PER_N_KEYS = (
     "n",
@@ -59,6 +59,19 @@ def test_quick_run_writes_json_with_required_keys(tmp_path: Path) -> None:
         assert _positive(row["vmap_cores"]["agent_steps_per_s"])
     assert set(report["targets"]) == set(throughput.TARGETS)
     assert all(t["met"] is None for t in report["targets"].values())  # nothing at 10^4, 10^5
+    # --quick skips the whole-process start-up timing: its fields are there, as null.
+    assert all(report[key] is None for key in startup.FIELDS)
+
+
+def test_bench_json_carries_the_start_up_fields() -> None:
+    measured = {"startup_import_s": 0.02, "first_iteration_s": 3.0,
+                "cached_first_iteration_s": 0.5, "whole_command_s": {"cold": 8.0, "warm": 4.0},
+                "small_n_train_agent_steps_per_s": 1e6, "startup": {"repeats": 3}}
+    report = throughput.build_report([], throughput.QUICK, [100], "x", 1, 0.0, measured)
+    assert {key: report[key] for key in measured} == measured
+    unmeasured = throughput.build_report([], throughput.QUICK, [100], "x", 1, 0.0)
+    assert {key: unmeasured[key] for key in startup.FIELDS} == dict.fromkeys(startup.FIELDS)
+    assert throughput.QUICK.startup is False and throughput.Settings().startup is True
 
 
 def test_env_throughput_on_a_small_network() -> None:

@@ -1005,7 +1005,7 @@ def bench(
             "--quick",
             help="Under 3 minutes on 2 cores: n = 100,1000 (not up to 10^5) unless --agents is "
             "given, fewer and shorter repeats, MOAC up to 10^4, vmap at 10^3 only, no "
-            "per-stage timing.",
+            "per-stage timing, no start-up timing (its JSON fields are null).",
         ),
     ] = False,
     json_file: Annotated[
@@ -1025,8 +1025,10 @@ def bench(
     """Throughput and scaling of environment steps and GT-MOAC training against n.
 
     Per n, in a fresh process: agent-steps per second of the environment and of GT-MOAC
-    training, against a per-robot Python loop; MOAC; compile time; peak memory. Needs the
-    source checkout's benchmarks/ folder.
+    training, against a per-robot Python loop; MOAC; compile time; peak memory. First, the
+    start-up of netmorl train as whole processes (import time, first iteration with a cold
+    and a warm compilation cache, whole command, training at n = 6). Needs the source
+    checkout's benchmarks/ folder.
     """
     throughput = _throughput()
     sizes = throughput.parse_agents(agents) if agents is not None else list(
