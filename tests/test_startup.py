@@ -217,3 +217,14 @@ def test_import_seconds_times_a_statement_in_a_fresh_process(tmp_path: Path) -> 
     assert 0 < startup.import_seconds("import json", tmp_path) < 600
     with pytest.raises(RuntimeError, match="no_such_module"):
         startup.import_seconds("import no_such_module", tmp_path)
+
+
+def test_no_cache_is_a_global_option_and_errors_still_name_the_command() -> None:
+    from typer.testing import CliRunner
+
+    from netmorl.cli import app
+
+    result = CliRunner().invoke(app, ["--no-cache", "train", "--kappa", "-1"])
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.stderr
+    assert lines[0].startswith("netmorl train: error:") and "-1" in lines[0]

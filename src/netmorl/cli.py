@@ -114,6 +114,8 @@ def _command_path(argv: list[str]) -> str:
     words = ["netmorl"]
     for arg in argv:
         if str(arg).startswith("-"):
+            if len(words) == 1:  # a global flag before the command: netmorl --no-cache train
+                continue
             break
         words.append(str(arg))
         if words[-1] != "reproduce":
