@@ -173,7 +173,7 @@ def _root(
         typer.Option(
             "--no-cache",
             envvar="NETMORL_NO_CACHE",
-            help="Compile without JAX's persistent compilation cache (also NETMORL_NO_CACHE=1). "
+            help="Compile without JAX's persistent compilation cache. "
             "It is on by default for train, sweep, front, reproduce and bench, in "
             "$JAX_COMPILATION_CACHE_DIR, else $XDG_CACHE_HOME/netmorl/jax or "
             "~/.cache/netmorl/jax; an unusable folder is a warning and no cache.",
