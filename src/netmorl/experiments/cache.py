@@ -107,8 +107,8 @@ def enable_compilation_cache(fallback: Path | None = None) -> Path | None:
 
 
 def disable_compilation_cache() -> None:
-    """Turn the persistent compilation cache off, also where ``$JAX_COMPILATION_CACHE_DIR``
-    asks JAX for one. Returns None (what :func:`enable_compilation_cache` returns when off)."""
+    """Turn the persistent compilation cache off, here and in worker processes started
+    later, also where ``$JAX_COMPILATION_CACHE_DIR`` asks JAX for one."""
     _apply({"jax_enable_compilation_cache": False})
 
 
