@@ -16,6 +16,11 @@ Every error of the user's making (a bad option value, an unknown environment or 
 a preference of the wrong length, a missing or unreadable run directory) prints one line,
 ``netmorl <command>: error: ...``, on stderr and exits with status 2; everything is validated
 before any results directory is created. ``NETMORL_DEBUG=1`` shows the traceback instead.
+
+The commands that compile (train, sweep, front, reproduce, bench) use JAX's persistent
+compilation cache in the user's cache folder (:mod:`netmorl.experiments.cache`), so that a
+second run of the same program skips its compilation; ``netmorl --no-cache ...`` turns it
+off. The module imports JAX only inside the commands that need it.
 """
 
 from __future__ import annotations
@@ -111,6 +116,8 @@ def _command_path(argv: list[str]) -> str:
     words = ["netmorl"]
     for arg in argv:
         if str(arg).startswith("-"):
+            if len(words) == 1:  # a global flag before the command: netmorl --no-cache train
+                continue
             break
         words.append(str(arg))
         if words[-1] != "reproduce":
@@ -150,16 +157,35 @@ def _show_version(value: bool) -> None:
         raise typer.Exit(0)
 
 
+#: The commands that compile JAX programs: they run with the persistent compilation cache.
+_COMPILING_COMMANDS = ("train", "sweep", "front", "reproduce", "bench")
+
+
 @app.callback()
 def _root(
+    ctx: typer.Context,
     version: Annotated[
         bool,
         typer.Option(
             "--version", is_eager=True, callback=_show_version, help="Print the version and exit."
         ),
     ] = False,
+    no_cache: Annotated[
+        bool,
+        typer.Option(
+            "--no-cache",
+            envvar="NETMORL_NO_CACHE",
+            help="Compile without JAX's persistent compilation cache. "
+            "It is on by default for train, sweep, front, reproduce and bench, in "
+            "$JAX_COMPILATION_CACHE_DIR, else $XDG_CACHE_HOME/netmorl/jax or "
+            "~/.cache/netmorl/jax; an unusable folder is a warning and no cache.",
+        ),
+    ] = False,
 ) -> None:
-    pass
+    if ctx.invoked_subcommand in _COMPILING_COMMANDS:
+        from netmorl.experiments.cache import compilation_cache
+
+        ctx.with_resource(compilation_cache(enabled=not no_cache))
 
 
 # ---- options shared by several commands --------------------------------------------------
@@ -946,7 +972,7 @@ def bench(
             "--quick",
             help="Under 3 minutes on 2 cores: n = 100,1000 (not up to 10^5) unless --agents is "
             "given, fewer and shorter repeats, MOAC up to 10^4, vmap at 10^3 only, no "
-            "per-stage timing.",
+            "per-stage timing, no start-up timing (its JSON fields are null).",
         ),
     ] = False,
     json_file: Annotated[
@@ -966,8 +992,10 @@ def bench(
     """Throughput and scaling of environment steps and GT-MOAC training against n.
 
     Per n, in a fresh process: agent-steps per second of the environment and of GT-MOAC
-    training, against a per-robot Python loop; MOAC; compile time; peak memory. Needs the
-    source checkout's benchmarks/ folder.
+    training, against a per-robot Python loop; MOAC; compile time; peak memory. First, the
+    start-up of netmorl train as whole processes (import time, first iteration with a cold
+    and a warm compilation cache, whole command, training at n = 6). Needs the source
+    checkout's benchmarks/ folder.
     """
     throughput = _throughput()
     sizes = throughput.parse_agents(agents) if agents is not None else list(
