@@ -846,6 +846,30 @@ def reproduce_truncation(
     typer.echo(f"wrote {report}")
 
 
+@reproduce_app.command("envs")
+def reproduce_envs(
+    out: StudyOutOption,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="5 seeds and short runs: minutes, not hours.")
+    ] = False,
+    backend: BackendOption = "serial",
+    workers: WorkersOption = None,
+    fmt: FormatOption = "png",
+    progress: ProgressOption = True,
+) -> None:
+    """Every environment, every learner: GT-MOAC, independent learners, fixed-weight
+    scalarization and MOAC on equal agent-step budgets, and a κ sweep: report.md and plots."""
+    from netmorl.experiments import envs_study
+
+    try:
+        report = envs_study.reproduce_envs(out, quick=quick, backend=backend, workers=workers,
+                                           progress=progress, fmt=fmt)
+    except RuntimeError as err:  # runs of the study failed; the errors are in results.csv
+        typer.echo(f"netmorl reproduce envs: {' '.join(str(err).split())}", err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"wrote {report}")
+
+
 # ---- front -------------------------------------------------------------------------------
 def _preferences(text: str) -> int | list[tuple[float, ...]]:
     """``"6"`` → 6 (that many, spread over the simplex); ``"1,0;0.5,0.5;0,1"`` → vectors."""

@@ -1,0 +1,617 @@
+"""The environments study: every networked problem of netmorl, every learner, side by side.
+
+``netmorl reproduce envs [--quick] --out DIR`` runs, on one small instance of each
+environment (:data:`CASES`: robot paths, wireless access, epidemic and the MOMAland beach and
+gem-mining problems), every method of :data:`METHODS` from θ = 0 with the same budget of
+**agent-steps** (one agent acting once; an iteration of batch B costs B·H·n), so that a
+method with larger batches runs fewer iterations. Then a κ sweep (κ = 0, 1, 2, GT-MOAC's
+``default`` preset with κ_r = κ) on a larger instance of each environment.
+
+Objectives are **exact** (:mod:`netmorl.exact`) where the instance has an exact evaluator,
+at the final θ and along the run. Elsewhere the final θ is evaluated by Monte Carlo (the
+mean discounted team return of a fixed number of episodes drawn with a fixed key,
+:func:`netmorl.testing.sampled_objectives`, the same episodes' key for every run, its
+standard error reported), and the sample-efficiency curve shows the learner's own sampled J
+(its training batches, averaged over blocks of iterations); both are labelled.
+
+A method is one line of :data:`METHODS` (a :class:`~netmorl.experiments.study.Method`); a
+method whose run the environment refuses (its spec fails validation) is skipped on that
+instance and the table says why. Everything goes through
+:func:`netmorl.experiments.sweep.sweep` into ``DIR`` (``runs/``, ``results.csv``: a re-run
+skips finished runs), then ``DIR/envs.json`` (every run's numbers), ``DIR/report.md`` and
+``DIR/plots/``. ``DIR`` must be new, empty, or an earlier envs study (``DIR/study.json``).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import math
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from netmorl.experiments import plots, store
+from netmorl.experiments.spec import RunSpec
+from netmorl.experiments.study import (
+    Method,
+    _machine,
+    _mean_std,
+    _median_range,
+    dominates,
+    enable_compilation_cache,
+    run_times,
+)
+
+__all__ = [
+    "CASES",
+    "METHODS",
+    "Case",
+    "EnvsBudget",
+    "check_out_dir",
+    "envs_budget",
+    "reproduce_envs",
+    "tiny_budget",
+]
+
+STUDY_FILE = "study.json"
+RESULTS_FILE = "envs.json"
+REPORT_FILE = "report.md"
+PLOTS_DIR = "plots"
+#: The batch size that the agent-step budget is counted in (GT-MOAC's default).
+REFERENCE_BATCH = 16
+#: The key of every Monte Carlo evaluation (``PRNGKey(MC_SEED)``, the same for every run).
+MC_SEED = 12345
+
+
+@dataclass(frozen=True)
+class Case:
+    """One environment of the study.
+
+    Attributes:
+        name: the heading in the report.
+        env_id: the registered id.
+        small: arguments of the instance every method runs on (exact where one is).
+        large: arguments of the larger instance of the κ sweep.
+    """
+
+    name: str
+    env_id: str
+    small: Mapping[str, Any]
+    large: Mapping[str, Any]
+
+
+CASES: tuple[Case, ...] = (
+    Case("robot paths", "robot-paths-v0", {"network": "3-3-2"}, {"network": "5-5-5-3"}),
+    Case("wireless access", "wireless-access-v0", {"height": 1, "width": 3, "deadline": 1},
+         {"height": 2, "width": 3}),
+    Case("epidemic", "epidemic-v0", {"topology": "line", "n": 5}, {"topology": "ring", "n": 10}),
+    Case("MOMAland beach", "momaland:mobeach_v0", {"num_agents": 2, "sections": 2}, {}),
+    Case("MOMAland gem mining", "momaland:mogem_mining_v0", {"num_agents": 4},
+         {"num_agents": 8}),
+)
+
+#: The compared learners, one line each (a MOMAland learner joins as one more line).
+METHODS: tuple[Method, ...] = (
+    Method("GT-MOAC κ=1", "gtmoac", "default", {"kappa": 1}),
+    Method("independent (GT-MOAC κ=κ_r=0)", "gtmoac", "independent"),
+    Method("scalarized (fixed uniform λ, κ=1)", "gtmoac", "scalarized", {"kappa": 1}),
+    Method("MOAC (centralized critic)", "moac"),
+)
+
+
+@dataclass(frozen=True)
+class EnvsBudget:
+    """How much the study computes.
+
+    Attributes:
+        updates: the agent-step budget of every run on an instance, in iterations of batch
+            :data:`REFERENCE_BATCH`: ``updates · 16 · H · n`` agent-steps.
+        seeds: seeds per method (0 … seeds−1).
+        points: evaluations along each run (the sample-efficiency curve).
+        mc_episodes: episodes of each Monte Carlo evaluation.
+        cases: names of the :data:`CASES` run.
+        kappas: κ of the sweep (on each case's larger instance).
+    """
+
+    updates: int
+    seeds: int
+    points: int
+    mc_episodes: int
+    cases: tuple[str, ...] = tuple(c.name for c in CASES)
+    kappas: tuple[int, ...] = (0, 1, 2)
+
+    def __post_init__(self) -> None:
+        for name in ("updates", "seeds", "points", "mc_episodes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"budget {name} must be a positive integer, got {value!r}")
+        known = [c.name for c in CASES]
+        unknown = [c for c in self.cases if c not in known]
+        if unknown or not self.cases:
+            raise ValueError(f"budget cases must be some of {known}, got {list(self.cases)}")
+        if not self.kappas or any(isinstance(k, bool) or not isinstance(k, int) or k < 0
+                                  for k in self.kappas):
+            raise ValueError(f"budget kappas must be integers >= 0, got {list(self.kappas)}")
+
+
+def envs_budget(quick: bool) -> EnvsBudget:
+    """Full: 10 seeds, 1500 reference iterations. Quick: 5 seeds, 300 (minutes on 2 cores;
+    not converged)."""
+    if quick:
+        return EnvsBudget(updates=300, seeds=5, points=15, mc_episodes=4096)
+    return EnvsBudget(updates=1500, seeds=10, points=30, mc_episodes=16384)
+
+
+def tiny_budget() -> EnvsBudget:
+    """Seconds: the epidemic only (exact on its small instance, Monte Carlo on the larger),
+    2 seeds of 8 reference iterations, κ = 1 alone (for tests: it checks the pipeline, not
+    the learners)."""
+    return EnvsBudget(updates=8, seeds=2, points=2, mc_episodes=256, cases=("epidemic",),
+                      kappas=(1,))
+
+
+# ---- the runs ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Planned:
+    """One method on one instance: its specs (one per seed), or why it does not run.
+
+    Attributes:
+        case: the case name.
+        part: ``compare`` (the methods) or ``kappa`` (the κ sweep).
+        method: the method.
+        kappa: κ of a sweep entry (None for the comparison).
+        specs: the runs, one per seed (empty when skipped).
+        skipped: why the method does not run here (None when it runs).
+    """
+
+    case: str
+    part: str
+    method: Method
+    kappa: int | None
+    specs: tuple[RunSpec, ...]
+    skipped: str | None = None
+
+
+def _iterations(spec: RunSpec, agent_steps: int) -> int:
+    """Iterations of ``spec``'s algorithm that spend exactly ``agent_steps``."""
+    env, cfg = spec.validate()
+    batch = getattr(cfg, "batch_size", None)
+    if not isinstance(batch, int):
+        raise ValueError(f"algorithm {spec.algo!r} has no batch_size: its agent-steps per "
+                         "iteration are unknown")
+    per_iteration = batch * env.spec.horizon * env.spec.n
+    if agent_steps % per_iteration:
+        raise ValueError(f"{agent_steps} agent-steps are not a whole number of {spec.algo} "
+                         f"iterations of {per_iteration}")
+    return agent_steps // per_iteration
+
+
+def _method_specs(method: Method, env_id: str, kwargs: Mapping[str, Any], agent_steps: int,
+                  budget: EnvsBudget) -> tuple[tuple[RunSpec, ...], str | None]:
+    """The seeds' specs of ``method`` on one instance, with the same agent-steps, or ``((),
+    reason)`` when its spec is refused there."""
+    def spec(seed: int, iterations: int) -> RunSpec:
+        return RunSpec(env_id=env_id, env_kwargs=dict(kwargs), algo=method.algo,
+                       preset=method.preset, overrides=dict(method.overrides or {}),
+                       iterations=iterations, seed=seed,
+                       eval_every=max(1, iterations // budget.points))
+
+    try:
+        iterations = _iterations(spec(0, 1), agent_steps)
+        return tuple(spec(s, iterations) for s in range(budget.seeds)), None
+    except ValueError as err:
+        return (), " ".join(str(err).split())
+
+
+def agent_step_budget(env_id: str, kwargs: Mapping[str, Any], budget: EnvsBudget) -> int:
+    """``updates · 16 · H · n`` agent-steps of every run on one instance."""
+    from netmorl.experiments.spec import cached_env
+
+    env = cached_env(env_id, json.dumps(dict(kwargs), sort_keys=True))
+    return budget.updates * REFERENCE_BATCH * env.spec.horizon * env.spec.n
+
+
+def _diameter(env_id: str, kwargs: Mapping[str, Any]) -> int:
+    from netmorl.experiments.spec import cached_env
+
+    return int(cached_env(env_id, json.dumps(dict(kwargs), sort_keys=True))
+               .spec.graph.diameter())
+
+
+def plan(budget: EnvsBudget, methods: Sequence[Method] = METHODS) -> list[Planned]:
+    """Every (case, method) and (case, κ) of the study, validated, nothing written."""
+    out = []
+    for case in CASES:
+        if case.name not in budget.cases:
+            continue
+        steps = agent_step_budget(case.env_id, case.small, budget)
+        for method in methods:
+            specs, why = _method_specs(method, case.env_id, case.small, steps, budget)
+            out.append(Planned(case.name, "compare", method, None, specs, why))
+        large = case.large
+        steps = agent_step_budget(case.env_id, large, budget)
+        diameter = _diameter(case.env_id, large)
+        for kappa in budget.kappas:
+            method = Method(f"GT-MOAC κ={kappa}", "gtmoac", "default", {"kappa": kappa})
+            if kappa > diameter:
+                out.append(Planned(case.name, "kappa", method, kappa, (),
+                                   f"κ = {kappa} exceeds the graph's diameter {diameter}: the "
+                                   f"critic of κ = {diameter} already sees every agent"))
+                continue
+            specs, why = _method_specs(method, case.env_id, large, steps, budget)
+            out.append(Planned(case.name, "kappa", method, kappa, specs, why))
+    return out
+
+
+def check_out_dir(root: Path) -> None:
+    """Refuse a study directory that is a file, or a non-empty directory that holds
+    something other than an envs study (one ``ValueError`` naming it)."""
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"--out {root} exists and is not a directory")
+    if root.is_dir() and any(root.iterdir()):
+        marker = root / STUDY_FILE
+        try:
+            ours = marker.is_file() and store.read_json(marker).get("study") == "envs"
+        except (ValueError, AttributeError):
+            ours = False
+        if not ours:
+            raise ValueError(f"--out {root} is not empty and holds no envs study (no "
+                             f"{STUDY_FILE} of `netmorl reproduce envs`); choose another "
+                             "directory")
+
+
+def _final_theta(run_dir: Path) -> np.ndarray | None:
+    """θ ``[n, S, A]`` at the end of a run, from its checkpoint (None without one)."""
+    from netmorl.experiments.run import CHECKPOINT_FILE
+
+    data = store.read_npz(run_dir / CHECKPOINT_FILE)
+    paths = json.loads(str(data["state_paths"]))
+    if ".theta" not in paths:
+        return None
+    return np.asarray(data[f"state_{paths.index('.theta')}"], np.float64)
+
+
+def _block_means(x: np.ndarray, values: np.ndarray, block: int) -> tuple[np.ndarray,
+                                                                          np.ndarray]:
+    """Means of ``values [T, M]`` over consecutive blocks of ``block`` rows, at each block's
+    last ``x``; a shorter last block is kept."""
+    starts = range(0, len(x), block)
+    return (np.asarray([x[min(s + block, len(x)) - 1] for s in starts]),
+            np.stack([values[s:s + block].mean(axis=0) for s in starts]))
+
+
+def _run_record(planned: Planned, spec: RunSpec, result: Any, budget: EnvsBudget
+                ) -> dict[str, Any]:
+    """The numbers of one finished run: final J (exact or Monte Carlo), curve, times."""
+    import jax
+
+    from netmorl.experiments.spec import cached_env
+    from netmorl.testing import sampled_objectives
+
+    env = cached_env(spec.env_id, json.dumps(spec.env_kwargs, sort_keys=True))
+    summary = result.summary
+    steps_per_update = summary["agent_steps"] / spec.iterations
+    curve = plots.curves_from_rows(result.rows, result.objectives, summary)
+    present = np.all(np.isfinite(curve.J), axis=1)
+    x, values = curve.updates[present] * steps_per_update, curve.J[present]
+    if summary.get("J_exact"):
+        final, stderr, kind = list(summary["J"]), None, "exact"
+    else:
+        x, values = _block_means(x[x > 0], values[x > 0], spec.eval_every)
+        theta = _final_theta(result.path)
+        if theta is None:
+            final, stderr = [math.nan] * len(result.objectives), None
+        else:
+            mean, err = sampled_objectives(env, theta, jax.random.PRNGKey(MC_SEED),
+                                           budget.mc_episodes)
+            final, stderr = mean.tolist(), err.tolist()
+        kind = "monte carlo"
+        summary = {**summary, "J_initial": sampled_objectives(
+            env, np.zeros((env.spec.n, env.spec.num_states, env.spec.num_actions)),
+            jax.random.PRNGKey(MC_SEED), budget.mc_episodes)[0].tolist()}
+    total, compile_s, run_s = run_times(result)
+    return {
+        "case": planned.case, "part": planned.part, "method": planned.method.label,
+        "kappa": planned.kappa, "env": spec.env_id, "env_kwargs": spec.env_kwargs,
+        "seed": spec.seed, "iterations": spec.iterations,
+        "agent_steps": int(summary["agent_steps"]), "J": final, "J_stderr": stderr,
+        "J_kind": kind, "J_initial": summary.get("J_initial"),
+        "curve_agent_steps": x.tolist(), "curve_J": values.tolist(),
+        "total_s": total, "compile_s": compile_s, "run_s": run_s,
+    }
+
+
+def _run(planned: Sequence[Planned], root: Path, budget: EnvsBudget, backend: str,
+         workers: int | None, progress: bool) -> list[dict[str, Any]]:
+    """Run every planned spec in one sweep (each distinct run once) and read them back."""
+    from netmorl.experiments.run import load_run
+    from netmorl.experiments.sweep import RUNS_DIR, sweep
+
+    unique = list({s.run_name(): s for p in planned for s in p.specs}.values())
+    rows = sweep(unique, root, backend=backend, workers=workers, progress=progress)
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        raise RuntimeError(f"{len(failed)} of {len(rows)} runs failed (first: "
+                           f"{failed[0]['run_name']}: {failed[0]['error']}); see "
+                           f"{root / 'results.csv'}")
+    return [_run_record(p, s, load_run(root / RUNS_DIR / s.run_name()), budget)
+            for p in planned for s in p.specs]
+
+
+# ---- the report --------------------------------------------------------------------------
+def _objectives(env_id: str, kwargs: Mapping[str, Any]) -> tuple[str, ...]:
+    from netmorl.experiments.spec import cached_env
+
+    return tuple(cached_env(env_id, json.dumps(dict(kwargs), sort_keys=True)).spec.objectives)
+
+
+def _instance_line(env_id: str, kwargs: Mapping[str, Any], steps: int) -> str:
+    from netmorl import exact
+    from netmorl.experiments.spec import cached_env
+
+    env = cached_env(env_id, json.dumps(dict(kwargs), sort_keys=True))
+    spec = env.spec
+    args = ", ".join(f"{k}={v!r}" for k, v in sorted(kwargs.items())) or "defaults"
+    how = ("exact J (netmorl.exact)" if exact.supports(env) else
+           "no exact evaluator: final J by Monte Carlo, curves from the training batches")
+    return (f"`{env_id}` ({args}): n = {spec.n} agents, {spec.num_states} local states, "
+            f"{spec.num_actions} actions, H = {spec.horizon}, graph diameter "
+            f"{spec.graph.diameter()}; {how}. Budget: **{steps:,} agent-steps per run**.")
+
+
+def _table(records: Sequence[dict[str, Any]], planned: Sequence[Planned],
+           objectives: Sequence[str], mc_episodes: int) -> str:
+    """One row per method (or κ): J per objective mean ± sd and per seed, agent-steps, time."""
+    head = (["method", "runs", *(f"J[{o}]" for o in objectives), "J per seed",
+             "agent-steps / run", "time / run (s)", "compile (s)", "run (s)"])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    start = next((r["J_initial"] for r in records if r["J_initial"]), None)
+    if start is not None:
+        lines.append("| θ = 0 (uniform start) | — | " + " | ".join(f"{v:.3f}" for v in start)
+                     + " | — | — | — | — | — |")
+    for p in planned:
+        runs = [r for r in records if r["method"] == p.method.label]
+        if p.skipped is not None:
+            lines.append(f"| {p.method.label} | 0 | " + " | ".join("—" for _ in objectives)
+                         + f" | skipped: {p.skipped} | — | — | — | — |")
+            continue
+        J = np.asarray([r["J"] for r in runs], np.float64)
+        kind = runs[0]["J_kind"]
+        label = p.method.label + ("" if kind == "exact" else
+                                  f" (Monte Carlo J, {mc_episodes} episodes)")
+        per_seed = "; ".join("(" + ", ".join(f"{v:.3f}" for v in r["J"]) + ")" for r in runs)
+        cells = [label, str(len(runs)), *(_mean_std(J[:, m], ".3f") for m in
+                                          range(len(objectives))), per_seed,
+                 f"{runs[0]['agent_steps']:,}",
+                 *(_median_range([r[k] for r in runs], ".3g")
+                   for k in ("total_s", "compile_s", "run_s"))]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _findings(records: Sequence[dict[str, Any]], planned: Sequence[Planned],
+              objectives: Sequence[str]) -> list[str]:
+    """Where each method wins, from the numbers: the best mean per objective, dominance of
+    the means, the fastest median run, and J at a quarter of the budget (samples)."""
+    ran = [p.method.label for p in planned if p.skipped is None]
+    by = {m: [r for r in records if r["method"] == m] for m in ran}
+    means = {m: np.mean([r["J"] for r in by[m]], axis=0) for m in ran}
+    out = []
+    for k, name in enumerate(objectives):
+        best = max(ran, key=lambda m: means[m][k])
+        out.append(f"best mean J[{name}]: {best} ({means[best][k]:.3f})")
+    pairs = [f"{a} dominates {b}" for a in ran for b in ran if a != b
+             and dominates(means[a], means[b])]
+    out.append("; ".join(pairs) + " (mean objectives)" if pairs
+               else "no method's mean objectives dominate another's")
+    times = {m: float(np.median([r["total_s"] for r in by[m]])) for m in ran}
+    fastest = min(ran, key=lambda m: times[m])
+    out.append(f"fastest run: {fastest} ({times[fastest]:.3g} s median, compilation "
+               "included)")
+    early = {}
+    for m in ran:
+        points = []
+        for r in by[m]:
+            x, J = np.asarray(r["curve_agent_steps"]), np.asarray(r["curve_J"])
+            if len(x):
+                k = int(np.argmin(np.abs(x - 0.25 * r["agent_steps"])))
+                points.append(J[k])
+        if points:
+            early[m] = np.mean(points, axis=0)
+    if early:
+        firsts = [f"J[{name}] {max(early, key=lambda m: early[m][k])}"
+                  for k, name in enumerate(objectives)]
+        kind = "exact" if by[ran[0]][0]["J_kind"] == "exact" else "sampled, training batches"
+        out.append(f"best at a quarter of the budget ({kind}): " + ", ".join(firsts))
+    return out
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in text).strip("_")
+
+
+def _plots(out: Path, records: Sequence[dict[str, Any]], planned: Sequence[Planned],
+           fmt: str) -> list[Path]:
+    """Per case: J against agent-steps, wall time per method, final J against κ."""
+    try:
+        plt = plots._pyplot()
+    except ImportError:  # the plot extra is not installed: the report has the tables
+        return []
+    paths = []
+    for case in dict.fromkeys(p.case for p in planned):
+        compare = [p for p in planned if p.case == case and p.part == "compare"
+                   and p.skipped is None]
+        some = next(r for r in records if r["case"] == case and r["part"] == "compare")
+        objectives = _objectives(some["env"], some["env_kwargs"])
+        fig, axes = plt.subplots(1, len(objectives), figsize=(4.2 * len(objectives), 3.6),
+                                 squeeze=False)
+        for c, p in enumerate(compare):
+            runs = [r for r in records if r["case"] == case and r["part"] == "compare"
+                    and r["method"] == p.method.label]
+            x = np.asarray(runs[0]["curve_agent_steps"])
+            J = np.asarray([r["curve_J"] for r in runs])  # [seeds, T, M]
+            for m in range(len(objectives)):
+                mu, sd = J[:, :, m].mean(axis=0), J[:, :, m].std(axis=0)
+                axes[0, m].plot(x, mu, color=f"C{c}", lw=1.6, label=p.method.label)
+                axes[0, m].fill_between(x, mu - sd, mu + sd, color=f"C{c}", alpha=0.2, lw=0)
+        kind = ("exact J" if some["J_kind"] == "exact"
+                else "sampled J (training batches, block means)")
+        for m, name in enumerate(objectives):
+            axes[0, m].set_title(name)
+            axes[0, m].set_xlabel("agent-steps")
+            axes[0, m].set_ylabel(f"J[{name}] ({kind})")
+            axes[0, m].grid(alpha=0.3)
+        axes[0, 0].legend(fontsize=7, loc="best")
+        fig.suptitle(f"{case}: sample efficiency (higher is better), mean ± std over seeds")
+        fig.tight_layout()
+        paths.append(plots.save_figure(fig, out / PLOTS_DIR
+                                       / f"{_slug(case)}_sample_efficiency.{fmt}"))
+        groups = {p.method.label: [_as_curves(r, objectives) for r in records
+                                   if r["case"] == case and r["part"] == "compare"
+                                   and r["method"] == p.method.label] for p in compare}
+        paths.append(plots.plot_wall_time(groups, out / PLOTS_DIR / f"{_slug(case)}_wall_time."
+                                          f"{fmt}", title=case))
+        sweep = [r for r in records if r["case"] == case and r["part"] == "kappa"]
+        if sweep:
+            fig, axes = plt.subplots(1, len(objectives), figsize=(4.2 * len(objectives), 3.4),
+                                     squeeze=False)
+            for m, name in enumerate(objectives):
+                ks = np.asarray([r["kappa"] for r in sweep])
+                axes[0, m].scatter(ks, [r["J"][m] for r in sweep], s=14)
+                axes[0, m].set_xticks(sorted(set(ks.tolist())))
+                axes[0, m].set_xlabel("κ")
+                axes[0, m].set_ylabel(f"final J[{name}] per seed")
+                axes[0, m].grid(alpha=0.3)
+            fig.suptitle(f"{case}, larger instance: GT-MOAC against κ")
+            fig.tight_layout()
+            paths.append(plots.save_figure(fig, out / PLOTS_DIR / f"{_slug(case)}_kappa.{fmt}"))
+    return paths
+
+
+def _as_curves(record: dict[str, Any], objectives: Sequence[str]) -> plots.RunCurves:
+    """The wall-time part of a record as the :class:`~netmorl.experiments.plots.RunCurves`
+    that :func:`~netmorl.experiments.plots.plot_wall_time` draws."""
+    empty = np.zeros((0, len(objectives)))
+    return plots.RunCurves(objectives=tuple(objectives), updates=np.zeros(0), J=empty,
+                           J_is_exact=record["J_kind"] == "exact", ps=np.zeros(0),
+                           ps_is_exact=False, lam=empty, wall_time_s=record["total_s"],
+                           agent_steps=record["agent_steps"], seed=record["seed"],
+                           compile_s=(math.nan if record["compile_s"] is None
+                                      else record["compile_s"]))
+
+
+def _report(payload: dict[str, Any], planned: Sequence[Planned], plot_paths: Sequence[Path],
+            command: str) -> str:
+    budget = payload["budget"]
+    records = payload["runs"]
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    from netmorl import __version__
+
+    parts = [
+        "# Every environment, every learner",
+        "",
+        f"Generated by `{command}` ({payload['mode']} mode, {payload['wall_time_s'] / 60:.1f} "
+        f"min) on {now}, netmorl {__version__}. Machine: {_machine()}.",
+        "",
+        f"Every run starts from θ = 0 (the uniform policy); {budget['seeds']} seeds per method; "
+        f"every method on an instance spends the same agent-steps ({budget['updates']} "
+        f"iterations of batch {REFERENCE_BATCH} · H · n; MOAC's batch of 32 gets half the "
+        "iterations). `J[m]`: the objective at the final θ (higher is better), mean ± sd over "
+        "seeds, then each seed's point; exact where the instance has an exact evaluator, else "
+        f"Monte Carlo: {budget['mc_episodes']} episodes drawn with the fixed key "
+        f"`PRNGKey({MC_SEED})` (the same for every run), standard errors in `envs.json`. "
+        "Times: the whole run, its JAX compilation and the rest, median [min–max] over seeds "
+        "(a persistent compilation cache lets a method's later seeds skip compiling). The "
+        "κ sweep runs GT-MOAC's `default` preset with κ_r = κ on a larger instance.",
+        "",
+    ]
+    if payload["mode"] == "quick":
+        parts += ["**Quick mode**: short runs that check the pipeline and show the early "
+                  "curves; the learners have not converged.", ""]
+    for case in dict.fromkeys(p.case for p in planned):
+        compare = [p for p in planned if p.case == case and p.part == "compare"]
+        sweep = [p for p in planned if p.case == case and p.part == "kappa"]
+        some = next(s for p in compare + sweep for s in p.specs)
+        objectives = _objectives(some.env_id, some.env_kwargs)
+        rec_c = [r for r in records if r["case"] == case and r["part"] == "compare"]
+        rec_k = [r for r in records if r["case"] == case and r["part"] == "kappa"]
+        parts += [f"## {case}", ""]
+        if rec_c:
+            first = rec_c[0]
+            parts += [_instance_line(first["env"], first["env_kwargs"], first["agent_steps"]),
+                      "", _table(rec_c, compare, objectives, budget["mc_episodes"]), "",
+                      "**Where each wins.** "
+                      + "; ".join(_findings(rec_c, compare, objectives)) + ".", ""]
+        if sweep:
+            spec = next((s for p in sweep for s in p.specs), None)
+            if spec is not None:
+                steps = next(r["agent_steps"] for r in rec_k)
+                parts += ["**κ sweep.** " + _instance_line(spec.env_id, spec.env_kwargs, steps),
+                          "", _table(rec_k, sweep, objectives, budget["mc_episodes"]), ""]
+        for p in plot_paths:
+            if p.name.startswith(_slug(case) + "_"):
+                parts += [f"![{p.stem.replace('_', ' ')}]({PLOTS_DIR}/{p.name})", ""]
+    return "\n".join(parts)
+
+
+def reproduce_envs(
+    out_dir: str | os.PathLike[str],
+    *,
+    quick: bool = False,
+    budget: EnvsBudget | None = None,
+    methods: Sequence[Method] = METHODS,
+    backend: str = "serial",
+    workers: int | None = None,
+    progress: bool = True,
+    fmt: str = "png",
+    log: Callable[[str], None] = print,
+) -> Path:
+    """Run the environments study into ``out_dir`` (module docstring); return report.md.
+
+    Args:
+        out_dir: the study directory (new, empty, or an earlier envs study).
+        quick: :func:`envs_budget` (quick) instead of the full study.
+        budget: a custom budget (tests: :func:`tiny_budget`); ``quick`` is then ignored.
+        methods: the compared methods (:data:`METHODS`).
+        backend, workers, progress: as :func:`netmorl.experiments.sweep.sweep`.
+        fmt: file format of the plots.
+        log: where the tables are echoed when done (``print``).
+
+    Raises:
+        ValueError: a bad ``out_dir``, backend or format (nothing is written).
+        RuntimeError: runs failed (their errors are in ``results.csv``).
+    """
+    import time
+
+    from netmorl.experiments.sweep import BACKENDS
+
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {list(BACKENDS)}")
+    plots.check_format(fmt)
+    root = Path(out_dir)
+    check_out_dir(root)
+    custom = budget is not None
+    budget = budget or envs_budget(quick)
+    mode = "custom-budget" if custom else ("quick" if quick else "full")
+    planned = plan(budget, methods)
+    begin = time.perf_counter()
+    root.mkdir(parents=True, exist_ok=True)
+    store.atomic_write_json(root / STUDY_FILE, {"study": "envs", "budget": asdict(budget)})
+    enable_compilation_cache(root)
+    records = _run(planned, root, budget, backend, workers, progress)
+    payload = {"study": "envs", "mode": mode, "budget": asdict(budget), "runs": records,
+               "skipped": [{"case": p.case, "part": p.part, "method": p.method.label,
+                            "why": p.skipped} for p in planned if p.skipped is not None],
+               "wall_time_s": time.perf_counter() - begin}
+    store.atomic_write_json(root / RESULTS_FILE, payload)
+    plot_paths = _plots(root, records, planned, fmt)
+    command = f"netmorl reproduce envs{' --quick' if quick else ''} --out {root}"
+    text = _report(payload, planned, plot_paths, command)
+    report = store.atomic_write_text(root / REPORT_FILE, text)
+    log("\n".join(line for line in text.splitlines() if line.startswith(("## ", "|"))))
+    return report
