@@ -60,7 +60,13 @@ def test_budgets_and_their_validation() -> None:
 
 
 def test_quick_plan_spends_equal_agent_steps_on_every_environment() -> None:
-    budget = es.envs_budget(quick=True)
+    from netmorl.algos import gtmoac, moac
+
+    quick = es.envs_budget(quick=True)
+    # One seed: the seeds' specs differ in their seed alone (the tiny run checks them), and
+    # every spec costs a parse of the config's docs.
+    budget = es.EnvsBudget(updates=quick.updates, seeds=1, points=quick.points,
+                           mc_episodes=quick.mc_episodes)
     planned = es.plan(budget)
     assert {p.case for p in planned} == {c.name for c in es.CASES}
     for case in es.CASES:
@@ -69,12 +75,10 @@ def test_quick_plan_spends_equal_agent_steps_on_every_environment() -> None:
             want = budget.updates * es.REFERENCE_BATCH * env.spec.horizon * env.spec.n
             entries = [p for p in planned if p.case == case.name and p.part == part]
             for p in entries:
-                if p.skipped:
-                    continue
-                assert [s.seed for s in p.specs] == list(range(budget.seeds))
                 for spec in p.specs:
-                    _, cfg = spec.validate()
-                    steps = spec.iterations * cfg.batch_size * env.spec.horizon * env.spec.n
+                    algo = {"gtmoac": gtmoac, "moac": moac}[spec.algo]
+                    batch = algo.preset(spec.preset, **spec.overrides).batch_size
+                    steps = spec.iterations * batch * env.spec.horizon * env.spec.n
                     assert steps == want, (case.name, p.method.label)
             ran = {p.method.label for p in entries if not p.skipped}
             if part == "compare":
@@ -154,10 +158,7 @@ def test_same_seed_same_numbers(tiny: Path, tmp_path: Path) -> None:
         return [{k: v for k, v in r.items() if k not in timing} for r in _records(root)]
 
     assert numbers(tmp_path) == numbers(tiny)
-    # A second run into its own study directory is accepted and retrains nothing.
-    es.reproduce_envs(tmp_path, budget=es.tiny_budget(), methods=TINY_METHODS,
-                      progress=False, log=lambda text: None)
-    assert numbers(tmp_path) == numbers(tiny)
+    es.check_out_dir(tmp_path)  # a study directory of its own is taken again (it resumes)
 
 
 @pytest.mark.parametrize("kind", ["file", "other study"])

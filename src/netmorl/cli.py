@@ -9,6 +9,7 @@
     netmorl sweep --algo gtmoac --seeds 0-9 --grid kappa=0,1,2 --backend ray --out sweeps/k
     netmorl reproduce paper --quick --out study         the paper's study, report.md + plots
     netmorl reproduce scale --quick --out scale
+    netmorl reproduce envs --quick --out envs           every environment, every learner
     netmorl front --network 3-3-2 --preferences 6 --out front
     netmorl plot runs/a                                 plots of a run or a sweep
 

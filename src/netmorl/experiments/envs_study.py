@@ -529,6 +529,15 @@ def _report(payload: dict[str, Any], planned: Sequence[Planned], plot_paths: Seq
         "(a persistent compilation cache lets a method's later seeds skip compiling). The "
         "κ sweep runs GT-MOAC's `default` preset with κ_r = κ on a larger instance.",
         "",
+        "The methods: GT-MOAC (`default` preset, κ = 1, min-norm λ); independent learners "
+        "(GT-MOAC's `independent` preset: κ = κ_r = 0, each agent learns from its own state "
+        "and reward alone); fixed-weight scalarization (the `scalarized` preset: λ fixed to "
+        "uniform weights, κ = 1); MOAC (one learner on the global state, its critic linear in "
+        "per-agent one-hots, n·S weights per objective, so it runs on every instance here). "
+        "**Where each wins** is read off the table: the best mean per objective, which "
+        "method's mean objectives dominate another's, the fastest median run, and the best "
+        "mean J at a quarter of the budget (the early end of the sample-efficiency curve).",
+        "",
     ]
     if payload["mode"] == "quick":
         parts += ["**Quick mode**: short runs that check the pipeline and show the early "
