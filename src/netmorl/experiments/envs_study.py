@@ -477,10 +477,11 @@ def _plots(out: Path, records: Sequence[dict[str, Any]], planned: Sequence[Plann
         for m, name in enumerate(objectives):
             axes[0, m].set_title(name)
             axes[0, m].set_xlabel("agent-steps")
-            axes[0, m].set_ylabel(f"J[{name}] ({kind})")
+            axes[0, m].set_ylabel(f"J[{name}]")
             axes[0, m].grid(alpha=0.3)
         axes[0, 0].legend(fontsize=7, loc="best")
-        fig.suptitle(f"{case}: sample efficiency (higher is better), mean ± std over seeds")
+        fig.suptitle(f"{case}: {kind} against agent-steps (higher is better), mean ± std over "
+                     "seeds")
         fig.tight_layout()
         paths.append(plots.save_figure(fig, out / PLOTS_DIR
                                        / f"{_slug(case)}_sample_efficiency.{fmt}"))
