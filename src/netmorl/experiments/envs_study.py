@@ -501,7 +501,8 @@ def _plots(out: Path, records: Sequence[dict[str, Any]], planned: Sequence[Plann
                 axes[0, m].set_xlabel("κ")
                 axes[0, m].set_ylabel(f"final J[{name}] per seed")
                 axes[0, m].grid(alpha=0.3)
-            fig.suptitle(f"{case}, larger instance: GT-MOAC against κ")
+            how = "exact J" if sweep[0]["J_kind"] == "exact" else "Monte Carlo J"
+            fig.suptitle(f"{case}, larger instance: GT-MOAC against κ ({how})")
             fig.tight_layout()
             paths.append(plots.save_figure(fig, out / PLOTS_DIR / f"{_slug(case)}_kappa.{fmt}"))
     return paths
