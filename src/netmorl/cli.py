@@ -9,6 +9,7 @@
     netmorl sweep --algo gtmoac --seeds 0-9 --grid kappa=0,1,2 --backend ray --out sweeps/k
     netmorl reproduce paper --quick --out study         the paper's study, report.md + plots
     netmorl reproduce scale --quick --out scale
+    netmorl reproduce envs --quick --out envs           every environment, every learner
     netmorl front --network 3-3-2 --preferences 6 --out front
     netmorl plot runs/a                                 plots of a run or a sweep
 
@@ -763,6 +764,30 @@ def reproduce_truncation(
     with UnitProgress("units", total, title="reproduce truncation",
                       terminal=None if progress else False) as bar:
         report = truncation_study.reproduce_truncation(out, quick=quick, log=bar.advance)
+    typer.echo(f"wrote {report}")
+
+
+@reproduce_app.command("envs")
+def reproduce_envs(
+    out: StudyOutOption,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="5 seeds and short runs: minutes, not hours.")
+    ] = False,
+    backend: BackendOption = "serial",
+    workers: WorkersOption = None,
+    fmt: FormatOption = "png",
+    progress: ProgressOption = True,
+) -> None:
+    """Every environment, every learner: GT-MOAC, independent learners, fixed-weight
+    scalarization and MOAC on equal agent-step budgets, and a κ sweep: report.md and plots."""
+    from netmorl.experiments import envs_study
+
+    try:
+        report = envs_study.reproduce_envs(out, quick=quick, backend=backend, workers=workers,
+                                           progress=progress, fmt=fmt)
+    except RuntimeError as err:  # runs of the study failed; the errors are in results.csv
+        typer.echo(f"netmorl reproduce envs: {' '.join(str(err).split())}", err=True)
+        raise typer.Exit(1) from None
     typer.echo(f"wrote {report}")
 
 
