@@ -42,10 +42,10 @@ from netmorl.experiments.study import (
     _machine,
     _mean_std,
     _median_range,
-    dominates,
     enable_compilation_cache,
     run_times,
 )
+from netmorl.mo import dominates
 
 __all__ = [
     "CASES",
