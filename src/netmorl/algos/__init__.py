@@ -13,11 +13,12 @@ from types import ModuleType
 
 __all__ = ["ALGORITHMS", "get"]
 
-ALGORITHMS: tuple[str, ...] = ("gtmoac", "moac", "central")
+ALGORITHMS: tuple[str, ...] = ("gtmoac", "moac", "central", "momappo")
 
 
 def get(name: str) -> ModuleType:
-    """The module of an algorithm by name (``"gtmoac"``, ``"moac"``, ``"central"``)."""
+    """The module of an algorithm by name (``"gtmoac"``, ``"moac"``, ``"central"``,
+    ``"momappo"``)."""
     if name not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {name!r}; choose one of {list(ALGORITHMS)}")
     return importlib.import_module(f"netmorl.algos.{name}")

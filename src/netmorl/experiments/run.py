@@ -284,6 +284,7 @@ def _run_claimed(
 ) -> dict[str, Any]:
     """The body of :func:`run`, with ``path`` claimed by this process (``entered``: the
     :func:`time.perf_counter` at which :func:`run` was called)."""
+    from netmorl import algos
     from netmorl.algos import runner
     from netmorl.experiments.timing import compile_clock, process_seconds
 
@@ -332,8 +333,10 @@ def _run_claimed(
             _write_metrics(path, rows, objectives)
 
     loop_started = time.perf_counter()
+    # An algorithm whose updates run inside a peer library's own loop brings its own driver.
+    train_loop = getattr(algos.get(spec.algo), "train_loop", runner.train_loop)
     with compile_clock() as compiled, _progress(progress, spec, start) as notify:
-        state, loop_rows = runner.train_loop(
+        state, loop_rows = train_loop(
             update,
             state,
             loop_key,

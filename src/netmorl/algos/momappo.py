@@ -1,0 +1,714 @@
+"""MOMAland's own cooperative MOMAPPO, run on a networked environment (docs/peers.md).
+
+**MOMAland's code, unchanged.** The learner is ``train(args, env, weights, key)`` of
+``momaland.learning.cooperative_momappo.discrete_momappo`` (the ``peers`` extra): MAPPO with a
+shared actor and a centralised critic, its ``Actor`` and ``Critic`` networks, its rollout
+loop, GAE, clipped losses and Adam. Its wrappers are applied by that function itself:
+supersuit's agent indicator (the agent's one-hot id joins its observation), a running
+normalisation of every objective of every agent's reward (MOMAland's ``NormalizeReward``,
+with its own fixed γ = 0.99 for the running statistics), then the linear scalarization with
+the preference (``LinearizeReward``). The team reward is the sum over agents.
+
+**The adapter (this module).** MOMAland's ``train`` is a function that reads the rest of its
+setting from module globals that the script's ``__main__`` would set (``args``, ``env``,
+``actor``, ``critic``, ``vmapped_get_value``, ``current_timestep``), so it is called in this
+process, as a function, with those globals set from :class:`Config` and the environment
+(a subprocess would need an environment id of MOMAland's own registry). The arguments it
+receives are netmorl's: ``gamma`` is the environment's γ (MOMAPPO's default 0.99 would
+optimise another objective), ``timesteps_per_weight = iterations · steps_per_update``, the
+preference normalised to the simplex as its weights. The horizon reaches it through the
+environment: the view cuts every episode at ``H`` and MOMAPPO's GAE does not bootstrap past
+a truncation, which is the finite-horizon objective (M.4) of docs/method.md.
+
+The environment is netmorl's PettingZoo view (:mod:`netmorl.envs.pettingzoo`) with one-hot
+observations and black death (MOMAPPO stacks every agent's observation at every step), the
+time step *not* observed: the exact evaluator takes stationary policies ``[n, S, A]``, so a
+time-dependent policy could not be evaluated exactly. ``state()`` (every agent's one-hot
+observation) is the critic's input.
+
+**Iterations and metrics.** One iteration is one MOMAPPO update: ``steps_per_update`` joint
+steps of the view (``steps_per_update · n`` agent-steps), then its epochs of minibatch
+updates. MOMAland's loop is watched, not changed: its per-step policy call
+(``_ma_get_pi(params, obs)``, a module global looked up at every step) is wrapped to see the
+actor's parameters at the first step of each rollout, which are those of the update before;
+the final parameters are what ``train`` returns. At each iteration the actor is tabulated
+(:func:`tabulate`) into θ, so J and Pareto-stationarity are exact
+(:func:`netmorl.algos.runner.exact_metrics`). ``J_sample`` is the mean discounted return
+``Σ_t γ^t (1/n) Σ_i r_i(t)`` of the episodes that ended during the iteration (the raw reward
+vectors, before MOMAland's normalisation).
+
+**Limits.** MOMAland's ``train`` keeps its setting in module globals, so one MOMAPPO run at a
+time per process (a lock enforces it); it cannot resume (``train`` always starts from fresh
+networks), so a killed run starts again. Its rollout steps one environment in Python, a
+jitted call per step: far slower per agent-step than netmorl's batched learners.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import importlib
+import sys
+import threading
+import time
+import types
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+
+from netmorl.algos import runner
+from netmorl.envs.base import NetworkedEnv
+
+__all__ = [
+    "EXTRA",
+    "PRESETS",
+    "Config",
+    "State",
+    "Trainer",
+    "init",
+    "load_momappo",
+    "local_observations",
+    "make_update",
+    "momappo_arguments",
+    "preset",
+    "tabulate",
+    "train",
+    "train_loop",
+    "view_for",
+]
+
+#: The optional dependency group that installs MOMAland's MOMAPPO and what it imports.
+EXTRA = "peers"
+_MODULE = "momaland.learning.cooperative_momappo.discrete_momappo"
+_ACTIVATIONS = ("tanh", "relu")
+
+
+# ---- config ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Config:
+    """MOMAPPO's arguments (MOMAland's names in brackets); the defaults are MOMAland's.
+
+    γ is not here: it is the environment's. The number of updates is the run's iterations.
+    """
+
+    #: Linear scalarization weights, one non-negative weight per objective (normalised to the
+    #: simplex); None is uniform.
+    preference: tuple[float, ...] | None = None
+    #: Joint steps of the environment collected per update (``num_steps_per_epoch``).
+    steps_per_update: int = 128
+    #: Epochs over each update's batch (``update_epochs``).
+    update_epochs: int = 2
+    #: Minibatches per epoch (``num_minibatches``); must divide ``steps_per_update``.
+    num_minibatches: int = 2
+    #: Adam learning rate of actor and critic (``lr``).
+    lr: float = 2.5e-4
+    #: λ of generalised advantage estimation (``gae_lambda``).
+    gae_lambda: float = 0.99
+    #: PPO clipping ε of the policy ratio and of the value change (``clip_eps``).
+    clip_eps: float = 0.2
+    #: Weight of the entropy bonus (``ent_coef``).
+    ent_coef: float = 0.01
+    #: Weight of the value loss (``vf_coef``).
+    vf_coef: float = 0.8
+    #: Global gradient-norm clip (``max_grad_norm``).
+    max_grad_norm: float = 0.5
+    #: Hidden layer widths of the shared actor (``actor_net_arch``).
+    actor_net_arch: tuple[int, ...] = (256, 256)
+    #: Hidden layer widths of the centralised critic (``critic_net_arch``).
+    critic_net_arch: tuple[int, ...] = (256, 256)
+    #: Activation of both networks, ``tanh`` or ``relu`` (``activation``).
+    activation: str = "tanh"
+    #: Anneal the learning rate linearly to 0 over the run (``anneal_lr``).
+    anneal_lr: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("steps_per_update", "update_epochs", "num_minibatches"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.steps_per_update % self.num_minibatches:
+            raise ValueError(
+                f"num_minibatches {self.num_minibatches} must divide steps_per_update "
+                f"{self.steps_per_update}"
+            )
+        for name in ("lr", "clip_eps", "max_grad_norm"):
+            if not _positive(getattr(self, name)):
+                raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)!r}")
+        for name in ("ent_coef", "vf_coef"):
+            value = getattr(self, name)
+            if not _real(value) or not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not _real(self.gae_lambda) or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError(f"gae_lambda must lie in [0, 1], got {self.gae_lambda!r}")
+        for name in ("actor_net_arch", "critic_net_arch"):
+            arch = getattr(self, name)
+            if (
+                not isinstance(arch, tuple)
+                or not arch
+                or not all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in arch)
+            ):
+                raise ValueError(f"{name} must be a non-empty tuple of widths >= 1, got {arch!r}")
+        if self.activation not in _ACTIVATIONS:
+            raise ValueError(
+                f"unknown activation {self.activation!r}; choose one of {list(_ACTIVATIONS)}"
+            )
+        if not isinstance(self.anneal_lr, bool):
+            raise ValueError(f"anneal_lr must be a bool, got {self.anneal_lr!r}")
+        if self.preference is not None:
+            pref = self.preference
+            if not isinstance(pref, tuple) or not pref or not all(_real(p) for p in pref):
+                raise ValueError(f"preference must be a non-empty tuple of numbers, got {pref!r}")
+            arr = np.asarray(pref, dtype=np.float64)
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0) or arr.sum() <= 0:
+                raise ValueError(
+                    f"preference must be finite, non-negative and not all zero, got {list(pref)}"
+                )
+
+
+def _real(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def _positive(value: Any) -> bool:
+    return _real(value) and bool(np.isfinite(value)) and value > 0
+
+
+#: ``default``: MOMAland's own defaults. ``small``: 32-wide networks and 64 steps per update,
+#: for the tiny problems where MOMAland's 256-wide networks cost time for nothing.
+PRESETS: dict[str, Config] = {
+    "default": Config(),
+    "small": Config(steps_per_update=64, actor_net_arch=(32, 32), critic_net_arch=(32, 32)),
+}
+
+
+def preset(name: str, **overrides: Any) -> Config:
+    """A preset with some fields replaced, e.g. ``preset("default", preference=(1, 0, 0))``.
+
+    Raises:
+        ValueError: unknown preset or field name, or an invalid value.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown MOMAPPO preset {name!r}; choose one of {sorted(PRESETS)}")
+    fields = {f.name for f in dataclasses.fields(Config)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown MOMAPPO config field(s) {unknown}; fields are {sorted(fields)}")
+    for field in ("preference", "actor_net_arch", "critic_net_arch"):
+        if isinstance(overrides.get(field), list):
+            overrides[field] = tuple(overrides[field])
+    return dataclasses.replace(PRESETS[name], **overrides)
+
+
+# ---- loading MOMAland's MOMAPPO --------------------------------------------------------------
+#: Names MOMAPPO's module imports from morl-baselines for its script part only (weight
+#: schedules, OLS, logging of a Pareto front), never inside ``train``. morl-baselines requires
+#: torch; where it is not installed these names are bound to functions that raise when called.
+_SCRIPT_ONLY_IMPORTS: dict[str, tuple[str, ...]] = {
+    "morl_baselines": (),
+    "morl_baselines.common": (),
+    "morl_baselines.common.weights": ("equally_spaced_weights",),
+    "morl_baselines.common.evaluation": ("log_all_multi_policy_metrics",),
+    "morl_baselines.multi_policy": (),
+    "morl_baselines.multi_policy.linear_support": (),
+    "morl_baselines.multi_policy.linear_support.linear_support": ("LinearSupport",),
+}
+
+
+def _script_only(name: str) -> Callable[..., Any]:
+    def unavailable(*args: Any, **kwargs: Any) -> Any:
+        raise RuntimeError(
+            f"{name} belongs to MOMAPPO's script part (morl-baselines is not installed); "
+            "netmorl calls only its train function"
+        )
+
+    return unavailable
+
+
+@contextlib.contextmanager
+def _script_only_modules() -> Iterator[None]:
+    """Stand-ins for the morl-baselines modules while MOMAPPO's module is imported, removed
+    afterwards (the real package, where installed, is used instead)."""
+    try:
+        importlib.import_module("morl_baselines.common.evaluation")
+    except ImportError:
+        pass
+    else:
+        yield
+        return
+    added = []
+    for name, attributes in _SCRIPT_ONLY_IMPORTS.items():
+        if name in sys.modules:
+            continue
+        module = types.ModuleType(name)
+        for attribute in attributes:
+            setattr(module, attribute, _script_only(f"{name}.{attribute}"))
+        sys.modules[name] = module
+        added.append(name)
+    try:
+        yield
+    finally:
+        for name in added:
+            sys.modules.pop(name, None)
+
+
+def load_momappo() -> types.ModuleType:
+    """MOMAland's ``discrete_momappo`` module.
+
+    Raises:
+        ValueError: the ``peers`` extra is not installed (one line naming it).
+    """
+    if _MODULE in sys.modules:
+        return sys.modules[_MODULE]
+    try:
+        with _script_only_modules():
+            return importlib.import_module(_MODULE)
+    except ImportError as err:
+        missing = getattr(err, "name", None) or str(err)
+        raise ValueError(
+            f"--algo momappo runs MOMAland's MOMAPPO, which needs the {EXTRA} extra: "
+            f"pip install 'netmorl[{EXTRA}]' (missing: {missing})"
+        ) from None
+
+
+# ---- the environment and the tabulated policy ------------------------------------------------
+def _check_env(env: NetworkedEnv, cfg: Config) -> np.ndarray:
+    """The preference as MOMAPPO's weights ``[M]`` (on the simplex), after checking that
+    MOMAPPO can optimise ``env``'s objective: one discount shared by every objective."""
+    if not isinstance(cfg, Config):
+        raise ValueError(f"expected a momappo Config, got {type(cfg).__name__}")
+    spec = env.spec
+    gamma = np.asarray(spec.gamma, dtype=np.float64)
+    if not np.all(gamma == gamma[0]):
+        raise ValueError(
+            f"MOMAPPO discounts every objective alike, and {env.env_id or 'the environment'} "
+            f"has one γ per objective {gamma.tolist()}"
+        )
+    if cfg.preference is None:
+        return np.full(spec.num_objectives, 1.0 / spec.num_objectives)
+    if len(cfg.preference) != spec.num_objectives:
+        raise ValueError(
+            f"preference {list(cfg.preference)} has {len(cfg.preference)} entries but the "
+            f"environment has {spec.num_objectives} objectives {list(spec.objectives)}"
+        )
+    weights = np.asarray(cfg.preference, dtype=np.float64)
+    return weights / weights.sum()
+
+
+def view_for(env: NetworkedEnv) -> Any:
+    """The PettingZoo view MOMAPPO trains on: one-hot observations, black death, no time."""
+    return env.parallel_env(observation="one_hot", black_death=True)
+
+
+def local_observations(env: NetworkedEnv) -> np.ndarray:
+    """``[n, S]`` int: agent i's ``Discrete`` observation in local state s
+    (``env.observation`` on states where every agent is in s; padding states, never reached,
+    are read as the agent's last valid state). Assumes, as :class:`NetworkedEnv` does, that
+    agent i's observation is a function of its own local state."""
+    spec = env.spec
+    counts = np.asarray(spec.state_counts)
+    states = np.minimum(np.arange(spec.num_states)[:, None], counts[None, :] - 1)  # [S, n]
+    return np.asarray(env.observation(jax.numpy.asarray(states, dtype=jax.numpy.int32))).T
+
+
+def actor_inputs(env: NetworkedEnv) -> np.ndarray:
+    """``[n, S, O + n]`` float32: what MOMAPPO's actor sees for agent i in local state s:
+    the one-hot observation of the view followed by supersuit's agent indicator (its own
+    function, applied as MOMAPPO's ``agent_indicator_v0`` applies it)."""
+    from supersuit.utils.agent_indicator import change_observation
+
+    view = view_for(env)
+    observed = local_observations(env)
+    n, num_states = observed.shape
+    width = env.num_observations
+    space = view.observation_space(view.possible_agents[0])
+    rows = np.zeros((n, num_states, width + n), dtype=np.float32)
+    for i in range(n):
+        for s in range(num_states):
+            one_hot = np.zeros(width, dtype=np.float32)
+            one_hot[observed[i, s]] = 1.0
+            rows[i, s] = change_observation(one_hot, space, (i, n))
+    return rows
+
+
+def tabulate(actor: Any, params: Any, inputs: np.ndarray) -> np.ndarray:
+    """θ-equivalent logits ``[n, S, A]`` (float64) of MOMAPPO's actor:
+    ``θ_i[s] = log π(· | inputs[i, s])``, so ``softmax(θ_i[s])`` is the network's action
+    distribution of agent i in local state s (``inputs``: :func:`actor_inputs`)."""
+    dist = actor.apply(params, jax.numpy.asarray(inputs))
+    return np.asarray(jax.nn.log_softmax(dist.logits, axis=-1), dtype=np.float64)
+
+
+# ---- state, init, trainer --------------------------------------------------------------------
+class State(NamedTuple):
+    """A MOMAPPO run's state as netmorl keeps it.
+
+    Attributes:
+        theta: ``[n, S, A]`` the actor tabulated over local states (:func:`tabulate`).
+        actor_params: the shared actor's flax parameters.
+        critic_params: the centralised critic's flax parameters.
+        key: ``[2]`` uint32, the key MOMAland's ``train`` is given (it splits the networks'
+            initial keys and its sampling keys from it).
+    """
+
+    theta: np.ndarray
+    actor_params: Any
+    critic_params: Any
+    key: jax.Array
+
+
+def _networks(momappo: types.ModuleType, env: NetworkedEnv, cfg: Config) -> tuple[Any, Any]:
+    actor = momappo.Actor(
+        env.spec.num_actions, net_arch=list(cfg.actor_net_arch), activation=cfg.activation
+    )
+    critic = momappo.Critic(net_arch=list(cfg.critic_net_arch), activation=cfg.activation)
+    return actor, critic
+
+
+def init(key: jax.Array, env: NetworkedEnv, cfg: Config) -> State:
+    """The networks MOMAland's ``train(args, env, weights, key)`` starts from: it splits
+    ``key, actor_key, critic_key = split(key, 3)`` and initialises the actor and the critic
+    with those keys (checked against what ``train`` uses at its first step).
+
+    Raises:
+        ValueError: the ``peers`` extra is missing, or MOMAPPO cannot optimise ``env``.
+    """
+    _check_env(env, cfg)
+    momappo = load_momappo()
+    actor, critic = _networks(momappo, env, cfg)
+    inputs = actor_inputs(env)
+    view = view_for(env)
+    view.reset(seed=0)
+    _, actor_key, critic_key = jax.random.split(key, 3)
+    actor_params = actor.init(actor_key, jax.numpy.zeros(inputs.shape[-1]))
+    critic_params = critic.init(critic_key, jax.numpy.zeros(np.shape(view.state())))
+    return State(
+        theta=tabulate(actor, actor_params, inputs),
+        actor_params=actor_params,
+        critic_params=critic_params,
+        key=key,
+    )
+
+
+@dataclass(frozen=True)
+class Trainer:
+    """What :func:`train_loop` needs to run MOMAland's ``train`` (:func:`make_update`).
+
+    MOMAPPO's updates happen inside MOMAland's ``train``, one call for the whole run, so
+    there is no per-iteration ``update(state, key)``; :func:`train_loop` takes this instead.
+    """
+
+    env: NetworkedEnv
+    cfg: Config
+    weights: np.ndarray
+    inputs: np.ndarray
+
+
+def make_update(env: NetworkedEnv, cfg: Config) -> Trainer:
+    """The prepared run of MOMAland's ``train`` for ``env`` and ``cfg`` (:class:`Trainer`).
+
+    Raises:
+        ValueError: the ``peers`` extra is missing, or MOMAPPO cannot optimise ``env``.
+    """
+    weights = _check_env(env, cfg)
+    load_momappo()
+    return Trainer(env=env, cfg=cfg, weights=weights, inputs=actor_inputs(env))
+
+
+def momappo_arguments(
+    env: NetworkedEnv, cfg: Config, iterations: int, seed: int
+) -> argparse.Namespace:
+    """The ``args`` MOMAland's ``train`` reads, from netmorl's setting: γ the environment's,
+    ``timesteps_per_weight = iterations · steps_per_update``, the view reset with ``seed``."""
+    return argparse.Namespace(
+        seed=int(seed),
+        gamma=float(env.spec.gamma[0]),
+        num_steps_per_epoch=cfg.steps_per_update,
+        timesteps_per_weight=iterations * cfg.steps_per_update,
+        update_epochs=cfg.update_epochs,
+        num_minibatches=cfg.num_minibatches,
+        lr=cfg.lr,
+        gae_lambda=cfg.gae_lambda,
+        clip_eps=cfg.clip_eps,
+        ent_coef=cfg.ent_coef,
+        vf_coef=cfg.vf_coef,
+        max_grad_norm=cfg.max_grad_norm,
+        actor_net_arch=list(cfg.actor_net_arch),
+        critic_net_arch=list(cfg.critic_net_arch),
+        activation=cfg.activation,
+        anneal_lr=cfg.anneal_lr,
+        debug=False,
+        track=False,
+    )
+
+
+def _env_seed(key: jax.Array) -> int:
+    """The seed of the view's episodes, drawn from the loop key (``[0, 2^31)``)."""
+    return int(jax.random.randint(key, (), 0, 2**31 - 1))
+
+
+# ---- running MOMAland's train ----------------------------------------------------------------
+_RUN_LOCK = threading.Lock()
+#: MOMAPPO's module-level jitted functions: they read the module globals when traced, so
+#: their caches are cleared whenever the globals change.
+_TRACED_WITH_GLOBALS = (
+    "_ma_get_pi",
+    "_ma_sample_and_log_prob_from_pi",
+    "_calculate_gae",
+    "_update_epoch",
+)
+
+
+class _Returns:
+    """The discounted returns ``Σ_t γ^t (1/n) Σ_i r_i(t)`` ``[M]`` of the episodes a view
+    plays, collected as they end (``take`` empties the list)."""
+
+    def __init__(self, gamma: float) -> None:
+        self.gamma = gamma
+        self.current: np.ndarray | None = None
+        self.t = 0
+        self.ended: list[np.ndarray] = []
+
+    def reset(self) -> None:
+        self.current, self.t = None, 0
+
+    def add(self, rewards: dict[str, np.ndarray], over: bool) -> None:
+        mean = np.mean([np.asarray(r, dtype=np.float64) for r in rewards.values()], axis=0)
+        step = self.gamma**self.t * mean
+        self.current = step if self.current is None else self.current + step
+        self.t += 1
+        if over:
+            self.ended.append(self.current)
+            self.reset()
+
+    def take(self) -> list[np.ndarray]:
+        ended, self.ended = self.ended, []
+        return ended
+
+
+def _observed_view(env: NetworkedEnv, returns: _Returns) -> Any:
+    """:func:`view_for` with its raw reward vectors copied into ``returns`` (before
+    MOMAland's wrappers normalise them in place)."""
+    from pettingzoo.utils.wrappers.base_parallel import BaseParallelWrapper
+
+    class Observed(BaseParallelWrapper):  # type: ignore[misc]
+        def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+            returns.reset()
+            return self.env.reset(seed=seed, options=options)
+
+        def step(self, actions: dict[str, Any]) -> Any:
+            obs, rewards, term, trunc, infos = self.env.step(actions)
+            over = any(term.values()) or any(trunc.values())
+            returns.add({a: np.array(r, copy=True) for a, r in rewards.items()}, over)
+            return obs, rewards, term, trunc, infos
+
+    return Observed(view_for(env))
+
+
+@contextlib.contextmanager
+def _momappo_globals(
+    momappo: types.ModuleType, args: argparse.Namespace, view: Any, actor: Any, critic: Any,
+    on_policy_call: Callable[[Any], None], on_value_call: Callable[[Any], None],
+) -> Iterator[None]:  # fmt: skip
+    """Set the module globals MOMAPPO's ``__main__`` would set, watch its per-step policy
+    and value calls (``on_policy_call(actor_params)``, ``on_value_call(critic_params)``),
+    silence its progress bar; restore the module afterwards."""
+    names = ("args", "env", "actor", "critic", "vmapped_get_value", "current_timestep", "tqdm")
+    namespace = vars(momappo)
+    saved = {name: namespace[name] for name in names if name in namespace}
+    get_pi = namespace["_ma_get_pi"]
+    value = critic.apply
+    jitted_value = jax.jit(value)  # as MOMAPPO's __main__ does
+
+    def watched_get_pi(params: Any, obs: Any) -> Any:
+        on_policy_call(params)
+        return get_pi(params, obs)
+
+    def watched_value(params: Any, global_obs: Any) -> Any:
+        on_value_call(params)
+        return jitted_value(params, global_obs)
+
+    critic.apply = watched_value
+    namespace.update(
+        args=args,
+        env=view,
+        actor=actor,
+        critic=critic,
+        vmapped_get_value=jax.vmap(value, in_axes=(None, 0)),
+        current_timestep=0,
+        tqdm=lambda iterable, **kwargs: iterable,
+    )
+    for name in _TRACED_WITH_GLOBALS:
+        namespace[name].clear_cache()
+    namespace["_ma_get_pi"] = watched_get_pi
+    try:
+        yield
+    finally:
+        namespace["_ma_get_pi"] = get_pi
+        for name in _TRACED_WITH_GLOBALS:
+            namespace[name].clear_cache()
+        for name in names:  # the run's env and networks are not kept alive by the module
+            namespace.pop(name, None)
+        namespace.update(saved)
+
+
+def train_loop(
+    update: Trainer,
+    state: State,
+    key: jax.Array,
+    iterations: int,
+    env: NetworkedEnv,
+    *,
+    start_iteration: int = 0,
+    eval_every: int = 0,
+    callback: Callable[[int, dict[str, Any], Any], None] | None = None,
+) -> tuple[State, list[dict[str, Any]]]:
+    """Run MOMAland's ``train`` for ``iterations`` updates from ``state`` (as
+    :func:`netmorl.algos.runner.train_loop` does for the other algorithms).
+
+    Args:
+        update: :func:`make_update`'s trainer.
+        state: :func:`init`'s state (its key is given to MOMAland's ``train``).
+        key: the loop key; it seeds the view's episodes.
+        iterations: MOMAPPO updates.
+        env: the environment (for exact evaluation).
+        start_iteration: must be 0: MOMAland's ``train`` cannot resume.
+        eval_every: exact J and PS every this many iterations (and at the start and the
+            end); 0 evaluates only at the start and the end.
+        callback: ``callback(iteration, row, state)`` after each iteration.
+
+    Returns:
+        ``(final_state, rows)``: the θ_0 row, then one row per update with ``iteration``,
+        ``wall_time_s`` (its rollout and update, and its exact evaluation), ``agent_steps``
+        (``steps_per_update · n``), ``episodes`` and ``J_sample`` (episodes that ended in
+        it, where any did), exact ``J_exact`` / ``ps_exact`` / ``lambda_exact`` on
+        evaluated rows.
+
+    Raises:
+        ValueError: ``start_iteration`` is not 0, or MOMAland's first step used other
+            networks than ``state`` holds.
+    """
+    if start_iteration != 0:
+        raise ValueError(
+            f"a momappo run cannot resume at iteration {start_iteration}: MOMAland's train "
+            "always starts from fresh networks; start the run again in a new directory"
+        )
+    if iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations}")
+    cfg, n = update.cfg, env.spec.n
+    momappo = load_momappo()
+    actor, critic = _networks(momappo, env, cfg)
+    args = momappo_arguments(env, cfg, iterations, _env_seed(key))
+    returns = _Returns(float(env.spec.gamma[0]))
+    view = _observed_view(env, returns)
+    rows: list[dict[str, Any]] = [
+        {"iteration": -1, "wall_time_s": 0.0, **runner.exact_metrics(env, state.theta)}
+    ]
+    value_calls = 0
+    started = time.perf_counter()
+
+    def finish_iteration(it: int, actor_params: Any, critic_params: Any) -> State:
+        nonlocal started
+        current = state._replace(
+            theta=tabulate(actor, actor_params, update.inputs),
+            actor_params=actor_params,
+            critic_params=critic_params,
+        )
+        ended = returns.take()
+        row: dict[str, Any] = {
+            "iteration": it,
+            "agent_steps": cfg.steps_per_update * n,
+            "episodes": len(ended),
+        }
+        if ended:
+            row["J_sample"] = np.mean(ended, axis=0).tolist()
+        if it == iterations - 1 or (eval_every > 0 and (it + 1) % eval_every == 0):
+            row.update(runner.exact_metrics(env, current.theta))
+        row["wall_time_s"] = time.perf_counter() - started
+        rows.append(row)
+        if callback is not None:
+            callback(it, row, current)
+        started = time.perf_counter()
+        return current
+
+    # Per update, MOMAland's loop calls the actor once per step and the critic once per step
+    # and once more for the last value. The first step of update k (k >= 1) calls the actor,
+    # then the critic, with the parameters update k - 1 left.
+    value_calls_per_update = cfg.steps_per_update + 1
+    seen_actor: list[Any] = []
+
+    def on_policy_call(params: Any) -> None:
+        if not seen_actor:
+            _check_same_params(params, state.actor_params, "actor")
+        seen_actor[:] = [params]
+
+    def on_value_call(params: Any) -> None:
+        nonlocal value_calls
+        if value_calls == 0:
+            _check_same_params(params, state.critic_params, "critic")
+        elif value_calls % value_calls_per_update == 0:
+            finish_iteration(value_calls // value_calls_per_update - 1, seen_actor[0], params)
+        value_calls += 1
+
+    if not _RUN_LOCK.acquire(blocking=False):
+        raise ValueError("another MOMAPPO run is in progress in this process; run one at a time")
+    try:
+        with _momappo_globals(
+            momappo, args, view, actor, critic, on_policy_call, on_value_call
+        ):
+            out = momappo.train(args, view, update.weights, state.key)
+    finally:
+        _RUN_LOCK.release()
+    actor_state, critic_state = out["runner_state"][0], out["runner_state"][1]
+    final = finish_iteration(iterations - 1, actor_state.params, critic_state.params)
+    return final, rows
+
+
+def _leaves_and_paths(tree: Any) -> tuple[list[np.ndarray], list[str]]:
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return [np.asarray(leaf) for _, leaf in flat], [jax.tree_util.keystr(p) for p, _ in flat]
+
+
+def _check_same_params(used: Any, expected: Any, network: str) -> None:
+    """MOMAland's ``train`` started from the ``network`` parameters :func:`init` gave."""
+    used_leaves, used_paths = _leaves_and_paths(used)
+    expected_leaves, expected_paths = _leaves_and_paths(expected)
+    same = used_paths == expected_paths and all(
+        np.array_equal(a, b) for a, b in zip(used_leaves, expected_leaves, strict=True)
+    )
+    if not same:
+        raise ValueError(
+            f"MOMAland's train started from other {network} parameters than init(key) gave: "
+            "the installed MOMAPPO initialises its networks differently"
+        )
+
+
+def train(
+    key: jax.Array,
+    env: NetworkedEnv,
+    cfg: Config,
+    iterations: int,
+    *,
+    eval_every: int = 0,
+    callback: Callable[[int, dict[str, Any], Any], None] | None = None,
+) -> tuple[State, list[dict[str, Any]]]:
+    """Run MOMAland's MOMAPPO for ``iterations`` updates (:func:`train_loop`).
+
+    Args:
+        key: the run's key; ``split(key)`` gives the init key (MOMAland's ``train`` key) and
+            the loop key (the episodes' seed), as for every netmorl algorithm.
+        env, cfg: environment and hyper-parameters.
+        iterations: MOMAPPO updates.
+        eval_every: exact J and PS every this many iterations (0: only at the end).
+        callback: ``callback(iteration, row, state)`` after each iteration.
+
+    Returns:
+        ``(final_state, rows)``, the θ_0 row and one row per update.
+    """
+    init_key, loop_key = jax.random.split(key)
+    state = init(init_key, env, cfg)
+    return train_loop(make_update(env, cfg), state, loop_key, iterations, env,
+                      eval_every=eval_every, callback=callback)  # fmt: skip
