@@ -25,6 +25,7 @@ nav:
   - The method: method.md
   - Truncation, measured: truncation.md
   - GT-MOAC implementation: gtmoac.md
+  - "Peer learners: MOMAPPO": peers.md
   - Environments:
       - robot-paths-v0: envs/robot-paths.md
       - epidemic-v0: envs/epidemic.md

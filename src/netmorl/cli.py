@@ -226,7 +226,12 @@ EnvArgOption = Annotated[
     list[str] | None,
     typer.Option("--env-arg", "--arg", help="An environment argument KEY=VALUE (repeatable)."),
 ]
-AlgoOption = Annotated[str, typer.Option("--algo", help="gtmoac, moac or central.")]
+AlgoOption = Annotated[
+    str,
+    typer.Option(
+        "--algo", help="gtmoac, moac, central or momappo (MOMAland's MOMAPPO, the peers extra)."
+    ),
+]
 PresetOption = Annotated[
     str,
     typer.Option(

@@ -28,11 +28,11 @@ observation) is the critic's input.
 
 **Iterations and metrics.** One iteration is one MOMAPPO update: ``steps_per_update`` joint
 steps of the view (``steps_per_update · n`` agent-steps), then its epochs of minibatch
-updates. MOMAland's loop is watched, not changed: its per-step policy call
-(``_ma_get_pi(params, obs)``, a module global looked up at every step) is wrapped to see the
-actor's parameters at the first step of each rollout, which are those of the update before;
-the final parameters are what ``train`` returns. At each iteration the actor is tabulated
-(:func:`tabulate`) into θ, so J and Pareto-stationarity are exact
+updates. MOMAland's loop is watched, not changed: its per-step calls of the actor
+(``_ma_get_pi``, a module global looked up at every step) and of the critic
+(``critic.apply``) are wrapped, and the first step of each rollout shows the parameters the
+update before left; the final parameters are what ``train`` returns. At each iteration the
+actor is tabulated (:func:`tabulate`) into θ, so J and Pareto-stationarity are exact
 (:func:`netmorl.algos.runner.exact_metrics`). ``J_sample`` is the mean discounted return
 ``Σ_t γ^t (1/n) Σ_i r_i(t)`` of the episodes that ended during the iteration (the raw reward
 vectors, before MOMAland's normalisation).
@@ -69,6 +69,7 @@ __all__ = [
     "Config",
     "State",
     "Trainer",
+    "actor_inputs",
     "init",
     "load_momappo",
     "local_observations",

@@ -275,7 +275,7 @@ class RunSpec:
     Attributes:
         env_id: a registered environment id (``robot-paths-v0``).
         env_kwargs: its arguments, JSON-able (``{"network": "3-3-2"}``).
-        algo: ``gtmoac``, ``moac`` or ``central``.
+        algo: ``gtmoac``, ``moac``, ``central`` or ``momappo``.
         preset: a key of the algorithm's ``PRESETS``.
         overrides: ``Config`` field → value, applied on top of the preset. Text values are
             parsed with the field's type; values are stored as JSON gives them back.
