@@ -178,12 +178,10 @@ def _positive(value: Any) -> bool:
     return _real(value) and bool(np.isfinite(value)) and value > 0
 
 
-#: ``default``: MOMAland's own defaults. ``small``: 32-wide networks and 64 steps per update,
-#: for the tiny problems where MOMAland's 256-wide networks cost time for nothing.
-PRESETS: dict[str, Config] = {
-    "default": Config(),
-    "small": Config(steps_per_update=64, actor_net_arch=(32, 32), critic_net_arch=(32, 32)),
-}
+#: ``default``: MOMAland's own defaults. (32-wide networks with 64 steps per update were only
+#: 1.3x faster per agent-step on robot-paths 3-3-2, the Python loop dominating, and ended
+#: dominated by ``default`` at the same 1.92e5 agent-steps: docs/peers.md.)
+PRESETS: dict[str, Config] = {"default": Config()}
 
 
 def preset(name: str, **overrides: Any) -> Config:
