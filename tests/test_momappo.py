@@ -124,7 +124,7 @@ def test_tabulated_policy_is_the_networks_on_every_local_state():
 
 
 @pytest.mark.slow
-def test_a_short_run_writes_exact_j_and_momappo_receives_netmorls_gamma_and_horizon(
+def test_a_short_run_writes_exact_j_is_deterministic_and_momappo_gets_netmorls_gamma_and_horizon(
     tmp_path, monkeypatch
 ):
     _require_peers()
@@ -165,6 +165,9 @@ def test_a_short_run_writes_exact_j_and_momappo_receives_netmorls_gamma_and_hori
     state = load_checkpoint(out, spec, template=momappo.init(jax.random.PRNGKey(0), env,
                                                              spec.config())).state  # fmt: skip
     np.testing.assert_allclose(summary["J"], exact.objectives(env, state.theta), rtol=1e-12)
+    # Same seed, same numbers: train(PRNGKey(seed)) gives the run's θ again.
+    again, _ = momappo.train(jax.random.PRNGKey(spec.seed), env, spec.config(), spec.iterations)
+    np.testing.assert_array_equal(again.theta, state.theta)
     assert summary["agent_steps"] == 2 * 16 * env.spec.n
     rows = load_run(out).rows
     assert [r["iteration"] for r in rows] == [-1, 0, 1]
