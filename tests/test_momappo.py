@@ -196,4 +196,4 @@ def test_a_missing_extra_is_one_line_naming_it(tmp_path, monkeypatch):
     assert result.exit_code == 2, (result.stdout, result.exception)
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "pip install 'netmorl[peers]'" in lines[0], lines
-    assert "distrax" in lines[0] and not out.exists()
+    assert "(missing: " in lines[0] and not out.exists()  # distrax, or whatever is absent first
