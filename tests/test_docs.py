@@ -129,3 +129,15 @@ def test_maths_renders_offline() -> None:
         assert (ROOT / "docs" / path).is_file(), path
     shipped = ROOT / "docs" / "javascripts" / "mathjax" / "tex-svg.js"
     assert "MathJax" in shipped.read_text()[:200_000]
+
+
+def test_readme_study_tables_are_the_committed_reports() -> None:
+    """Every table row the README shows under a study heading is a row of the committed
+    report it names, so the README cannot drift from what the command wrote."""
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## The paper's study", 1)[1].split("\n## ", 1)[0]
+    report = (ROOT / "docs" / "study" / "paper" / "report.md").read_text()
+    rows = [line for line in section.splitlines() if line.startswith("| ")]
+    assert len(rows) >= 10
+    for line in rows:
+        assert line in report, line

@@ -170,12 +170,11 @@ def test_interpret_says_what_the_numbers_show() -> None:
     c = [_curve_run({0: (-3.0, -2.0), 90: (-2.9, -0.5), 100: (-2.9, -0.5)}, 100, seed=0)]
     text = study.interpret({"A": a, "B": b, "C": c}, ("time", "congestion"), FRONT)
     # I_ε+(A, B): B's (-1.5, -2) is covered by A's (-1, -1) with room 0.5 to spare; B needs
-    # a shift of 1 to cover A's (-1, -1).
-    assert text[0] == ("A is ahead of B (I_ε+(A, B) = -0.500, I_ε+(B, A) = 1.000; A dominates "
-                       "1 and B 0 of the 2 seed pairs).")
-    # C's (-2.9, -0.5): A's (-1, -1) needs 0.5 more congestion; C needs 1.9 more time.
-    assert text[1] == ("Neither of A and C is ahead (I_ε+(A, C) = 0.500, I_ε+(C, A) = 1.900; "
-                       "A dominates 0 and C 0 of the 2 seed pairs).")
+    # a shift of 1 to cover A's (-1, -1). C's (-2.9, -0.5) against A: A's (-1, -1) needs 0.5
+    # more congestion, C needs 1.9 more time, and no pair dominates: a trade-off.
+    assert text[0] == ("Ahead (smaller ε-indicator and more dominated seed pairs): A over B "
+                       "(ε -0.500 against 1.000; it dominates 1 of 2 seed pairs, the other 0).")
+    assert text[1] == "Mixed (neither is ahead: a trade-off): A and C; B and C."
     # Against FRONT: neither of A's points is dominated by a front point with a margin
     # (gap 0); MGDA's (-1, -1) dominates (-1, -2.5) only.
     assert ("A: gap to the exact front 0.000; exact MGDA's point from θ = 0 "
@@ -184,7 +183,7 @@ def test_interpret_says_what_the_numbers_show() -> None:
     assert "B: 0 of 1 run(s) better than θ = 0 on every objective." in text
     assert text[-1].startswith("Converged (no objective moved by more than 1% of the largest")
     assert text[-1].endswith(": 3 of 4 runs; not converged: B.")
-    assert not any("dominates" in t and "ahead" not in t and "MGDA" not in t for t in text)
+    assert not any("mean objectives" in t for t in text)  # no verdict from means any more
 
 
 def _table_rows(report: str, heading: str) -> dict[str, list[str]]:
