@@ -17,7 +17,7 @@ def env_332():
 
 
 def test_registered_and_preset():
-    assert algos.get("central") is central
+    assert algos.get("central") is central.ALGORITHM
     assert central.PRESETS["default"] == central.Config()
 
 

@@ -163,16 +163,14 @@ def _root(
 # ---- help texts generated from the algorithms' Config dataclasses ------------------------
 def _algorithm_fields() -> dict[str, tuple[list[str], list[Any]] | None]:
     """``{algo: (preset names, ConfigField list)}``, ``None`` where it cannot be imported."""
-    import importlib
-
     from netmorl.algos import ALGORITHMS
     from netmorl.experiments.spec import config_fields
 
     out: dict[str, tuple[list[str], list[Any]] | None] = {}
     for name in ALGORITHMS:
         try:
-            module = importlib.import_module(f"netmorl.algos.{name}")
-            out[name] = (sorted(module.PRESETS), list(config_fields(module.Config).values()))
+            algorithm = ALGORITHMS[name]
+            out[name] = (sorted(algorithm.PRESETS), list(config_fields(algorithm.Config).values()))
         except Exception:  # an algorithm that cannot be imported is listed as such
             out[name] = None
     return out
@@ -226,7 +224,9 @@ EnvArgOption = Annotated[
     list[str] | None,
     typer.Option("--env-arg", "--arg", help="An environment argument KEY=VALUE (repeatable)."),
 ]
-AlgoOption = Annotated[str, typer.Option("--algo", help="gtmoac, moac or central.")]
+AlgoOption = Annotated[
+    str, typer.Option("--algo", help="A registered algorithm (each is listed below).")
+]
 PresetOption = Annotated[
     str,
     typer.Option(

@@ -25,7 +25,7 @@ the rest is a weighted sum of ``M`` arrays).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import functools
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -33,13 +33,15 @@ import jax
 import numpy as np
 
 from netmorl import exact
-from netmorl.algos.runner import train_from_key
+from netmorl.algos import runner
+from netmorl.algos.registry import Algorithm, Update
+from netmorl.algos.registry import is_real as _is_real
 from netmorl.envs.base import NetworkedEnv
 
-__all__ = ["PRESETS", "Config", "State", "init", "make_update", "train"]
+__all__ = ["ALGORITHM", "PRESETS", "Config", "State", "bind", "init", "make_update", "preset",
+           "train"]
 
 Metrics = dict[str, Any]
-Update = Callable[["State", jax.Array], tuple["State", Metrics]]
 
 
 # ---- config ----------------------------------------------------------------------------------
@@ -61,10 +63,6 @@ class Config:
         value = self.lambda_momentum
         if not _is_real(value) or not 0.0 < value <= 1.0:
             raise ValueError(f"lambda_momentum must lie in (0, 1], got {value!r}")
-
-
-def _is_real(value: Any) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
 #: Named configurations (``netmorl.algos.central.PRESETS[name]``).
@@ -113,8 +111,9 @@ def init(key: jax.Array, env: NetworkedEnv, cfg: Config) -> State:
 
 
 # ---- update ----------------------------------------------------------------------------------
-def make_update(env: NetworkedEnv, cfg: Config) -> Update:
-    """The exact MGDA iteration ``update(state, key) -> (state, metrics)``; ``key`` is unused.
+def bind(env: NetworkedEnv, cfg: Config) -> Update:
+    """The exact MGDA iteration ``update(state, key) -> (state, metrics)`` on ``env`` (host
+    code, :class:`~netmorl.algos.registry.Update`); ``key`` is unused.
 
     Metrics, in the GT-MOAC form but exact, all at the θ the step starts from:
     ``J_sample [M]`` the exact J(θ); ``ps_sample`` the exact PS(θ); ``lambda [M]`` the
@@ -126,8 +125,8 @@ def make_update(env: NetworkedEnv, cfg: Config) -> Update:
     actor_step = cfg.actor_lr * env.spec.n
     momentum = cfg.lambda_momentum
 
-    def update(state: State, key: jax.Array) -> tuple[State, Metrics]:
-        del key
+    def update(tables: Any, state: State, key: jax.Array) -> tuple[State, Metrics]:
+        del tables, key
         result = evaluator.evaluate(np.asarray(state.theta, np.float64))
         lam = (1.0 - momentum) * np.asarray(state.lam, np.float64) + momentum * result.weights
         direction = np.einsum("m,mnsa->nsa", lam, result.gradients)
@@ -143,38 +142,15 @@ def make_update(env: NetworkedEnv, cfg: Config) -> Update:
         }
         return State(state.theta + actor_step * direction, lam, state.step + 1), metrics
 
-    return update
+    return Update(apply=update)
 
 
-# ---- train -----------------------------------------------------------------------------------
-def train(
-    key: jax.Array,
-    env: NetworkedEnv,
-    cfg: Config,
-    iterations: int,
-    *,
-    eval_every: int = 0,
-    callback: Callable[[int, dict[str, Any], Any], None] | None = None,
-    state: State | None = None,
-    start_iteration: int = 0,
-) -> tuple[State, list[dict[str, Any]]]:
-    """Run exact central MGDA for ``iterations`` iterations (:func:`runner.train_loop`).
-
-    Args:
-        key: the run's key (unused by the algorithm; kept for the common contract).
-        env: an environment with an exact evaluator.
-        cfg: hyper-parameters.
-        iterations: total iterations.
-        eval_every: exact J and PS rows every this many iterations (0: only at the end).
-        callback: ``callback(iteration, row, state)`` after each iteration.
-        state: resume from this state (default: :func:`init`).
-        start_iteration: the iteration ``state`` was saved after (for resuming).
-
-    Returns:
-        ``(final_state, rows)``, one metrics row per iteration (plus the θ_0 row).
-    """
-    return train_from_key(
-        key, lambda k: init(k, env, cfg), make_update(env, cfg), env, iterations, state=state,
-        copy_state=False, start_iteration=start_iteration, eval_every=eval_every,
-        callback=callback,
-    )
+# ---- the algorithm ---------------------------------------------------------------------------
+#: Exact central MGDA as the registry and the runner see it (host code: not traceable).
+ALGORITHM = Algorithm(name="central", title="central MGDA", Config=Config, PRESETS=PRESETS,
+                      init=init, bind=bind, traceable=False)
+#: ``preset(name, **overrides)``: :meth:`~netmorl.algos.registry.Algorithm.preset`.
+preset = ALGORITHM.preset
+#: The runner's entry points (:mod:`netmorl.algos.runner`) bound to exact central MGDA.
+make_update = functools.partial(runner.compile_update, ALGORITHM)
+train = functools.partial(runner.train, ALGORITHM)

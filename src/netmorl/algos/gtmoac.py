@@ -19,15 +19,14 @@ Every agent ``i`` learns from its κ-hop neighbourhood only. One iteration:
 6. **Actor update** (G.15): ``θ_i ← θ_i + η_θ Σ_m λ_{i,m} g_i^m`` with ``η_θ = actor_lr · n``.
 
 The module reads in that order: config → state → critic maths → actor maths → Pareto
-weights → communication → update → train. Per iteration the cost is linear in n (every array
+weights → communication → update → the algorithm. Per iteration the cost is linear in n (every array
 is ``[B, n, ·]`` per step, scans over t keep one step in memory, gradients are scatter-adds)
 and nothing leaves the device inside ``update``.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import weakref
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -36,14 +35,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from netmorl.algos import features
+from netmorl.algos import features, runner
 from netmorl.algos.policy import action_probs, discounted_returns, rollout
 from netmorl.algos.reduce import sum_last
-from netmorl.algos.runner import compile_first, scan_train, train_from_key
+from netmorl.algos.registry import Algorithm, Update
+from netmorl.algos.registry import check_int as _check_int
+from netmorl.algos.registry import is_real as _is_real
 from netmorl.envs.base import NetworkedEnv
 from netmorl.mo import min_norm_weights
 
 __all__ = [
+    "ALGORITHM",
     "LAMBDA_MODES",
     "OWN_ACTION_MAPS",
     "PRESETS",
@@ -52,6 +54,7 @@ __all__ = [
     "Tables",
     "actor_coefficients",
     "actor_gradients",
+    "bind",
     "communication",
     "consensus_average",
     "consensus_error",
@@ -74,7 +77,6 @@ __all__ = [
 LAMBDA_MODES: tuple[str, ...] = ("central", "consensus", "fixed")
 
 Metrics = dict[str, Any]
-Update = Callable[["State", jax.Array], tuple["State", Metrics]]
 
 
 # ---- config ----------------------------------------------------------------------------------
@@ -184,15 +186,6 @@ class Config:
         return self.kappa if self.reward_hop is None else self.reward_hop
 
 
-def _is_real(value: Any) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-
-
-def _check_int(name: str, value: Any, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-
-
 #: Named configurations. ``default``: κ = 1, ``local`` features, state baseline, central λ with
 #: momentum. ``paper``: the study's setting, the same without the baseline; on robot paths its
 #: noisier gradient estimates drive λ to congestion alone (eq. (G.10)), so PS falls but time
@@ -204,23 +197,6 @@ PRESETS: dict[str, Config] = {
     "independent": Config(kappa=0, reward_hop=0),
     "scalarized": Config(lambda_mode="fixed"),
 }
-
-
-def preset(name: str, **overrides: Any) -> Config:
-    """A preset with some fields replaced, e.g. ``preset("scalarized", preference=(1, 0, 0))``.
-
-    Raises:
-        ValueError: unknown preset or field name, or an invalid value.
-    """
-    if name not in PRESETS:
-        raise ValueError(f"unknown GT-MOAC preset {name!r}; choose one of {sorted(PRESETS)}")
-    fields = {f.name for f in dataclasses.fields(Config)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ValueError(f"unknown GT-MOAC config field(s) {unknown}; fields are {sorted(fields)}")
-    if isinstance(overrides.get("preference"), list):
-        overrides["preference"] = tuple(overrides["preference"])
-    return dataclasses.replace(PRESETS[name], **overrides)
 
 
 # ---- state -----------------------------------------------------------------------------------
@@ -737,22 +713,15 @@ def _update_fn(
     env: NetworkedEnv, cfg: Config
 ) -> Callable[[Tables, State, jax.Array], tuple[State, Metrics]]:
     """The pure (un-jitted) GT-MOAC iteration ``(tables, state, key) -> (state, metrics)``;
-    see :func:`make_update`.
-
-    It refers to ``env`` weakly (the environment is needed while tracing only), so that the
-    compiled updates cached per environment do not keep it alive.
-    """
+    see :func:`bind`."""
     _check(env, cfg)
-    env_ref = weakref.ref(env)
     spec = env.spec
     gamma = jnp.asarray(spec.gamma, jnp.float32)
     actor_step = cfg.actor_lr * spec.n
     agent_steps = cfg.batch_size * spec.horizon * spec.n
 
     def update(tables: Tables, state: State, key: jax.Array) -> tuple[State, Metrics]:
-        base_env = env_ref()
-        assert base_env is not None, "the environment of this update was garbage-collected"
-        live_env = base_env.with_arrays(tables.env_arrays)
+        live_env = env.with_arrays(tables.env_arrays)
         fmap = tables.fmap
         def reward_map(rewards: jax.Array) -> tuple[jax.Array, jax.Array]:
             """Per step: r̄ (G.1) and the team reward (1/n) Σ_i r_i (for J_sample)."""
@@ -796,8 +765,9 @@ def _update_fn(
     return update
 
 
-def make_update(env: NetworkedEnv, cfg: Config, *, donate: bool = False) -> Update:
-    """The GT-MOAC iteration ``update(state, key) -> (state, metrics)``, jitted and pure.
+def bind(env: NetworkedEnv, cfg: Config) -> Update:
+    """The GT-MOAC iteration on ``env`` under ``cfg``: ``update(state, key) -> (state,
+    metrics)``, pure (:class:`~netmorl.algos.registry.Update`; the runner compiles it).
 
     ``key`` drives the rollout. Metrics: ``J_sample [M]`` (batch mean of
     ``Σ_t γ_m^t (1/n) Σ_i r_i^m``), ``ps_sample`` (Pareto-stationarity of the *sampled*
@@ -805,36 +775,10 @@ def make_update(env: NetworkedEnv, cfg: Config, *, donate: bool = False) -> Upda
     ``lambda_disagreement`` (``max_i ‖λ_i − mean λ‖_∞``, 0 unless consensus),
     ``lambda_consensus_error`` (:func:`consensus_error`), ``td_error [M]``
     (RMS TD error of the last critic pass; r̄ carries the 1/n of (G.1)), ``agent_steps``
-    (B·H·n), and the ``comm_*`` counts of :func:`communication` (constants, added outside
-    the compiled function so that they are exact integers at any n).
-
-    With ``donate=True`` the input state's buffers are reused for the output (XLA buffer
-    donation): the state passed in must not be used again, and at large n the iteration
-    needs one critic table less. :func:`train` donates the states it owns.
-
-    The compiled update is cached per environment instance and config (compiling takes
-    seconds; a sweep or a resumed run in the same process reuses it).
+    (B·H·n); its constants are the ``comm_*`` counts of :func:`communication`.
     """
-    _check(env, cfg)
-    cache = _COMPILED.setdefault(env, {})
-    if (cfg, donate) not in cache:
-        core = compile_first(jax.jit(_update_fn(env, cfg), donate_argnums=(1,) if donate else ()))
-        tables = make_tables(env, cfg)
-        comm = {name: np.float64(value) for name, value in communication(env, cfg).items()}
-
-        def update(state: State, key: jax.Array) -> tuple[State, Metrics]:
-            new_state, metrics = core(tables, state, key)
-            return new_state, {**metrics, **comm}
-
-        cache[cfg, donate] = update
-    return cache[cfg, donate]
-
-
-# env -> {config: compiled update}. Weak keys, and the updates hold the env weakly, so an
-# environment that goes away takes its compiled code with it.
-_COMPILED: weakref.WeakKeyDictionary[NetworkedEnv, dict[tuple[Config, bool], Update]] = (
-    weakref.WeakKeyDictionary()
-)
+    return Update(apply=_update_fn(env, cfg), tables=make_tables(env, cfg),
+                  constants=communication(env, cfg))
 
 
 # ---- gradient estimate at a fixed policy ------------------------------------------------------
@@ -923,82 +867,14 @@ def make_gradient_estimator(
     return call
 
 
-# ---- train -----------------------------------------------------------------------------------
-def train(
-    key: jax.Array,
-    env: NetworkedEnv,
-    cfg: Config,
-    iterations: int,
-    *,
-    eval_every: int = 0,
-    callback: Callable[[int, dict[str, Any], Any], None] | None = None,
-    state: State | None = None,
-    start_iteration: int = 0,
-) -> tuple[State, list[dict[str, Any]]]:
-    """Run GT-MOAC for ``iterations`` iterations (:func:`netmorl.algos.runner.train_loop`).
-
-    Args:
-        key: the run's key; ``split(key)`` gives the init key and the loop key, and
-            iteration t uses ``fold_in(loop_key, t)`` (same key, same numbers).
-        env, cfg: environment and hyper-parameters.
-        iterations: total iterations.
-        eval_every: exact J and PS every this many iterations (0: only at the end).
-        callback: ``callback(iteration, row, state)`` after each iteration. The next
-            iteration reuses ``state``'s buffers (donation): copy what must outlive the call.
-        state, start_iteration: resume from a saved state after ``start_iteration`` (the
-            state is copied, not consumed).
-
-    Returns:
-        ``(final_state, rows)``, one metrics row per iteration (plus the θ_0 row).
-    """
-    return train_from_key(
-        key, lambda k: init(k, env, cfg), make_update(env, cfg, donate=True), env, iterations,
-        state=state, copy_state=True, start_iteration=start_iteration, eval_every=eval_every,
-        callback=callback,
-    )
-
-
-def make_train(
-    env: NetworkedEnv, cfg: Config, iterations: int
-) -> Callable[[jax.Array], tuple[State, Metrics]]:
-    """A pure ``train(key) -> (state, metrics)`` of ``iterations`` iterations by ``lax.scan``.
-
-    Uses the same keys as :func:`train`, so both give the same parameters; metrics are
-    stacked over iterations (``[iterations, ...]``; the ``comm_*`` constants are not
-    included, see :func:`communication`). Seeds vmap: ``jax.vmap(make_train(...))(keys)``.
-    """
-    _check_int("iterations", iterations, minimum=0)
-    update = _update_fn(env, cfg)
-    tables = make_tables(env, cfg)
-
-    return scan_train(lambda k: init(k, env, cfg),
-                      lambda state, k: update(tables, state, k), iterations)
-
-
-def make_train_seeds(
-    env: NetworkedEnv, cfg: Config, iterations: int, seeds: int
-) -> Callable[[jax.Array], tuple[State, Metrics]]:
-    """Several seeds in one program: ``train(keys [seeds]) -> (states, metrics)`` stacked
-    over seeds (``[seeds, ...]``), :func:`make_train` vmapped over the keys and split across
-    the local devices with ``pmap`` when their number divides ``seeds``. Compiled once.
-
-    On a CPU, JAX has one device unless told otherwise; with
-    ``XLA_FLAGS=--xla_force_host_platform_device_count=C`` (set before JAX starts) it has C,
-    each running on its own thread, so the seeds train on all cores at once instead of one
-    (``benchmarks/README.md`` has the measured speed-up). Seed k gets the numbers of
-    ``make_train(env, cfg, iterations)(keys[k])`` whatever the split.
-    """
-    _check_int("seeds", seeds, minimum=1)
-    run = jax.vmap(make_train(env, cfg, iterations))
-    devices = jax.local_device_count()
-    if devices == 1 or seeds % devices:
-        return jax.jit(run)  # type: ignore[no-any-return]
-    split_run = jax.pmap(run)
-
-    def train(keys: jax.Array) -> tuple[State, Metrics]:
-        if keys.shape[0] != seeds:
-            raise ValueError(f"expected {seeds} keys, got {keys.shape[0]}")
-        out = split_run(keys.reshape(devices, seeds // devices, *keys.shape[1:]))
-        return jax.tree_util.tree_map(lambda x: x.reshape(seeds, *x.shape[2:]), out)
-
-    return train
+# ---- the algorithm ---------------------------------------------------------------------------
+#: GT-MOAC as the registry and the runner see it.
+ALGORITHM = Algorithm(name="gtmoac", title="GT-MOAC", Config=Config, PRESETS=PRESETS, init=init,
+                      bind=bind)
+#: ``preset(name, **overrides)``: :meth:`~netmorl.algos.registry.Algorithm.preset`.
+preset = ALGORITHM.preset
+#: The runner's entry points (:mod:`netmorl.algos.runner`) bound to GT-MOAC.
+make_update = functools.partial(runner.compile_update, ALGORITHM)
+train = functools.partial(runner.train, ALGORITHM)
+make_train = functools.partial(runner.make_train, ALGORITHM)
+make_train_seeds = functools.partial(runner.make_train_seeds, ALGORITHM)

@@ -61,9 +61,7 @@ centre, and receives the M-vector δ every step (``B·H·M``) and the weights λ
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -71,16 +69,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from netmorl.algos import runner
 from netmorl.algos.policy import discounted_returns, policy_gradient, rollout
-from netmorl.algos.runner import scan_train, train_from_key
+from netmorl.algos.registry import Algorithm, Update
+from netmorl.algos.registry import check_int as _check_int
+from netmorl.algos.registry import is_real as _is_real
 from netmorl.envs.base import NetworkedEnv
 from netmorl.mo import pareto_stationarity
 
 __all__ = [
+    "ALGORITHM",
     "PRESETS",
     "Config",
     "State",
     "actor_gradients",
+    "bind",
     "communication",
     "critic_values",
     "fit_critic",
@@ -96,7 +99,6 @@ __all__ = [
 ]
 
 Metrics = dict[str, Any]
-Update = Callable[["State", jax.Array], tuple["State", Metrics]]
 
 
 # ---- config ----------------------------------------------------------------------------------
@@ -142,36 +144,12 @@ class Config:
                 raise ValueError(f"{name} must lie in (0, 1], got {value!r}")
 
 
-def _is_real(value: Any) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-
-
-def _check_int(name: str, value: Any, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-
-
 #: Named configurations. ``default``: the tuned baseline (the :class:`Config` defaults).
 #: ``mgda``: plain MGDA weights (η_λ = 1), as the paper states the algorithm.
 PRESETS: dict[str, Config] = {
     "default": Config(),
     "mgda": Config(lambda_momentum=1.0),
 }
-
-
-def preset(name: str, **overrides: Any) -> Config:
-    """A preset with some fields replaced, e.g. ``preset("default", batch_size=64)``.
-
-    Raises:
-        ValueError: unknown preset or field name, or an invalid value.
-    """
-    if name not in PRESETS:
-        raise ValueError(f"unknown MOAC preset {name!r}; choose one of {sorted(PRESETS)}")
-    fields = {f.name for f in dataclasses.fields(Config)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ValueError(f"unknown MOAC config field(s) {unknown}; fields are {sorted(fields)}")
-    return dataclasses.replace(PRESETS[name], **overrides)
 
 
 # ---- state -----------------------------------------------------------------------------------
@@ -419,15 +397,17 @@ def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
 
 
 # ---- update ----------------------------------------------------------------------------------
-def _update_fn(env: NetworkedEnv, cfg: Config) -> Update:
-    """The pure (un-jitted) MOAC iteration; see :func:`make_update`."""
+def _update_fn(env: NetworkedEnv, cfg: Config) -> Any:
+    """The pure (un-jitted) MOAC iteration ``(tables, state, key) -> (state, metrics)``
+    (``tables`` unused: the environment's few arrays are captured); see :func:`bind`."""
     _check(env, cfg)
     spec = env.spec
     gamma = jnp.asarray(spec.gamma, jnp.float32)
     actor_step = cfg.actor_lr * (spec.n if cfg.scale_actor_lr else 1)
     agent_steps = cfg.batch_size * spec.horizon * spec.n
 
-    def update(state: State, key: jax.Array) -> tuple[State, Metrics]:
+    def update(tables: Any, state: State, key: jax.Array) -> tuple[State, Metrics]:
+        del tables
         traj = rollout(env, state.theta, key, cfg.batch_size)
         states = traj.states[:-1]  # s_H is never needed: V(·, H) = 0
         rewards = traj.rewards.mean(axis=2)  # [H, B, M], r^m_t = (1/n) Σ_i r_i^m(t)
@@ -453,78 +433,27 @@ def _update_fn(env: NetworkedEnv, cfg: Config) -> Update:
     return update
 
 
-@functools.lru_cache(maxsize=16)
-def _compiled_update(env: NetworkedEnv, cfg: Config) -> Update:
-    """The jitted core, memoised per (env, cfg) so that runs of several seeds in one process
-    (sweeps, tests) compile once: both are immutable and hash by identity / value."""
-    return jax.jit(_update_fn(env, cfg))
-
-
-def make_update(env: NetworkedEnv, cfg: Config) -> Update:
-    """The MOAC iteration ``update(state, key) -> (state, metrics)``, jitted and pure.
+def bind(env: NetworkedEnv, cfg: Config) -> Update:
+    """The MOAC iteration on ``env`` under ``cfg``: ``update(state, key) -> (state,
+    metrics)``, pure (:class:`~netmorl.algos.registry.Update`; the runner compiles it).
 
     Metrics, of the GT-MOAC form: ``J_sample [M]`` (batch mean of
     ``Σ_t γ_m^t (1/n) Σ_i r_i^m``), ``ps_sample`` (Pareto-stationarity of the *sampled*
     gradients, an estimate biased upwards by their noise), ``lambda [M]`` (the weights the
     actor used), ``lambda_disagreement`` and ``lambda_consensus_error`` (0: one centre),
     ``td_error [M]`` (RMS of the δ the actor used, after the critic fit), ``agent_steps``
-    (B·H·n), and the ``comm_*`` counts of
-    :func:`communication` (constants, added outside the compiled function so that they are
-    exact integers at any n).
+    (B·H·n); its constants are the ``comm_*`` counts of :func:`communication`.
     """
-    core = _compiled_update(env, cfg)
-    comm = {name: np.float64(value) for name, value in communication(env, cfg).items()}
-
-    def update(state: State, key: jax.Array) -> tuple[State, Metrics]:
-        new_state, metrics = core(state, key)
-        return new_state, {**metrics, **comm}
-
-    return update
+    return Update(apply=_update_fn(env, cfg), constants=communication(env, cfg))
 
 
-# ---- train -----------------------------------------------------------------------------------
-def train(
-    key: jax.Array,
-    env: NetworkedEnv,
-    cfg: Config,
-    iterations: int,
-    *,
-    eval_every: int = 0,
-    callback: Callable[[int, dict[str, Any], Any], None] | None = None,
-    state: State | None = None,
-    start_iteration: int = 0,
-) -> tuple[State, list[dict[str, Any]]]:
-    """Run MOAC for ``iterations`` iterations (:func:`netmorl.algos.runner.train_loop`).
-
-    Args:
-        key: the run's key; ``split(key)`` gives the init key and the loop key, and
-            iteration t uses ``fold_in(loop_key, t)`` (same key, same numbers).
-        env, cfg: environment and hyper-parameters.
-        iterations: total iterations.
-        eval_every: exact J and PS every this many iterations (0: only at the end).
-        callback: ``callback(iteration, row, state)`` after each iteration.
-        state, start_iteration: resume from a saved state after ``start_iteration``.
-
-    Returns:
-        ``(final_state, rows)``, one metrics row per iteration (plus the θ_0 row).
-    """
-    return train_from_key(
-        key, lambda k: init(k, env, cfg), make_update(env, cfg), env, iterations, state=state,
-        copy_state=False, start_iteration=start_iteration, eval_every=eval_every,
-        callback=callback,
-    )
-
-
-def make_train(
-    env: NetworkedEnv, cfg: Config, iterations: int
-) -> Callable[[jax.Array], tuple[State, Metrics]]:
-    """A pure ``train(key) -> (state, metrics)`` of ``iterations`` iterations by ``lax.scan``.
-
-    Uses the same keys as :func:`train`, so both give the same parameters; metrics are
-    stacked over iterations (``[iterations, ...]``; the ``comm_*`` constants are not
-    included, see :func:`communication`). Seeds vmap: ``jax.vmap(make_train(...))(keys)``.
-    """
-    _check_int("iterations", iterations, minimum=0)
-    update = _update_fn(env, cfg)
-
-    return scan_train(lambda k: init(k, env, cfg), update, iterations)
+# ---- the algorithm ---------------------------------------------------------------------------
+#: MOAC as the registry and the runner see it.
+ALGORITHM = Algorithm(name="moac", title="MOAC", Config=Config, PRESETS=PRESETS, init=init,
+                      bind=bind)
+#: ``preset(name, **overrides)``: :meth:`~netmorl.algos.registry.Algorithm.preset`.
+preset = ALGORITHM.preset
+#: The runner's entry points (:mod:`netmorl.algos.runner`) bound to MOAC.
+make_update = functools.partial(runner.compile_update, ALGORITHM)
+train = functools.partial(runner.train, ALGORITHM)
+make_train = functools.partial(runner.make_train, ALGORITHM)

@@ -277,7 +277,7 @@ def trace_front(
         ValueError: a bad environment, preference, mode, count or config value.
     """
     from netmorl.algos import gtmoac
-    from netmorl.algos.runner import train_loop
+    from netmorl.algos.runner import Compiled, train_loop
     from netmorl.envs import make
     from netmorl.experiments.plots import check_format
     from netmorl.mo import hypervolume, non_dominated
@@ -326,14 +326,15 @@ def trace_front(
     run_key = jax.random.key(seed)
     with _front_progress(progress, total) as notify:
         for mode, w, scale, cfg, train_env in jobs:
-            update = gtmoac.make_update(train_env, cfg)
+            compiled = Compiled(gtmoac.ALGORITHM, train_env, cfg)
             for r, theta0 in enumerate(thetas):
                 k = len(records)
                 state = gtmoac.init(jax.random.fold_in(run_key, 2 * k), train_env, cfg)
                 state = state._replace(theta=jnp.asarray(theta0))
                 # Evaluate on the unscaled environment: train_loop's exact metrics are of env.
                 state, rows = train_loop(
-                    update, state, jax.random.fold_in(run_key, 2 * k + 1), iterations, env
+                    compiled, state, jax.random.fold_in(run_key, 2 * k + 1), iterations,
+                    evaluate_on=env,
                 )
                 last = rows[-1]  # train_loop evaluates the last iteration exactly where it can
                 if "J_exact" in last:

@@ -27,7 +27,9 @@ leaves nothing behind. A write that fails (a full disk) stops the run with a
 :class:`RunDirectoryError`; the directory keeps its last complete checkpoint, from which
 ``resume=True`` continues. The key of iteration ``t`` is ``fold_in(key, t)``
 (:func:`netmorl.algos.runner.train_loop`), so ``resume=True`` continues from the checkpoint
-with exactly the numbers of an uninterrupted run; only ``wall_time_s`` differs.
+with exactly the numbers of an uninterrupted run; only ``wall_time_s`` differs. The
+iterations run as chunks of one compiled loop (:class:`netmorl.algos.runner.Compiled`)
+that end at every checkpoint and exact evaluation.
 
 The run's keys are those of the algorithms' own ``train``: ``init_key, loop_key =
 split(PRNGKey(seed))``, so ``run`` and ``netmorl.algos.<algo>.train(PRNGKey(seed), ...)``
@@ -44,13 +46,16 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import numpy as np
 
 from netmorl.experiments import store
 from netmorl.experiments.spec import RunSpec
+
+if TYPE_CHECKING:
+    from netmorl.algos.runner import Compiled
 
 __all__ = [
     "CHECKPOINT_FILE",
@@ -60,6 +65,7 @@ __all__ = [
     "SUMMARY_FIELDS",
     "SUMMARY_FILE",
     "Checkpoint",
+    "compile_spec",
     "RunDirectoryError",
     "RunResult",
     "flatten_row",
@@ -190,6 +196,7 @@ def run(
     resume: bool = False,
     progress: bool | Progress = True,
     checkpoint_every: int = 50,
+    compiled: Compiled | None = None,
 ) -> dict[str, Any]:
     """Train one run into ``out_dir`` (module docstring for the files).
 
@@ -204,6 +211,9 @@ def run(
             ``False`` for none, or a callable ``progress(iteration, row)``.
         checkpoint_every: write the checkpoint and ``metrics.csv`` every this many
             iterations (0: only at the end).
+        compiled: the algorithm compiled for the spec's environment and config
+            (:func:`compile_spec`), to share between the runs of one configuration (their
+            seeds); by default the run compiles its own.
 
     Returns:
         The summary (the contents of ``summary.json``).
@@ -216,8 +226,6 @@ def run(
             :class:`RunDirectoryError` when a write fails (a full disk).
         FileNotFoundError: ``resume`` and no checkpoint (nor config) in ``out_dir``.
     """
-    from netmorl import algos
-
     entered = time.perf_counter()
     if (
         isinstance(checkpoint_every, bool)
@@ -226,11 +234,12 @@ def run(
     ):
         raise ValueError(f"checkpoint_every must be an integer >= 0, got {checkpoint_every!r}")
     path = Path(out_dir)
-    env, cfg = spec.validate()
-    module = algos.get(spec.algo)
+    if compiled is None:
+        compiled = compile_spec(spec)
+    elif (compiled.algorithm.name, compiled.env, compiled.cfg) != (spec.algo, *spec.validate()):
+        raise ValueError(f"the compiled algorithm given is not of the run {spec.run_name()}")
     init_key, loop_key = run_keys(spec.seed)
-    initial = module.init(init_key, env, cfg)
-    update = _cached_update(spec.algo, env, cfg)
+    initial = compiled.init(init_key)
 
     if path.exists() and not path.is_dir():
         raise ValueError(f"{path} exists and is not a directory")
@@ -250,8 +259,8 @@ def run(
     try:
         with store.claim(path, CLAIM_FILE, take_over_stale=resume, what="run directory"):
             return _run_claimed(
-                spec, path, env, cfg, initial, update, loop_key, resume, progress,
-                checkpoint_every, entered,
+                spec, path, compiled, initial, loop_key, resume, progress, checkpoint_every,
+                entered,
             )  # fmt: skip
     except OSError as err:
         raise _write_error(path, err) from None
@@ -272,10 +281,8 @@ def _write_error(path: Path, err: OSError) -> RunDirectoryError:
 def _run_claimed(
     spec: RunSpec,
     path: Path,
-    env: Any,
-    cfg: Any,
+    compiled: Compiled,
     initial: Any,
-    update: Any,
     loop_key: jax.Array,
     resume: bool,
     progress: bool | Progress,
@@ -287,6 +294,7 @@ def _run_claimed(
     from netmorl.algos import runner
     from netmorl.experiments.timing import compile_clock, process_seconds
 
+    env, cfg = compiled.env, compiled.cfg
     objectives = tuple(env.spec.objectives)
     if resume and (path / CHECKPOINT_FILE).is_file():
         ckpt = load_checkpoint(path, spec, template=initial)
@@ -310,46 +318,41 @@ def _run_claimed(
 
     store.atomic_write_json(path / CONFIG_FILE, _config_record(spec, env, cfg, checkpoint_every))
 
-    new_rows: list[dict[str, Any]] = []
-    first_row: list[dict[str, Any]] = []  # the θ_0 row, computed when first needed
+    rows = list(prior_rows)
 
-    def rows_so_far() -> list[dict[str, Any]]:
-        if start == 0 and not first_row:
-            # The same row train_loop puts first (it keeps it to itself until it returns).
-            first_row.append(
-                {"iteration": -1, "wall_time_s": 0.0, **runner.exact_metrics(env, initial.theta)}
-            )
-        return prior_rows + first_row + new_rows
-
-    def on_iteration(it: int, row: dict[str, Any], current: Any) -> None:
-        _check_finite(it, row)
-        new_rows.append(row)
-        notify(it, row)
-        done = it + 1
+    def on_chunk(new_rows: list[dict[str, Any]], current: Any) -> None:
+        """Rows checked and shown as each chunk of iterations ends; a checkpoint at the
+        chunks that end on its period (the runner ends chunks there)."""
+        for row in new_rows:
+            if row["iteration"] >= 0:
+                _check_finite(row["iteration"], row)
+        rows.extend(new_rows)
+        for row in new_rows:
+            if row["iteration"] >= 0:
+                notify(row["iteration"], row)
+        done = rows[-1]["iteration"] + 1
         if checkpoint_every and done % checkpoint_every == 0 and done < spec.iterations:
-            rows = rows_so_far()
             _save_checkpoint(path, spec, current, loop_key, done, rows)
             _write_metrics(path, rows, objectives)
 
     loop_started = time.perf_counter()
-    with compile_clock() as compiled, _progress(progress, spec, start) as notify:
-        state, loop_rows = runner.train_loop(
-            update,
+    with compile_clock() as compile_seconds, _progress(progress, spec, start) as notify:
+        state, _ = runner.train_loop(
+            compiled,
             state,
             loop_key,
             spec.iterations,
-            env,
             start_iteration=start,
             eval_every=spec.eval_every,
-            callback=on_iteration,
+            stop_every=checkpoint_every,
+            callback=on_chunk,
         )
     loop_s = time.perf_counter() - loop_started
-    rows = prior_rows + loop_rows
     _save_checkpoint(path, spec, state, loop_key, spec.iterations, rows)
     _write_metrics(path, rows, objectives)
     summary = summarize(spec, env, rows)
     summary.update(
-        timing_fields(loop_started - entered, sum(compiled), loop_s, process_seconds())
+        timing_fields(loop_started - entered, sum(compile_seconds), loop_s, process_seconds())
     )
     store.atomic_write_json(path / SUMMARY_FILE, summary)
     return summary
@@ -374,26 +377,14 @@ def timing_fields(
     }
 
 
-def _cached_update(algo: str, env: Any, cfg: Any) -> Any:
-    """``make_update(env, cfg)``, shared by the runs of this process with the same
-    environment instance and config (seeds differ only in the key), so a sweep compiles
-    each configuration once rather than once per seed."""
+def compile_spec(spec: RunSpec) -> Compiled:
+    """The algorithm of ``spec`` bound to its environment and config
+    (:class:`~netmorl.algos.runner.Compiled`; ``ValueError`` for a bad spec)."""
     from netmorl import algos
+    from netmorl.algos.runner import Compiled
 
-    try:
-        key = (algo, id(env), hash(cfg))
-    except TypeError:  # a config with unhashable values: no sharing
-        return algos.get(algo).make_update(env, cfg)
-    cached = _UPDATES.get(key)
-    if cached is None or cached[0] is not env or cached[1] != cfg:
-        cached = (env, cfg, algos.get(algo).make_update(env, cfg))
-        _UPDATES[key] = cached
-        while len(_UPDATES) > 8:
-            _UPDATES.pop(next(iter(_UPDATES)))
-    return cached[2]
-
-
-_UPDATES: dict[tuple[str, int, int], tuple[Any, Any, Any]] = {}
+    env, cfg = spec.validate()
+    return Compiled(algos.get(spec.algo), env, cfg)
 
 
 def _check_finite(iteration: int, row: dict[str, Any]) -> None:
@@ -433,8 +424,8 @@ def summarize(spec: RunSpec, env: Any, rows: Sequence[dict[str, Any]]) -> dict[s
     ``J`` and ``pareto_stationarity`` are exact where the last row has exact values (the
     environment has an exact evaluator), else the sampled estimates; ``J_exact`` and
     ``pareto_stationarity_exact`` say which. ``wall_time_s`` and ``agent_steps`` are totals
-    over the iterations (over every resumed part, too); ``wall_time_first_s`` is iteration 0
-    alone, which includes the compilation.
+    over the iterations (over every resumed part, too); ``wall_time_first_s`` is iteration 0's
+    share of its chunk of iterations, which includes the compilation.
     """
     from netmorl import __version__
 

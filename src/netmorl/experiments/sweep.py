@@ -71,6 +71,7 @@ from netmorl.experiments.run import (
     CONFIG_FILE,
     METRICS_FILE,
     SUMMARY_FILE,
+    compile_spec,
     describe_row,
     load_summary,
     run,
@@ -197,15 +198,35 @@ def grid_specs(
 
 
 # ---- one task ----------------------------------------------------------------------------
+class _SharedCompile:
+    """The compiled algorithm of the configuration whose seeds run now, handed to each of
+    them (:func:`netmorl.experiments.run.run`'s ``compiled``) so that they compile once. The
+    serial backend runs the seeds of a configuration one after another (:func:`grid_specs`
+    puts seeds fastest), so one configuration is held at a time."""
+
+    def __init__(self) -> None:
+        self._point: str | None = None
+        self._compiled: Any = None
+
+    def get(self, spec: RunSpec) -> Any:
+        point = json.dumps({**spec.to_dict(), "seed": None}, sort_keys=True)
+        if point != self._point:
+            self._point, self._compiled = None, None  # the last one is dropped first
+            self._compiled, self._point = compile_spec(spec), point
+        return self._compiled
+
+
 def _execute(
     spec_data: dict[str, Any],
     run_dir: str,
     retries: int,
     checkpoint_every: int,
     ship_files: bool = False,
+    shared: _SharedCompile | None = None,
 ) -> Outcome:
     """Run one spec into ``run_dir`` (in whichever process or node the backend chose),
-    trying ``1 + retries`` times; never raises.
+    trying ``1 + retries`` times; never raises. ``shared`` hands the run the compiled
+    algorithm of its configuration (serial backend).
 
     Returns:
         ``{"run_name", "status": "ok"|"failed", "error", "attempts", "summary", "files"}``
@@ -221,9 +242,9 @@ def _execute(
             # start when it was killed before one (its stale claim is taken over).
             resume = any((path / name).is_file() for name in (CHECKPOINT_FILE, CONFIG_FILE))
             resume = resume or (path / RUN_CLAIM_FILE).is_file()
-            summary = run(
-                spec, path, resume=resume, progress=False, checkpoint_every=checkpoint_every
-            )
+            compiled = shared.get(spec) if shared is not None else None
+            summary = run(spec, path, resume=resume, progress=False,
+                          checkpoint_every=checkpoint_every, compiled=compiled)
         except Exception as err:  # any failure of a run is recorded, not raised
             error = f"{type(err).__name__}: {err}".splitlines()[0]
             continue
@@ -447,8 +468,9 @@ def _dispatch(
         return
     jobs = [(s.to_dict(), str((root / RUNS_DIR / s.run_name()).resolve())) for s in specs]
     if backend == "serial":
+        shared = _SharedCompile()
         for data, run_dir in jobs:
-            yield _execute(data, run_dir, retries, checkpoint_every)
+            yield _execute(data, run_dir, retries, checkpoint_every, shared=shared)
     elif backend == "process":
         yield from _dispatch_processes(jobs, workers, retries, checkpoint_every)
     else:
