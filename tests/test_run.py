@@ -208,18 +208,20 @@ def test_errors_are_clear_and_leave_nothing_behind(moac_run, tmp_path):
 
 def test_a_diverged_run_stops_with_a_clear_error(monkeypatch, tmp_path):
     spec = RunSpec(**{**MOAC, "iterations": 3})
-    real = runs._cached_update
+    real = runs.compile_spec
 
-    def poisoned(algo, env, cfg):
-        update = real(algo, env, cfg)
+    def poisoned(spec):
+        compiled = real(spec)
+        apply = compiled.update.apply
 
-        def nan_update(state, key):
-            state, metrics = update(state, key)
+        def nan_apply(tables, state, key):
+            state, metrics = apply(tables, state, key)
             return state, {**metrics, "J_sample": metrics["J_sample"] * np.nan}
 
-        return nan_update
+        compiled.update = compiled.update._replace(apply=nan_apply)
+        return compiled
 
-    monkeypatch.setattr(runs, "_cached_update", poisoned)
+    monkeypatch.setattr(runs, "compile_spec", poisoned)
     with pytest.raises(ValueError, match="iteration 0: J_sample .* is not finite"):
         run(spec, tmp_path / "nan", progress=False)
     assert not (tmp_path / "nan" / SUMMARY_FILE).exists()
