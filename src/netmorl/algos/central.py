@@ -25,7 +25,6 @@ the rest is a weighted sum of ``M`` arrays).
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -149,8 +148,6 @@ def bind(env: NetworkedEnv, cfg: Config) -> Update:
 #: Exact central MGDA as the registry and the runner see it (host code: not traceable).
 ALGORITHM = Algorithm(name="central", title="central MGDA", Config=Config, PRESETS=PRESETS,
                       init=init, bind=bind, traceable=False)
-#: ``preset(name, **overrides)``: :meth:`~netmorl.algos.registry.Algorithm.preset`.
-preset = ALGORITHM.preset
-#: The runner's entry points (:mod:`netmorl.algos.runner`) bound to exact central MGDA.
-make_update = functools.partial(runner.compile_update, ALGORITHM)
-train = functools.partial(runner.train, ALGORITHM)
+#: ``preset(name, **overrides)`` and the runner's entry points (``train(key, env, cfg,
+#: iterations)``, ...) bound to this algorithm (:func:`netmorl.algos.runner.entry_points`).
+preset, make_update, train, *_ = runner.entry_points(ALGORITHM)

@@ -26,7 +26,6 @@ and nothing leaves the device inside ``update``.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -871,10 +870,6 @@ def make_gradient_estimator(
 #: GT-MOAC as the registry and the runner see it.
 ALGORITHM = Algorithm(name="gtmoac", title="GT-MOAC", Config=Config, PRESETS=PRESETS, init=init,
                       bind=bind)
-#: ``preset(name, **overrides)``: :meth:`~netmorl.algos.registry.Algorithm.preset`.
-preset = ALGORITHM.preset
-#: The runner's entry points (:mod:`netmorl.algos.runner`) bound to GT-MOAC.
-make_update = functools.partial(runner.compile_update, ALGORITHM)
-train = functools.partial(runner.train, ALGORITHM)
-make_train = functools.partial(runner.make_train, ALGORITHM)
-make_train_seeds = functools.partial(runner.make_train_seeds, ALGORITHM)
+#: ``preset(name, **overrides)`` and the runner's entry points (``train(key, env, cfg,
+#: iterations)``, ...) bound to this algorithm (:func:`netmorl.algos.runner.entry_points`).
+preset, make_update, train, make_train, make_train_seeds = runner.entry_points(ALGORITHM)

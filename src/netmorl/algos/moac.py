@@ -61,7 +61,6 @@ centre, and receives the M-vector δ every step (``B·H·M``) and the weights λ
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -451,9 +450,6 @@ def bind(env: NetworkedEnv, cfg: Config) -> Update:
 #: MOAC as the registry and the runner see it.
 ALGORITHM = Algorithm(name="moac", title="MOAC", Config=Config, PRESETS=PRESETS, init=init,
                       bind=bind)
-#: ``preset(name, **overrides)``: :meth:`~netmorl.algos.registry.Algorithm.preset`.
-preset = ALGORITHM.preset
-#: The runner's entry points (:mod:`netmorl.algos.runner`) bound to MOAC.
-make_update = functools.partial(runner.compile_update, ALGORITHM)
-train = functools.partial(runner.train, ALGORITHM)
-make_train = functools.partial(runner.make_train, ALGORITHM)
+#: ``preset(name, **overrides)`` and the runner's entry points (``train(key, env, cfg,
+#: iterations)``, ...) bound to this algorithm (:func:`netmorl.algos.runner.entry_points`).
+preset, make_update, train, make_train, _ = runner.entry_points(ALGORITHM)

@@ -22,7 +22,7 @@ import ctypes.util
 import functools
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,6 +36,7 @@ __all__ = [
     "chunk_ends",
     "compile_first",
     "compile_update",
+    "entry_points",
     "exact_metrics",
     "iterate",
     "make_train",
@@ -404,3 +405,26 @@ def make_train_seeds(
         return split_run(jax.device_put(keys, by_seed))  # type: ignore[no-any-return]
 
     return train_seeds
+
+
+class EntryPoints(NamedTuple):
+    """The runner's functions bound to one algorithm (:func:`entry_points`)."""
+
+    preset: Callable[..., Any]
+    make_update: Callable[..., Any]
+    train: Callable[..., Any]
+    make_train: Callable[..., Any]
+    make_train_seeds: Callable[..., Any]
+
+
+def entry_points(algorithm: Algorithm) -> EntryPoints:
+    """``algorithm.preset`` and :func:`compile_update`, :func:`train`, :func:`make_train`,
+    :func:`make_train_seeds` with ``algorithm`` bound: what an algorithm's module offers its
+    users, e.g. ``gtmoac.train(key, env, cfg, iterations)``."""
+    return EntryPoints(
+        preset=algorithm.preset,
+        make_update=functools.partial(compile_update, algorithm),
+        train=functools.partial(train, algorithm),
+        make_train=functools.partial(make_train, algorithm),
+        make_train_seeds=functools.partial(make_train_seeds, algorithm),
+    )
