@@ -61,7 +61,7 @@ import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -79,6 +79,9 @@ from netmorl.experiments.run import (
 )
 from netmorl.experiments.run import CLAIM_FILE as RUN_CLAIM_FILE
 from netmorl.experiments.spec import RunSpec
+
+if TYPE_CHECKING:
+    from netmorl.algos.runner import Compiled
 
 __all__ = [
     "BACKENDS",
@@ -206,12 +209,12 @@ class _SharedCompile:
 
     def __init__(self) -> None:
         self._point: str | None = None
-        self._compiled: Any = None
+        self._compiled: Compiled | None = None
 
-    def get(self, spec: RunSpec) -> Any:
+    def get(self, spec: RunSpec) -> Compiled:
         point = json.dumps({**spec.to_dict(), "seed": None}, sort_keys=True)
-        if point != self._point:
-            self._point, self._compiled = None, None  # the last one is dropped first
+        if self._compiled is None or point != self._point:
+            self._compiled = None  # the last configuration's programs go before the next's
             self._compiled, self._point = compile_spec(spec), point
         return self._compiled
 
