@@ -244,3 +244,28 @@ def test_report_has_one_row_per_grid_point_from_the_summaries(serial_sweep):
     assert rows["central/default"][1] == "0 of 1"
     assert f"`{missing.run_name()}` (not finished)" in text
     assert "a small PS says the run stopped near some Pareto-stationary point" in text
+
+
+def test_the_serial_backend_compiles_each_configuration_once_for_all_its_seeds(
+    monkeypatch, tmp_path
+):
+    """The seeds of a grid point share one compiled algorithm (the sweep creates it and
+    hands it to each run); the results are those of runs that compile their own."""
+    built = []
+    real = sweeps.compile_spec
+
+    def counting(spec):
+        built.append(spec.run_name())
+        return real(spec)
+
+    monkeypatch.setattr(sweeps, "compile_spec", counting)
+    specs = central_specs()  # 2 grid points × 2 seeds, seeds fastest
+    rows = sweep(specs, tmp_path / "shared", progress=False)
+    assert built == [specs[0].run_name(), specs[2].run_name()]
+    alone = [real_run(spec, tmp_path / "alone" / spec.run_name(), progress=False)
+             for spec in specs]
+    assert [r["J"] for r in alone] == [
+        json.loads((tmp_path / "shared" / "runs" / s.run_name() / SUMMARY_FILE).read_text())["J"]
+        for s in specs
+    ]
+    assert len(rows) == 4
