@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
-import types
 import typing
 from dataclasses import dataclass
 from typing import Literal
@@ -16,7 +14,6 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-import netmorl.algos
 from netmorl.algos import central, features, gtmoac
 from netmorl.cli import app
 from netmorl.cli_config import config_options
@@ -41,14 +38,21 @@ class ToyConfig(central.Config):
 
 
 @pytest.fixture
-def toy(monkeypatch):
+def toy():
     """Register the algorithm ``toy`` (ToyConfig, presets ``default`` and ``fancy``)."""
-    module = types.ModuleType("netmorl.algos.toy")
-    module.Config = ToyConfig  # type: ignore[attr-defined]
-    module.PRESETS = {"default": ToyConfig(), "fancy": ToyConfig(mode="fancy")}  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "netmorl.algos.toy", module)
-    monkeypatch.setattr(netmorl.algos, "ALGORITHMS", (*netmorl.algos.ALGORITHMS, "toy"))
-    return module
+    from netmorl.algos import central
+    from netmorl.algos.registry import ALGORITHMS, Algorithm
+
+    algorithm = Algorithm(
+        name="toy", title="toy", Config=ToyConfig,
+        PRESETS={"default": ToyConfig(), "fancy": ToyConfig(mode="fancy")},
+        init=central.init, bind=central.bind, traceable=False,
+    )  # fmt: skip
+    ALGORITHMS.register(algorithm)
+    try:
+        yield algorithm
+    finally:
+        ALGORITHMS.unregister("toy")
 
 
 @pytest.fixture

@@ -61,6 +61,7 @@ import jax
 import numpy as np
 
 from netmorl.algos import runner
+from netmorl.algos.registry import Algorithm, Update
 from netmorl.config import documented
 from netmorl.envs.base import NetworkedEnv
 
@@ -571,29 +572,35 @@ def _momappo_globals(
 
 
 def train_loop(
-    update: Trainer,
+    compiled: runner.Compiled,
     state: State,
     key: jax.Array,
     iterations: int,
-    env: NetworkedEnv,
     *,
+    evaluate_on: NetworkedEnv | None = None,
     start_iteration: int = 0,
     eval_every: int = 0,
-    callback: Callable[[int, dict[str, Any], Any], None] | None = None,
+    stop_every: int = 0,
+    callback: Callable[[list[dict[str, Any]], Any], None] | None = None,
 ) -> tuple[State, list[dict[str, Any]]]:
-    """Run MOMAland's ``train`` for ``iterations`` updates from ``state`` (as
-    :func:`netmorl.algos.runner.train_loop` does for the other algorithms).
+    """Run MOMAland's ``train`` for ``iterations`` updates from ``state``: MOMAPPO's driver
+    (:attr:`~netmorl.algos.registry.Algorithm.driver`), with the contract of
+    :func:`netmorl.algos.runner.train_loop`.
 
     Args:
-        update: :func:`make_update`'s trainer.
+        compiled: MOMAPPO bound to its environment and config (its ``env`` and ``cfg`` are
+            read; MOMAland compiles its own code).
         state: :func:`init`'s state (its key is given to MOMAland's ``train``).
         key: the loop key; it seeds the view's episodes.
         iterations: MOMAPPO updates.
-        env: the environment (for exact evaluation).
+        evaluate_on: must be None or ``compiled.env``.
         start_iteration: must be 0: MOMAland's ``train`` cannot resume.
         eval_every: exact J and PS every this many iterations (and at the start and the
             end); 0 evaluates only at the start and the end.
-        callback: ``callback(iteration, row, state)`` after each iteration.
+        stop_every: ignored: MOMAland's loop runs the whole run in one call, so its
+            checkpoint is the final one.
+        callback: ``callback(rows, state)`` after each update, with that update's row (the
+            first call also with the θ_0 row before it).
 
     Returns:
         ``(final_state, rows)``: the θ_0 row, then one row per update with ``iteration``,
@@ -613,6 +620,10 @@ def train_loop(
         )
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
+    env = compiled.env
+    if evaluate_on is not None and evaluate_on is not env:
+        raise ValueError("a momappo run is evaluated on the environment it trains on")
+    update = make_update(env, compiled.cfg)
     cfg, n = update.cfg, env.spec.n
     momappo = load_momappo()
     actor, critic = _networks(momappo, env, cfg)
@@ -645,7 +656,7 @@ def train_loop(
         row["wall_time_s"] = time.perf_counter() - started
         rows.append(row)
         if callback is not None:
-            callback(it, row, current)
+            callback(rows[-2:] if it == 0 else [row], current)
         started = time.perf_counter()
         return current
 
@@ -708,7 +719,7 @@ def train(
     iterations: int,
     *,
     eval_every: int = 0,
-    callback: Callable[[int, dict[str, Any], Any], None] | None = None,
+    callback: Callable[[list[dict[str, Any]], Any], None] | None = None,
 ) -> tuple[State, list[dict[str, Any]]]:
     """Run MOMAland's MOMAPPO for ``iterations`` updates (:func:`train_loop`).
 
@@ -718,12 +729,36 @@ def train(
         env, cfg: environment and hyper-parameters.
         iterations: MOMAPPO updates.
         eval_every: exact J and PS every this many iterations (0: only at the end).
-        callback: ``callback(iteration, row, state)`` after each iteration.
+        callback: ``callback(rows, state)`` after each update (:func:`train_loop`).
 
     Returns:
         ``(final_state, rows)``, the θ_0 row and one row per update.
     """
     init_key, loop_key = jax.random.split(key)
     state = init(init_key, env, cfg)
-    return train_loop(make_update(env, cfg), state, loop_key, iterations, env,
+    return train_loop(runner.Compiled(ALGORITHM, env, cfg), state, loop_key, iterations,
                       eval_every=eval_every, callback=callback)  # fmt: skip
+
+
+def bind(env: NetworkedEnv, cfg: Config) -> Update:
+    """MOMAPPO's iterations run inside MOMAland's own loop (:func:`train_loop`, its driver),
+    so the bound update only checks ``env`` and ``cfg`` and refuses to be stepped alone."""
+    _check_env(env, cfg)
+
+    def apply(tables: Any, state: Any, key: jax.Array) -> tuple[Any, dict[str, Any]]:
+        raise ValueError("MOMAPPO's updates run inside MOMAland's train; use its driver "
+                         "(netmorl.algos.momappo.train_loop)")
+
+    return Update(apply=apply)
+
+
+ALGORITHM = Algorithm(
+    name="momappo",
+    title="MOMAPPO",
+    Config=Config,
+    PRESETS=PRESETS,
+    init=init,
+    bind=bind,
+    traceable=False,
+    driver=train_loop,
+)
