@@ -7,12 +7,15 @@ computes, with no sampling (equations of docs/method.md),
     (E.1)  ∇J^m(θ)  by automatic differentiation of (M.4),
     (M.7)  PS(θ) = min_{λ ∈ Δ_M} || Σ_m λ_m ∇J^m(θ) ||²   (with the min-norm λ).
 
-Two evaluators, chosen automatically (``method="auto"``):
+Two evaluators, chosen automatically (``method="auto"``: factorised when the environment
+offers one, else enumeration):
 
-* ``"factorised"``, for :class:`~netmorl.envs.RobotPaths`: robots move independently given
-  their own actions and the policy is a product, so the per-robot marginals over local states
-  propagate forward in time on their own, and the pairwise congestion terms are products of
-  marginals. Cost O(H · n · S · A) per evaluation: linear in the number of robots.
+* ``"factorised"``: the environment's own, from its hook
+  :meth:`~netmorl.envs.NetworkedEnv.exact_evaluator` (a pure ``J(θ)`` and its tables, a
+  :class:`~netmorl.envs.base.FactorisedEvaluator`). :class:`~netmorl.envs.RobotPaths` offers
+  one: robots move independently given their own actions and the policy is a product, so the
+  per-robot marginals propagate forward in time on their own (eq. (E.3)), at a cost
+  O(H · n · S · A) per evaluation. A user's environment plugs in its own the same way.
 * ``"enumeration"``, for any :class:`~netmorl.envs.NetworkedEnv` whose global MDP is small:
   the distribution over global states is propagated forward under the joint policy. The dense
   transition tensor has ``|S| · |A| · |S|`` entries (``|S| = Π_i S_i`` over valid local states,
@@ -24,9 +27,12 @@ library's global default alone. Rewards are taken at the precision the environme
 (``float32``, the :meth:`~netmorl.envs.NetworkedEnv.reward` contract) and then promoted, so that
 both evaluators compute the J of the same implemented model, to ~1e-15.
 
-The θ-independent tables are built once per environment instance and cached with it; the
-compiled code is shared by every environment of the same shapes and settings. The last θ
-evaluated is remembered, so asking for J, ∇J and PS at one θ costs one evaluation.
+One cache, one rule: an environment instance's evaluators (their θ-independent tables) are
+built on first use and kept while that instance lives, in a map with weak keys (identity: an
+environment equal in value but built again builds its tables again); nothing else here is
+cached per environment. The compiled code is shared by every environment of the same shapes
+and settings (``jax.jit``'s own cache), and each evaluator remembers the last θ it evaluated,
+so asking for J, ∇J and PS at one θ costs one evaluation.
 """
 
 from __future__ import annotations
@@ -42,9 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from netmorl.envs.base import NetworkedEnv
-from netmorl.envs.robot_paths import OBJECTIVES as ROBOT_OBJECTIVES
-from netmorl.envs.robot_paths import RobotPaths
+from netmorl.envs.base import FactorisedEvaluator, NetworkedEnv
 from netmorl.mo import min_norm_weights
 
 __all__ = [
@@ -97,9 +101,9 @@ class Evaluator:
     Attributes:
         method: ``"factorised"`` or ``"enumeration"``.
         objective_fn: pure JAX ``(theta [n, S, A] float64, tables) -> J [M] float64``, eq. (M.4);
-            trace and call it under ``jax.enable_x64(True)``. A frozen dataclass of static
-            settings: it never refers to the environment, and equal settings compare equal,
-            so environments of the same shapes share compiled code.
+            trace and call it under ``jax.enable_x64(True)``. Hashable and static (a frozen
+            dataclass of settings, or the environment's own function): it never refers to the
+            environment, and equal ones share compiled code.
         tables: pytree of float64 / int arrays, the θ-independent model (made under x64).
         shape: ``(n, S, A)``, the shape θ must have.
         num_objectives: ``M``.
@@ -155,8 +159,9 @@ def _value_and_jacobian(
 ) -> tuple[jax.Array, jax.Array]:
     """``(J [M], ∇J [M, n, S, A])`` at θ (eqs. (M.4), (E.1)).
 
-    ``objective_fn`` is static and compares by value (a frozen dataclass), so environments
-    of the same shapes and settings share compiled code; the tables are traced arguments.
+    ``objective_fn`` is static and compares by value (a frozen dataclass) or identity, so
+    environments of the same shapes and settings share compiled code; the tables are traced
+    arguments.
     """
 
     def with_aux(th: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -187,19 +192,21 @@ def enumeration_size(env: NetworkedEnv) -> int:
 
 
 def supports(env: Any) -> bool:
-    """Whether ``env`` has an exact evaluator (factorised, or small enough to enumerate)."""
+    """Whether ``env`` has an exact evaluator (its own factorised one, or small enough to
+    enumerate). May build the factorised evaluator (kept for :func:`evaluator`)."""
     if not isinstance(env, NetworkedEnv):
         return False
-    return isinstance(env, RobotPaths) or enumeration_size(env) <= MAX_ENUMERATION_SIZE
+    return enumeration_size(env) <= MAX_ENUMERATION_SIZE or _factorised(env) is not None
 
 
 def evaluator(env: NetworkedEnv, method: Method = "auto") -> Evaluator:
-    """The exact evaluator of ``env`` (cached per environment instance and method).
+    """The exact evaluator of ``env`` (kept per environment instance and method: the module
+    docstring's cache rule).
 
     Args:
         env: a :class:`~netmorl.envs.NetworkedEnv`.
-        method: ``"auto"`` (factorised for robot paths, else enumeration), ``"factorised"`` or
-            ``"enumeration"``.
+        method: ``"auto"`` (the env's own factorised evaluator if it offers one, else
+            enumeration), ``"factorised"`` or ``"enumeration"``.
 
     Raises:
         ValueError: unknown method; the factorised evaluator asked for an env that has none;
@@ -211,23 +218,36 @@ def evaluator(env: NetworkedEnv, method: Method = "auto") -> Evaluator:
     if method not in METHODS:
         raise ValueError(f"unknown exact method {method!r}; choose one of {list(METHODS)}")
     if method == "auto":
-        if isinstance(env, RobotPaths):
+        if _factorised(env) is not None:
             method = "factorised"
         elif enumeration_size(env) <= MAX_ENUMERATION_SIZE:
             method = "enumeration"
         else:
             raise ValueError(
                 f"{env!r} has no exact evaluator: it is too large to enumerate "
-                f"(|S|·|A|·|S| = {_size_text(env)} > {MAX_ENUMERATION_SIZE}) and only "
-                "robot-paths-v0 has a factorised evaluator"
+                f"(|S|·|A|·|S| = {_size_text(env)} > {MAX_ENUMERATION_SIZE}) and offers no "
+                "factorised one (NetworkedEnv.exact_evaluator returns None)"
             )
     cache = _CACHE.setdefault(env, {})
     if method not in cache:
         if method == "factorised":
-            cache[method] = _robot_paths_evaluator(env)
+            own = _factorised(env)
+            if own is None:
+                raise ValueError(
+                    f"{env.env_id or type(env).__name__} offers no factorised evaluator "
+                    "(its exact_evaluator() returns None); use method='enumeration' or 'auto'"
+                )
+            spec = env.spec
+            cache[method] = Evaluator(
+                method="factorised",
+                objective_fn=own.objective_fn,
+                tables=own.tables,
+                shape=(spec.n, spec.num_states, spec.num_actions),
+                num_objectives=spec.num_objectives,
+            )
         else:
             cache[method] = _enumeration_evaluator(env)
-    return cache[method]
+    return cache[method]  # type: ignore[no-any-return]
 
 
 def objectives(env: NetworkedEnv, theta: Any, *, method: Method = "auto") -> np.ndarray:
@@ -274,11 +294,25 @@ def evaluate(env: NetworkedEnv, theta: Any, *, method: Method = "auto") -> Exact
 
 # ---- helpers ---------------------------------------------------------------------------------
 
-# env -> {method: Evaluator}. Weak keys: an env that goes away takes its tables with it (the
+# The one cache (module docstring): env -> {method: Evaluator, "hook": what the env's
+# exact_evaluator() returned}. Weak keys: an env that goes away takes its tables with it (the
 # evaluators never refer back to the env, so they do not keep it alive).
-_CACHE: weakref.WeakKeyDictionary[NetworkedEnv, dict[str, Evaluator]] = (
-    weakref.WeakKeyDictionary()
-)
+_CACHE: weakref.WeakKeyDictionary[NetworkedEnv, dict[str, Any]] = weakref.WeakKeyDictionary()
+
+
+def _factorised(env: NetworkedEnv) -> FactorisedEvaluator | None:
+    """``env.exact_evaluator()``, called once per instance under x64 (its tables float64)."""
+    cache = _CACHE.setdefault(env, {})
+    if "hook" not in cache:
+        with jax.enable_x64(True):
+            own = env.exact_evaluator()
+        if own is not None and not isinstance(own, FactorisedEvaluator):
+            raise ValueError(
+                f"{type(env).__name__}.exact_evaluator() must return a FactorisedEvaluator or "
+                f"None, got {type(own).__name__}"
+            )
+        cache["hook"] = own
+    return cache["hook"]  # type: ignore[no-any-return]
 
 
 def _check_theta(theta: Any, shape: tuple[int, int, int]) -> np.ndarray:
@@ -306,108 +340,6 @@ def _discounted_sum(per_step: jax.Array, gamma: jax.Array) -> jax.Array:
     """``Σ_t γ_m^t r_t^m``: per_step ``[H, M]``, gamma ``[M]`` → ``[M]``."""
     powers = gamma[None, :] ** jnp.arange(per_step.shape[0], dtype=gamma.dtype)[:, None]
     return jnp.sum(per_step * powers, axis=0)
-
-
-# ---- factorised evaluator: robot paths -------------------------------------------------------
-
-
-def _robot_paths_evaluator(env: NetworkedEnv) -> Evaluator:
-    """Per-robot marginals forward in time (docs/method.md eq. (E.3))."""
-    if not isinstance(env, RobotPaths):
-        raise ValueError(
-            f"the factorised evaluator is for robot-paths-v0 only, got {type(env).__name__}; "
-            "use method='enumeration' or 'auto'"
-        )
-    spec = env.spec
-    group = env.start_of
-    with jax.enable_x64(True):
-        tables = {
-            # [n, S]: initial marginal of each robot.
-            "mu0": jnp.asarray(env.initial_distribution(), jnp.float64),
-            # [n, S, A]: flat index i·S + s' of the deterministic next local state.
-            "next_flat": jnp.asarray(
-                env.next_local[group] + spec.num_states * np.arange(spec.n)[:, None, None],
-                jnp.int32,
-            ),
-            # [n, S, A]: energy cost, rounded to float32 as env.reward returns it.
-            "move_cost": jnp.asarray(env.move_cost[group].astype(np.float32), jnp.float64),
-            # [n, S]: 1 where the robot is still on the road (rewards are zero once done).
-            "active": jnp.asarray(~env.done_local[group], jnp.float64),
-            # [n, S]: road node of each local state (padding states carry zero mass).
-            "node": jnp.asarray(env.node_of[group], jnp.int32),
-            # [n, S]: 1 where that node counts for congestion (not the goal layer).
-            "counted": jnp.asarray(~env.road.last_layer[env.node_of[group]], jnp.float64),
-            "gamma": jnp.asarray(spec.gamma, jnp.float64),
-        }
-    columns = tuple(ROBOT_OBJECTIVES.index(o) for o in spec.objectives)
-    fn = _RobotPathsObjective(spec.horizon, env.road.num_nodes, columns)
-    return Evaluator(
-        method="factorised",
-        objective_fn=fn,
-        tables=tables,
-        shape=(spec.n, spec.num_states, spec.num_actions),
-        num_objectives=spec.num_objectives,
-    )
-
-
-@dataclass(frozen=True)
-class _RobotPathsObjective:
-    """J(θ) of robot paths from per-robot marginals (eqs. (E.3)–(E.4)).
-
-    With ``μ_t[i, s] = P(s_i(t) = s)`` and ``x_t[i, s, a] = μ_t[i, s] π_i(a|s)``, robot i's
-    expected rewards at step t are
-
-    * time: ``−Σ_s μ_t[i,s] active[i,s]``;
-    * energy: ``−Σ_{s,a} x_t[i,s,a] active[i,s] cost[i,s,a]``;
-    * congestion: ``−Σ_{s'} ν_t[i,s'] counted[i,s'] (O_{t+1}(node(i,s')) − μ_{t+1}[i,s'])``,
-      where ``ν_t[i,s'] = P(i active at t, s_i(t+1) = s')`` and
-      ``O_{t+1}(v) = Σ_j P(robot j at node v at t+1)``: robots are independent (product
-      policy, deterministic moves), so ``E[1{i active, i at v} 1{j at v}]`` is a product of
-      marginals, and summing over ``j ≠ i`` is the total occupancy minus i's own term.
-
-    Cost O(n · S · A + num_nodes) per step. Attributes: the horizon, the number of road
-    nodes and the reward columns (indices into ``(time, congestion, energy)``) of the env's
-    objectives.
-    """
-
-    horizon: int
-    num_nodes: int
-    columns: tuple[int, ...]
-
-    def __call__(self, theta: jax.Array, tables: Any) -> jax.Array:
-        return jnp.mean(self.per_agent(theta, tables), axis=0)
-
-    def per_agent(self, theta: jax.Array, tables: Any) -> jax.Array:
-        """``[n, M]`` each robot's own discounted expected reward ``J^{(i),m}``; J is their
-        mean over robots."""
-        n, num_states, _ = theta.shape
-        probs = jax.nn.softmax(theta, axis=-1)  # [n, S, A]
-        active = tables["active"]
-        next_flat = tables["next_flat"].reshape(-1)
-
-        def forward(mass: jax.Array) -> jax.Array:
-            """[n, S, A] mass on (s_t, a_t) → [n, S] mass on s_{t+1} (deterministic moves)."""
-            flat = jax.ops.segment_sum(mass.reshape(-1), next_flat, n * num_states)
-            return flat.reshape(n, num_states)
-
-        def one_step(mu: jax.Array, _: None) -> tuple[jax.Array, jax.Array]:
-            joint = mu[:, :, None] * probs  # [n, S, A]: P(s_i(t) = s, a_i(t) = a)
-            on_road = joint * active[:, :, None]
-            mu_next = forward(joint)
-            moved_on_road = forward(on_road)  # ν_t
-            occupancy = jax.ops.segment_sum(
-                mu_next.reshape(-1), tables["node"].reshape(-1), self.num_nodes
-            )  # [V]
-            others = occupancy[tables["node"]] - mu_next  # [n, S]
-            time = jnp.sum(mu * active, axis=1)
-            congestion = jnp.sum(moved_on_road * tables["counted"] * others, axis=1)
-            energy = jnp.sum(on_road * tables["move_cost"], axis=(1, 2))
-            return mu_next, -jnp.stack([time, congestion, energy], axis=-1)  # [n, 3]
-
-        _, per_step = jax.lax.scan(one_step, tables["mu0"], None, length=self.horizon)
-        per_step = per_step[:, :, list(self.columns)]  # [H, n, M]
-        powers = tables["gamma"] ** jnp.arange(self.horizon, dtype=tables["gamma"].dtype)[:, None]
-        return jnp.sum(per_step * powers[:, None, :], axis=0)
 
 
 # ---- enumeration evaluator: any small networked MDP ------------------------------------------

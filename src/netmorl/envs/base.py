@@ -14,16 +14,23 @@ A networked multi-objective environment (docs/method.md, section 1) is
   ``initial_distribution() -> [n, S]``, factorised transitions
   ``transition_probs(states[..., n], actions[..., n]) -> [..., n, S]`` and the reward
   ``reward(states, actions, next_states) -> [..., n, M]``;
-* the device arrays the functional core reads, ``arrays() -> {name: array}``, and
-  ``with_arrays(arrays)``, a copy that reads the given ones instead: compiled training
-  takes the tables as arguments rather than embedding them (:meth:`NetworkedEnv.arrays`).
+* an optional factorised exact evaluator, :meth:`NetworkedEnv.exact_evaluator` (``None``:
+  :mod:`netmorl.exact` enumerates the global MDP instead).
+
+**Environments are pytrees.** Every instance attribute that holds a JAX array (or a pytree
+with JAX arrays in it) is a leaf; everything else (the spec, sizes, NumPy tables for host-side
+code, functions) is static metadata, compared by value (NumPy arrays by their bytes). So an
+environment passes into ``jax.jit``, ``vmap`` or ``lax.scan`` as an argument: its tables are
+traced, not embedded as constants, and two environments that differ in their tables only
+share one compiled program. Nothing lists the tables: a table the functional core reads just
+has to be stored as a JAX array. Static metadata is treated as immutable; setting an attribute
+re-derives the split. :meth:`NetworkedEnv.arrays` / :meth:`NetworkedEnv.with_arrays` read and
+replace the leaves by attribute name.
 
 Subclasses implement :meth:`NetworkedEnv.transition_probs`, :meth:`NetworkedEnv.reward`
 and optionally :meth:`NetworkedEnv.terminal`; :meth:`reset` and :meth:`step` then follow by
 sampling. Deterministic environments (robot paths) override :meth:`step` with a faster
-direct form, and the tests check that both agree. A subclass that keeps large tables names
-their attributes in :attr:`NetworkedEnv.array_names` (without, they are embedded in each
-compiled program: correct, only heavier to compile).
+direct form, and the tests check that both agree.
 
 **Inputs of** :meth:`~NetworkedEnv.step`, for every environment (the base class checks them
 around any subclass's ``step``). Actions and states must be integer arrays (booleans are
@@ -45,6 +52,7 @@ it returns names the first bad index::
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
@@ -57,7 +65,7 @@ import numpy as np
 
 from netmorl.graphs import InteractionGraph
 
-__all__ = ["EnvSpec", "EnvState", "NetworkedEnv"]
+__all__ = ["EnvSpec", "EnvState", "FactorisedEvaluator", "NetworkedEnv"]
 
 
 class EnvState(NamedTuple):
@@ -166,6 +174,108 @@ def _first_bad(bad: np.ndarray) -> tuple[int, ...]:
     return tuple(int(i) for i in np.argwhere(bad)[0])
 
 
+class FactorisedEvaluator(NamedTuple):
+    """An environment's own exact evaluator of ``J(θ)`` (:meth:`NetworkedEnv.exact_evaluator`).
+
+    Attributes:
+        objective_fn: pure JAX ``(theta [n, S, A] float64, tables) -> J [M] float64``,
+            eq. (M.4) of docs/method.md. :mod:`netmorl.exact` differentiates it and passes it
+            to ``jax.jit`` as a static argument: it must be hashable, and objects that compare
+            equal share compiled code (a frozen dataclass of static settings, or a plain
+            function). It must not refer to the environment.
+        tables: pytree of arrays, the θ-independent model it reads (made under
+            ``jax.enable_x64(True)`` to be float64).
+    """
+
+    objective_fn: Callable[[jax.Array, Any], jax.Array]
+    tables: Any
+
+
+# ---- environments as pytrees ----------------------------------------------------------------
+#: Where an environment keeps its pytree split (leaf names and static metadata).
+_PYTREE_SPLIT = "_pytree_split"
+
+
+def _static_key(value: Any) -> Any:
+    """A hashable stand-in for a static attribute that compares by value: NumPy arrays by
+    shape, dtype and bytes, dataclasses by their compared fields, containers elementwise,
+    other hashable objects as they are (by identity unless they define equality)."""
+    if isinstance(value, np.ndarray):
+        return ("ndarray", value.shape, value.dtype.str, value.tobytes())
+    if isinstance(value, np.generic):
+        return ("scalar", value.dtype.str, value.item())
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return (type(value), tuple((f.name, _static_key(getattr(value, f.name)))
+                                   for f in dataclasses.fields(value) if f.compare))
+    if isinstance(value, (list, tuple)):
+        return (type(value), tuple(_static_key(v) for v in value))
+    if isinstance(value, dict):
+        return (dict, tuple(sorted(((repr(k), _static_key(v)) for k, v in value.items()),
+                                   key=lambda kv: kv[0])))
+    if isinstance(value, (set, frozenset)):
+        return (type(value), frozenset(_static_key(v) for v in value))
+    try:
+        hash(value)
+    except TypeError:
+        return ("id", id(value), value)  # unhashable and not a known container: identity
+    return (type(value), value)
+
+
+class _PytreeSplit:
+    """An environment's split into leaves and static metadata: the pytree aux data, equal
+    for two environments of the same class whose static attributes are equal by value."""
+
+    def __init__(self, cls: type, leaf_names: tuple[str, ...], static: dict[str, Any]) -> None:
+        self.cls = cls
+        self.leaf_names = leaf_names
+        self.static = static
+        self.key = (cls, leaf_names, _static_key(static))
+        self.hash = hash(self.key)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _PytreeSplit) and (self is other or self.key == other.key)
+
+    def __hash__(self) -> int:
+        return self.hash
+
+    def __repr__(self) -> str:
+        return f"{self.cls.__name__}(leaves={list(self.leaf_names)})"
+
+
+def _holds_arrays(value: Any) -> bool:
+    return any(isinstance(leaf, jax.Array) for leaf in jax.tree_util.tree_leaves(value))
+
+
+def _split(env: NetworkedEnv) -> _PytreeSplit:
+    """The environment's split, derived once and kept until an attribute is set."""
+    split = env.__dict__.get(_PYTREE_SPLIT)
+    if split is None:
+        attrs = {k: v for k, v in vars(env).items() if k != _PYTREE_SPLIT}
+        leaves = tuple(k for k, v in attrs.items() if _holds_arrays(v))
+        split = _PytreeSplit(type(env), leaves,
+                             {k: v for k, v in attrs.items() if k not in leaves})
+        env.__dict__[_PYTREE_SPLIT] = split
+    return split  # type: ignore[no-any-return]
+
+
+def _flatten_with_keys(env: NetworkedEnv) -> tuple[list[tuple[Any, Any]], _PytreeSplit]:
+    split = _split(env)
+    return [(jax.tree_util.GetAttrKey(k), env.__dict__[k]) for k in split.leaf_names], split
+
+
+def _flatten(env: NetworkedEnv) -> tuple[list[Any], _PytreeSplit]:
+    split = _split(env)
+    return [env.__dict__[k] for k in split.leaf_names], split
+
+
+def _unflatten(split: _PytreeSplit, leaves: Any) -> NetworkedEnv:
+    env: NetworkedEnv = object.__new__(split.cls)
+    env.__dict__.update(split.static)
+    env.__dict__.update(zip(split.leaf_names, leaves, strict=True))
+    env.__dict__[_PYTREE_SPLIT] = split  # the same split, whatever the leaves now hold
+    return env
+
+
 class NetworkedEnv(ABC):
     """Base class of networked multi-objective environments (see the module docstring)."""
 
@@ -180,6 +290,8 @@ class NetworkedEnv(ABC):
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
+        # Every environment class, a user's included, is a pytree (module docstring).
+        jax.tree_util.register_pytree_with_keys(cls, _flatten_with_keys, _unflatten, _flatten)
         if "step" in cls.__dict__:  # every environment's step gets the same input checks
             cls.step = _checking_inputs(cls.__dict__["step"])  # type: ignore[method-assign]
 
@@ -187,6 +299,17 @@ class NetworkedEnv(ABC):
         self.spec = spec
         #: keyword arguments that rebuild the environment with :func:`netmorl.make`.
         self.kwargs = dict(kwargs)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        split = self.__dict__.get(_PYTREE_SPLIT)
+        if split is not None and name not in split.leaf_names:
+            del self.__dict__[_PYTREE_SPLIT]  # a static attribute changed: split again
+        object.__setattr__(self, name, value)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop(_PYTREE_SPLIT, None)  # derived; rebuilt on the next flatten
+        return state
 
     # ---- the model -----------------------------------------------------------------------
     @abstractmethod
@@ -211,7 +334,7 @@ class NetworkedEnv(ABC):
 
     def initial_logits(self) -> jax.Array:
         """``[n, S]`` float32 ``log ρ`` (``-69`` for impossible states), what :meth:`reset`
-        samples from. Subclasses that keep it in :attr:`array_names` return that array."""
+        samples from. Subclasses that keep it as a table (a pytree leaf) return that array."""
         rho = jnp.asarray(self.initial_distribution(), dtype=jnp.float32)
         return jnp.log(jnp.maximum(rho, 1e-30))
 
@@ -227,6 +350,16 @@ class NetworkedEnv(ABC):
     def num_observations(self) -> int:
         """Size of each agent's ``Discrete`` observation space."""
         return self.spec.num_states
+
+    def exact_evaluator(self) -> FactorisedEvaluator | None:
+        """This environment's own exact evaluator of ``J(θ)``, or ``None`` (the default).
+
+        :func:`netmorl.exact.evaluator` calls it (under ``jax.enable_x64(True)``, once per
+        environment instance) and uses the result as its ``"factorised"`` method; with
+        ``None`` it enumerates the global MDP, which only small environments allow. Override
+        it when the model factorises, as robot paths do (docs/method.md eq. (E.3)).
+        """
+        return None
 
     # ---- functional core -----------------------------------------------------------------
     def checked(self) -> NetworkedEnv:
@@ -330,36 +463,35 @@ class NetworkedEnv(ABC):
     step = _checking_inputs(step)  # type: ignore[assignment]
 
     # ---- tables as arguments ---------------------------------------------------------------
-    #: attribute names of the device arrays that the functional core reads (subclasses).
-    array_names: tuple[str, ...] = ()
+    def arrays(self) -> dict[str, Any]:
+        """The environment's pytree leaves (its tables) by attribute name.
 
-    def arrays(self) -> dict[str, jax.Array]:
-        """The device arrays that :meth:`reset` and :meth:`step` read, by name.
-
-        A jitted function that takes them as an argument and steps ``env.with_arrays(arrays)``
-        compiles without them embedded as constants. Embedded, the tables of a large network
-        are copied into the program several times over while it compiles (at 10^5 robots,
-        about 100 MB of compile memory that stays resident).
+        Passing the environment itself into a jitted function does the same; these two
+        methods let code that keeps the environment outside the trace (as a closure) still
+        take its tables as an argument and step ``env.with_arrays(arrays)`` inside. Embedded
+        as constants instead, the tables of a large network are copied into the program
+        several times over while it compiles (at 10^5 robots, about 100 MB of compile memory
+        that stays resident).
         """
-        return {name: getattr(self, name) for name in self.array_names}
+        return {name: self.__dict__[name] for name in _split(self).leaf_names}
 
     def with_arrays(self, arrays: Mapping[str, Any]) -> NetworkedEnv:
-        """A shallow copy of this environment whose functional core reads ``arrays`` (the
-        same names and shapes as :meth:`arrays`; inside jit, usually tracers)."""
-        if set(arrays) != set(self.array_names):
+        """A copy of this environment whose leaves are ``arrays`` (the same names and shapes
+        as :meth:`arrays`; inside jit, usually tracers)."""
+        split = _split(self)
+        if set(arrays) != set(split.leaf_names):
             raise ValueError(
-                f"{type(self).__name__} reads the arrays {sorted(self.array_names)}, "
+                f"{type(self).__name__} reads the arrays {sorted(split.leaf_names)}, "
                 f"got {sorted(arrays)}"
             )
-        clone = copy.copy(self)
-        for name in self.array_names:
-            if jnp.shape(arrays[name]) != jnp.shape(getattr(self, name)):
+        mine = self.arrays()
+        for name in split.leaf_names:
+            have, need = jax.tree_util.tree_map(jnp.shape, (arrays[name], mine[name]))
+            if have != need:
                 raise ValueError(
-                    f"array {name!r} has shape {jnp.shape(arrays[name])}, "
-                    f"{type(self).__name__} needs {jnp.shape(getattr(self, name))}"
+                    f"array {name!r} has shape {have}, {type(self).__name__} needs {need}"
                 )
-            setattr(clone, name, arrays[name])
-        return clone
+        return _unflatten(split, [arrays[name] for name in split.leaf_names])
 
     # ---- views ---------------------------------------------------------------------------
     def parallel_env(self, render_mode: str | None = None, **options: Any) -> Any:

@@ -156,7 +156,6 @@ class Epidemic(NetworkedEnv):
     __doc__ = __doc__
 
     env_id = "epidemic-v0"
-    array_names = ("_nbr_index", "_nbr_mask", "_logits")
 
     def __init__(
         self,

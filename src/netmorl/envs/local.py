@@ -63,7 +63,6 @@ class LocalEnv(NetworkedEnv):
     """
 
     env_id = "local"
-    array_names = ("_nbr_index", "_nbr_mask", "_logits")
 
     def __init__(
         self,

@@ -137,7 +137,6 @@ class MOBeach(NetworkedEnv):
     """
 
     env_id = "momaland:mobeach_v0"
-    array_names = ("_nbr_index", "_nbr_mask", "_logits")
 
     def __init__(
         self,
@@ -328,7 +327,6 @@ class MOGemMining(NetworkedEnv):
     """
 
     env_id = "momaland:mogem_mining_v0"
-    array_names = ("_mine_prob_table", "_attributed", "_workers")
 
     def __init__(
         self,

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import jax
@@ -53,9 +54,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from netmorl import graphs
-from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv, broadcast_gamma
+from netmorl.envs.base import (
+    EnvSpec,
+    EnvState,
+    FactorisedEvaluator,
+    NetworkedEnv,
+    broadcast_gamma,
+)
 
-__all__ = ["OBJECTIVES", "RoadNetwork", "RobotPaths", "parse_layers"]
+__all__ = ["OBJECTIVES", "RoadNetwork", "RobotPaths", "RobotPathsObjective", "parse_layers"]
 
 OBJECTIVES: tuple[str, ...] = ("time", "congestion", "energy")
 
@@ -310,9 +317,6 @@ class RobotPaths(NetworkedEnv):
         #: static robot-index window of the congestion count (or None: a scatter-add).
         self._window = _congestion_window(self)
 
-    array_names = ("_group_base", "_next_flat", "_cost_flat", "_node_flat", "_done_flat",
-                   "_counted")
-
     # ---- the model -----------------------------------------------------------------------
     def initial_distribution(self) -> np.ndarray:
         rho = np.zeros((self.spec.n, self.spec.num_states))
@@ -396,6 +400,36 @@ class RobotPaths(NetworkedEnv):
         for m, cost in enumerate(costs):
             total = total.at[..., m].set(cost)
         return jnp.where(active[..., None], -total, 0.0)  # all zero once a robot is done
+
+    # ---- exact evaluation ----------------------------------------------------------------
+    def exact_evaluator(self) -> FactorisedEvaluator:
+        """Per-robot marginals forward in time (docs/method.md eq. (E.3)): robots move
+        independently given their own actions and the policy is a product, so each robot's
+        marginal over its local states propagates on its own and the pairwise congestion
+        terms are products of marginals. O(H · n · S · A) per evaluation."""
+        spec, group = self.spec, self.start_of
+        with jax.enable_x64(True):
+            tables = {
+                # [n, S]: initial marginal of each robot.
+                "mu0": jnp.asarray(self.initial_distribution(), jnp.float64),
+                # [n, S, A]: flat index i·S + s' of the deterministic next local state.
+                "next_flat": jnp.asarray(
+                    self.next_local[group] + spec.num_states * np.arange(spec.n)[:, None, None],
+                    jnp.int32,
+                ),
+                # [n, S, A]: energy cost, rounded to float32 as reward() returns it.
+                "move_cost": jnp.asarray(self.move_cost[group].astype(np.float32), jnp.float64),
+                # [n, S]: 1 where the robot is still on the road (rewards are zero once done).
+                "active": jnp.asarray(~self.done_local[group], jnp.float64),
+                # [n, S]: road node of each local state (padding states carry zero mass).
+                "node": jnp.asarray(self.node_of[group], jnp.int32),
+                # [n, S]: 1 where that node counts for congestion (not the goal layer).
+                "counted": jnp.asarray(~self.road.last_layer[self.node_of[group]], jnp.float64),
+                "gamma": jnp.asarray(spec.gamma, jnp.float64),
+            }
+        columns = tuple(OBJECTIVES.index(o) for o in spec.objectives)
+        return FactorisedEvaluator(
+            RobotPathsObjective(spec.horizon, self.road.num_nodes, columns), tables)
 
     # ---- rendering -----------------------------------------------------------------------
     def render_rgb(self, states: np.ndarray | None = None) -> np.ndarray:
@@ -495,3 +529,64 @@ def _start_adjacent_pairs(start_of: np.ndarray) -> np.ndarray:
             break  # sorted starts: larger offsets are farther still
         pairs.append(np.stack([i[close], j[close]], axis=1))
     return np.concatenate(pairs) if pairs else np.zeros((0, 2), dtype=np.int64)
+
+
+# ---- exact evaluation ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class RobotPathsObjective:
+    """J(θ) of robot paths from per-robot marginals (eqs. (E.3)–(E.4)).
+
+    With ``μ_t[i, s] = P(s_i(t) = s)`` and ``x_t[i, s, a] = μ_t[i, s] π_i(a|s)``, robot i's
+    expected rewards at step t are
+
+    * time: ``−Σ_s μ_t[i,s] active[i,s]``;
+    * energy: ``−Σ_{s,a} x_t[i,s,a] active[i,s] cost[i,s,a]``;
+    * congestion: ``−Σ_{s'} ν_t[i,s'] counted[i,s'] (O_{t+1}(node(i,s')) − μ_{t+1}[i,s'])``,
+      where ``ν_t[i,s'] = P(i active at t, s_i(t+1) = s')`` and
+      ``O_{t+1}(v) = Σ_j P(robot j at node v at t+1)``: robots are independent (product
+      policy, deterministic moves), so ``E[1{i active, i at v} 1{j at v}]`` is a product of
+      marginals, and summing over ``j ≠ i`` is the total occupancy minus i's own term.
+
+    Cost O(n · S · A + num_nodes) per step. Attributes: the horizon, the number of road
+    nodes and the reward columns (indices into ``(time, congestion, energy)``) of the env's
+    objectives.
+    """
+
+    horizon: int
+    num_nodes: int
+    columns: tuple[int, ...]
+
+    def __call__(self, theta: jax.Array, tables: Any) -> jax.Array:
+        return jnp.mean(self.per_agent(theta, tables), axis=0)
+
+    def per_agent(self, theta: jax.Array, tables: Any) -> jax.Array:
+        """``[n, M]`` each robot's own discounted expected reward ``J^{(i),m}``; J is their
+        mean over robots."""
+        n, num_states, _ = theta.shape
+        probs = jax.nn.softmax(theta, axis=-1)  # [n, S, A]
+        active = tables["active"]
+        next_flat = tables["next_flat"].reshape(-1)
+
+        def forward(mass: jax.Array) -> jax.Array:
+            """[n, S, A] mass on (s_t, a_t) → [n, S] mass on s_{t+1} (deterministic moves)."""
+            flat = jax.ops.segment_sum(mass.reshape(-1), next_flat, n * num_states)
+            return flat.reshape(n, num_states)
+
+        def one_step(mu: jax.Array, _: None) -> tuple[jax.Array, jax.Array]:
+            joint = mu[:, :, None] * probs  # [n, S, A]: P(s_i(t) = s, a_i(t) = a)
+            on_road = joint * active[:, :, None]
+            mu_next = forward(joint)
+            moved_on_road = forward(on_road)  # ν_t
+            occupancy = jax.ops.segment_sum(
+                mu_next.reshape(-1), tables["node"].reshape(-1), self.num_nodes
+            )  # [V]
+            others = occupancy[tables["node"]] - mu_next  # [n, S]
+            time = jnp.sum(mu * active, axis=1)
+            congestion = jnp.sum(moved_on_road * tables["counted"] * others, axis=1)
+            energy = jnp.sum(on_road * tables["move_cost"], axis=(1, 2))
+            return mu_next, -jnp.stack([time, congestion, energy], axis=-1)  # [n, 3]
+
+        _, per_step = jax.lax.scan(one_step, tables["mu0"], None, length=self.horizon)
+        per_step = per_step[:, :, list(self.columns)]  # [H, n, M]
+        powers = tables["gamma"] ** jnp.arange(self.horizon, dtype=tables["gamma"].dtype)[:, None]
+        return jnp.sum(per_step * powers[:, None, :], axis=0)

@@ -96,7 +96,6 @@ class WirelessAccess(NetworkedEnv):
     __doc__ = __doc__
 
     env_id = "wireless-access-v0"
-    array_names = ("_corner", "_ap_success")
 
     def __init__(
         self,
