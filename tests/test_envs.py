@@ -419,3 +419,67 @@ def test_save_png_writes_a_valid_png_atomically(tmp_path: Any) -> None:
     with pytest.raises(FileNotFoundError):
         save_png(env, tmp_path / "missing" / "x.png")
     assert os.listdir(tmp_path) == ["robots.png"]
+
+
+# ---- environments as pytrees ----------------------------------------------------------------
+def _energy_steps(env: Any, actions: jax.Array) -> jax.Array:
+    """Rewards of one step of robot paths from the start under ``actions: [n]``."""
+    state = env.reset(jax.random.key(0), 1)
+    _, rewards, _ = env.step(jax.random.key(1), state, actions[None])
+    return rewards[0]
+
+
+def test_env_passed_to_jit_is_traced_and_compiles_once() -> None:
+    """An env is a jit argument: its tables are traced, so two envs of the same shapes and
+    static settings but different tables share one compiled program and each gets its own
+    numbers (a table compiled in as a constant would give the first env's numbers twice)."""
+    env = make("robot-paths-v0", network="3-3-2", robots_per_start=2)
+    leaves, treedef = jax.tree_util.tree_flatten(env)
+    assert len(leaves) == len(env.arrays()) >= 6
+    assert all(isinstance(leaf, jax.Array) for leaf in leaves)
+    traces = []
+
+    def rewards(e: Any, actions: jax.Array) -> jax.Array:
+        traces.append(type(e._cost_flat))
+        return _energy_steps(e, actions)
+
+    step = jax.jit(rewards)
+    actions = jnp.zeros(env.spec.n, jnp.int32)
+    costly = env.with_arrays({**env.arrays(), "_cost_flat": env.arrays()["_cost_flat"] * 3})
+    first, second = step(env, actions), step(costly, actions)
+    assert len(traces) == 1 and issubclass(traces[0], jax.core.Tracer)
+    energy = env.spec.objectives.index("energy")
+    np.testing.assert_array_equal(first, _energy_steps(env, actions))
+    np.testing.assert_allclose(second[:, energy], 3 * first[:, energy], rtol=1e-6)
+    assert np.all(first[:, energy] < 0)
+    # An env built again from the same arguments has equal static metadata: no recompile.
+    again = make("epidemic-v0", n=6, beta=0.4)
+    counts = []
+    reset = jax.jit(lambda e, k: (counts.append(1), e.reset(k, 3).states)[1])
+    np.testing.assert_array_equal(reset(make("epidemic-v0", n=6, beta=0.4), jax.random.key(2)),
+                                  again.reset(jax.random.key(2), 3).states)
+    reset(again, jax.random.key(2))
+    assert len(counts) == 1
+    reset(make("epidemic-v0", n=6, beta=0.5), jax.random.key(2))  # other static settings
+    assert len(counts) == 2
+    # The round trip rebuilds the same env; tree_map reaches every table.
+    rebuilt = jax.tree_util.tree_unflatten(treedef, leaves)
+    assert type(rebuilt) is type(env) and rebuilt.spec is env.spec
+    np.testing.assert_array_equal(_energy_steps(rebuilt, actions), first)
+    doubled = jax.tree_util.tree_map(lambda x: x * 2 if x.dtype == jnp.float32 else x, env)
+    np.testing.assert_array_equal(doubled._cost_flat, 2 * env._cost_flat)
+
+
+@pytest.mark.parametrize("env_id", sorted(registry()))
+def test_every_jax_array_attribute_is_a_leaf(env_id: str) -> None:
+    """No table is left out of the pytree: every attribute that holds a JAX array is a leaf,
+    and the static rest holds none."""
+    env = make(env_id)
+    in_arrays = {k for k, v in vars(env).items() if isinstance(v, jax.Array)}
+    assert in_arrays and in_arrays <= set(env.arrays())
+    _, treedef = jax.tree_util.tree_flatten(env)
+    assert treedef == jax.tree_util.tree_flatten(make(env_id))[1]  # equal by value
+    # A static attribute set afterwards (here a new table) re-derives the split.
+    env.extra_table = jnp.arange(3)
+    assert "extra_table" in env.arrays()
+    assert treedef != jax.tree_util.tree_flatten(env)[1]

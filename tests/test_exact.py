@@ -1,12 +1,16 @@
 """Exact evaluation (netmorl.exact) against closed forms, a slow per-robot loop, the other
 evaluator, Monte Carlo from the environment itself and finite differences."""
 
+from dataclasses import dataclass
+
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import netmorl
 from netmorl import exact
+from netmorl.envs.base import FactorisedEvaluator
 from netmorl.mo import min_norm_weights_np, random_simplex
 from netmorl.testing import sampled_objectives
 
@@ -298,10 +302,92 @@ def test_no_exact_evaluator():
     assert not exact.supports(env)
     with pytest.raises(ValueError, match=r"no exact evaluator.*= 6\.872e\+10 > 4194304"):
         exact.objectives(env, _uniform(env))
-    with pytest.raises(ValueError, match="factorised evaluator is for robot-paths-v0 only"):
+    with pytest.raises(ValueError, match=r"epidemic-v0 offers no factorised evaluator"):
         exact.objectives(netmorl.make("epidemic-v0", n=4), np.zeros((4, 2, 2)), method="factorised")
     with pytest.raises(ValueError, match="unknown exact method 'fast'"):
         exact.objectives(env, _uniform(env), method="fast")
     with pytest.raises(ValueError, match="needs a NetworkedEnv, got str"):
         exact.objectives("robot-paths-v0", np.zeros(3))
     assert not exact.supports("robot-paths-v0")
+
+
+# ---- a user's own factorised evaluator through the hook -----------------------------------------
+@dataclass(frozen=True)
+class _IndependentObjective:
+    """J(θ) of agents that move and earn on their own: per-agent marginals forward in time."""
+
+    horizon: int
+
+    def __call__(self, theta, tables):
+        probs = jax.nn.softmax(theta, axis=-1)  # [n, S, A]
+
+        def one_step(mu, _):
+            joint = mu[:, :, None] * probs  # [n, S, A]
+            flow = joint[..., None] * tables["move"]  # [n, S, A, S']
+            reward = jnp.einsum("nsat,satm->nm", flow, tables["reward"])
+            return flow.sum(axis=(1, 2)), reward
+
+        _, per_step = jax.lax.scan(one_step, tables["mu0"], None, length=self.horizon)
+        powers = tables["gamma"] ** jnp.arange(self.horizon)[:, None]  # [H, M]
+        return jnp.mean(jnp.sum(per_step * powers[:, None, :], axis=0), axis=0)
+
+
+_MOVE = np.array([[[0.75, 0.25], [0.25, 0.75]], [[0.5, 0.5], [0.0, 1.0]]])  # [S, A, S']
+
+
+def _move(nbr, mask, action):
+    return jnp.asarray(_MOVE, jnp.float32)[nbr[0], action]
+
+
+def _earn(nbr, mask, action, nxt):
+    return jnp.stack([nxt.astype(jnp.float32), -0.5 * action.astype(jnp.float32)])
+
+
+class _Independent(netmorl.envs.LocalEnv):
+    """Agents on a ring whose moves and rewards ignore the neighbours, with their own
+    factorised evaluator (counted, to see that exact calls it once)."""
+
+    calls = 0
+
+    def exact_evaluator(self):
+        type(self).calls += 1
+        spec = self.spec
+        reward = np.zeros((2, 2, 2, 2))
+        reward[:, :, :, 0] = np.arange(2)[None, None, :]
+        reward[:, :, :, 1] = -0.5 * np.arange(2)[None, :, None]
+        tables = {"move": jnp.asarray(_MOVE), "reward": jnp.asarray(reward),
+                  "mu0": jnp.asarray(self.initial_distribution()),
+                  "gamma": jnp.asarray(spec.gamma)}
+        return FactorisedEvaluator(_IndependentObjective(spec.horizon), tables)
+
+
+def test_user_env_plugs_in_its_own_factorised_evaluator():
+    """exact uses a subclass's own evaluator (auto picks it, once per instance) and it agrees
+    with enumeration of the same model; an env without one enumerates."""
+    env = _Independent(netmorl.graphs.ring(3), 2, 2, ("visits", "effort"), 4, _move, _earn,
+                       initial=[0.5, 0.5], gamma=[0.9, 0.8])
+    theta = _random_theta(env, 7)
+    ev = exact.evaluator(env)
+    assert ev.method == "factorised" and isinstance(ev.objective_fn, _IndependentObjective)
+    assert ev.tables["move"].dtype == np.float64  # built under x64
+    own = exact.evaluate(env, theta)
+    enumerated = exact.evaluate(env, theta, method="enumeration")
+    np.testing.assert_allclose(own.objectives, enumerated.objectives, rtol=1e-12)
+    np.testing.assert_allclose(own.gradients, enumerated.gradients, rtol=1e-10, atol=1e-14)
+    assert np.abs(own.gradients).max() > 1e-3
+    exact.objectives(env, theta + 1)
+    assert _Independent.calls == 1 and exact.supports(env)
+    plain = netmorl.envs.LocalEnv(netmorl.graphs.ring(3), 2, 2, ("visits", "effort"), 4, _move,
+                                  _earn, initial=[0.5, 0.5], gamma=[0.9, 0.8])
+    assert exact.evaluator(plain).method == "enumeration"
+    np.testing.assert_allclose(exact.objectives(plain, theta), own.objectives, rtol=1e-12)
+
+
+def test_hook_must_return_a_factorised_evaluator():
+    class Wrong(_Independent):
+        def exact_evaluator(self):
+            return {"objective_fn": None}
+
+    env = Wrong(netmorl.graphs.ring(3), 2, 2, ("visits", "effort"), 4, _move, _earn)
+    with pytest.raises(ValueError, match="must return a FactorisedEvaluator or None, got dict"):
+        exact.evaluator(env)

@@ -199,7 +199,8 @@ _PYTREE_SPLIT = "_pytree_split"
 def _static_key(value: Any) -> Any:
     """A hashable stand-in for a static attribute that compares by value: NumPy arrays by
     shape, dtype and bytes, dataclasses by their compared fields, containers elementwise,
-    other hashable objects as they are (by identity unless they define equality)."""
+    plain records (no equality of their own, not callable) by their attributes, other
+    hashable objects as they are (functions by identity)."""
     if isinstance(value, np.ndarray):
         return ("ndarray", value.shape, value.dtype.str, value.tobytes())
     if isinstance(value, np.generic):
@@ -214,6 +215,9 @@ def _static_key(value: Any) -> Any:
                                    key=lambda kv: kv[0])))
     if isinstance(value, (set, frozenset)):
         return (type(value), frozenset(_static_key(v) for v in value))
+    if (hasattr(value, "__dict__") and type(value).__eq__ is object.__eq__
+            and not callable(value) and not isinstance(value, type)):
+        return (type(value), _static_key(vars(value)))  # a plain record: by its attributes
     try:
         hash(value)
     except TypeError:
