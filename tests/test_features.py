@@ -290,7 +290,7 @@ def test_batch_chunks_do_not_change_the_numbers(robots, monkeypatch):
 
     assert features.batch_chunk(B, spec.n * fmap.num_slots) == B
     whole = run()
-    monkeypatch.setattr(features, "CHUNK_ELEMENTS", spec.n * fmap.num_slots)
+    monkeypatch.setattr("netmorl.kernels.batching.CHUNK_ELEMENTS", spec.n * fmap.num_slots)
     assert features.batch_chunk(B, spec.n * fmap.num_slots) == 1
     chunked = run()
     np.testing.assert_array_equal(whole[0], chunked[0])
@@ -299,7 +299,7 @@ def test_batch_chunks_do_not_change_the_numbers(robots, monkeypatch):
 
 
 def test_batch_chunk_is_the_largest_fitting_divisor(monkeypatch):
-    monkeypatch.setattr(features, "CHUNK_ELEMENTS", 100)
+    monkeypatch.setattr("netmorl.kernels.batching.CHUNK_ELEMENTS", 100)
     assert features.batch_chunk(12, 10) == 6  # 12 has divisors 1, 2, 3, 4, 6, 12; 6·10 ≤ 100
     assert features.batch_chunk(12, 30) == 3
     assert features.batch_chunk(7, 30) == 1

@@ -14,66 +14,24 @@ step and the agent's own action,
 so ``φ_iᵀ w_i`` is a gather of ``F`` weights and a TD step is a scatter-add of ``F`` numbers
 per sample. Weights of all agents live in one feature-major table ``weights: [D, n, M]``
 (D the padded feature dimension, the same layout for every agent): ``weights[d, i, m]`` is
-``w_i^m[d]``. Feature-major, the rows that one step of a batch touches for one slot lie in
-``S`` bands of ``n`` consecutive rows instead of one row per agent ``D·M`` floats apart, which
-makes the gathers and scatters several times more cache-friendly at large n; and the step
-block (``step_features``) is one contiguous ``[n, M]`` slab per time step, read and written
-densely instead of gathered.
+``w_i^m[d]`` (why feature-major: :mod:`netmorl.kernels.feature_rows`).
 
-Feature maps (neighbourhood ``N_i^κ`` in padded slots, slot 0 is ``i`` itself, the others in
-increasing id order; ``S`` and ``A`` are the padded local state and action counts). Blocks are
-laid out in the order listed:
+Maps: ``additive``, ``local``, ``pairwise``, ``joint`` (:data:`FEATURE_MAPS`), each also
+crossed with the time step (``<map>-t``); ``step_features`` appends a one-hot block of t.
+Their blocks and index formulas are on docs/gtmoac.md ("Feature layouts"); the neighbourhood
+``N_i^κ`` fills ``K`` padded slots, slot 0 being ``i``, and padding slots are masked out (they
+point at a valid index but contribute nothing); ``F_i`` counts agent i's unmasked slots.
 
-* ``additive``: one block of ``S`` per slot (the state of every member, ``i`` included), then
-  one block of ``A`` for ``a_i`` alone. ``D = K·S + A``, ``F = K + 1``.
-* ``local``: one block of ``S`` per *other* slot (``i``'s own state is already in the next
-  block), then the pair ``(s_i, a_i)`` at ``s_i·A + a_i``. ``D = (K−1)·S + S·A``, ``F = K``.
-* ``pairwise``: one block of ``S·S·A`` per other slot, the triple ``(s_j, s_i, a_i)`` at
-  ``(s_j·S + s_i)·A + a_i``, then the pair ``(s_i, a_i)``. ``D = (K−1)·S²·A + S·A``, ``F = K``.
-* ``joint``: one block, the whole tuple ``(s_{N_i^κ}, a_i)`` at
-  ``(Σ_k s_{slot k} · R_k)·A + a_i`` with mixed radix ``R_k = Π_{k'<k} S_{slot k'}`` over the
-  members' valid state counts (padding slots contribute nothing). Tabular: ``F = 1``.
-* ``step_features=True`` appends a block of ``H``: one-hot of the time step ``t``.
-* ``<map>-t`` (``local-t``, ``pairwise-t``, ``joint-t``, ``additive-t``): every block of
-  ``<map>`` crossed with the time step, one copy of the block per ``t`` (``step_stride_f`` is
-  the block's width): ``D`` grows ``H``-fold and the critic can represent a Q that depends
-  on ``t`` jointly with the states, as a finite-horizon Q does. ``pairwise-t`` is exact for
-  agents whose transitions are independent (robot paths) once κ covers the interacting pairs,
-  ``joint-t`` is tabular in ``(s_{N_i^κ}, a_i, t)`` (``docs/truncation.md``). These maps
-  already contain the step, so ``step_features`` adds no block to them.
-
-Padding slots (agents with smaller neighbourhoods than ``K``) are masked out: they point at a
-valid index but contribute nothing. ``F_i`` (active features of agent ``i``) is the number of
-unmasked slots.
-
-**TD(0)** (G.7), per agent and objective, SARSA-style along sampled trajectories with
-``φ(H) = 0``: ``δ_i^m(t) = r̄_i^m(t) + γ_m φ_i(t+1)ᵀ w_i^m − φ_i(t)ᵀ w_i^m``. The batch step
-is normalised per weight,
-
-    w_i^m[d] ← w_i^m[d] + α_w / (F_i · max(1, N_i[d])) · Σ_{b,t} δ_i^m(b, t) φ_i(b, t)[d],
-
-where ``N_i[d]`` counts how often feature ``d`` was active in the batch. This is a diagonal
-preconditioner ``P = (F · diag N)⁻¹`` on the batch TD direction ``b − A w``. Why this form:
-
-* it is scale-free: ``P · Σ φφᵀ`` has non-negative entries and rows summing to 1, so one step
-  changes each sample's prediction by α_w times an average of the batch's TD errors (at most
-  ``α_w max |δ|``), whatever the scale of the rewards (r̄ shrinks like 1/n) and however
-  unevenly features are visited. A plain
-  ``mean_{b,t}`` step would move a feature seen once per episode ``H·A`` times slower than
-  one seen at every step;
-* for a tabular map (``F = 1``) it moves each entry a fraction α_w of the way to its
-  batch-average TD target: damped value iteration on the batch, a contraction with factor
-  ``1 − α_w (1 − γ)`` in the max-norm for every α_w ∈ (0, 1]. For the other maps we know of
-  no such bound; α_w = 1 has been stable in every test and study we ran;
-* ``P`` is positive diagonal, so the fixed point is unchanged: the least-squares TD fixed
-  point ``A w = b`` of the batch, ``A = Σ φ_t (φ_t − γ φ_{t+1})ᵀ``, ``b = Σ φ_t r̄_t``
-  (``tests/test_features.py`` checks convergence to it).
+**TD(0)** (G.7)–(G.8): SARSA-style batch steps along sampled trajectories with ``φ(H) = 0``,
+normalised per weight by ``P = (F · diag N)⁻¹`` (``N``: the batch's visit counts); why this
+form, and its fixed point (``tests/test_features.py`` checks convergence to it): docs/method.md
+section 2.3. The CPU-tuned gathers and scatters behind these products, with their one-hot /
+``segment_sum`` references, are in :mod:`netmorl.kernels`; a map's ``kernel`` picks them.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -81,8 +39,28 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from netmorl import kernels
 from netmorl.algos.policy import compact_dtype, shrink
 from netmorl.envs.base import EnvSpec
+from netmorl.kernels import (
+    CHUNK_ELEMENTS,
+    batch_chunk,
+    batch_slice,
+    over_agent_blocks,
+    scan_batch,
+)
+from netmorl.kernels.feature_rows import (
+    action_values_rows,
+    add_step_slabs,
+    agent_block,
+    batch_rows,
+    feature_rows,
+    scatter_sparse,
+    sparse_columns,
+    step_action_values,
+    step_columns,
+    step_values,
+)
 
 __all__ = [
     "CHUNK_ELEMENTS",
@@ -135,6 +113,8 @@ class FeatureMap:
         step_stride: ``F`` ints, 1 on the step block (static).
         action_stride: ``F`` ints, 1 on blocks that include ``a_i`` (static).
         mask: ``[n, F]`` bool, False on padding slots.
+        kernel: which :mod:`netmorl.kernels` compute the products on this map, ``"fast"`` or
+            ``"reference"`` (static; the same numbers up to float rounding).
     """
 
     name: str
@@ -148,6 +128,10 @@ class FeatureMap:
     source: Any
     stride: Any
     mask: Any
+    kernel: str = "fast"
+
+    def __post_init__(self) -> None:
+        kernels.check_kernel(self.kernel)
 
     @property
     def num_agents(self) -> int:
@@ -173,7 +157,7 @@ jax.tree_util.register_dataclass(
     FeatureMap,
     data_fields=["offset", "source", "stride", "mask"],
     meta_fields=["name", "kappa", "step_features", "num_features", "num_actions", "step_stride",
-                 "action_stride"],
+                 "action_stride", "kernel"],
 )
 
 
@@ -251,13 +235,19 @@ def _cross_time(block: _Block, horizon: int) -> _Block:
 
 
 def make_feature_map(
-    spec: EnvSpec, kappa: int, name: str = "local", step_features: bool = False
+    spec: EnvSpec, kappa: int, name: str = "local", step_features: bool = False,
+    kernel: str | None = None,
 ) -> FeatureMap:
     """The feature map ``name`` of every agent over ``N_i^κ`` (module docstring for layouts).
 
+    ``kernel`` picks the :mod:`netmorl.kernels` its products run on (default: the
+    :func:`netmorl.kernels.default_kernel`, ``"fast"`` unless inside
+    :func:`netmorl.kernels.using`).
+
     Raises:
-        ValueError: unknown ``name``, or a table wider than :data:`MAX_FEATURES`.
+        ValueError: unknown ``name`` or ``kernel``, or a table wider than :data:`MAX_FEATURES`.
     """
+    kernel = kernels.check_kernel(kernels.default_kernel() if kernel is None else kernel)
     if name not in FEATURE_MAPS:
         raise ValueError(f"unknown feature map {name!r}; choose one of {list(FEATURE_MAPS)}")
     base, crossed = (name[:-2], True) if name.endswith("-t") else (name, False)
@@ -322,29 +312,17 @@ def make_feature_map(
             int(v) for v in np.concatenate([per_column(b.action, b) for b in blocks])
         ),
         mask=np.concatenate([b.mask for b in blocks], axis=1),
+        kernel=kernel,
     )
-    # Step columns are read and written as dense slabs (_step_slab): the same offset for
+    # Step columns are read and written as dense slabs (step_slab): the same offset for
     # every agent, no state or action terms.
-    for f in _step_columns(fmap):
+    for f in step_columns(fmap):
         assert np.all(fmap.offset[:, f] == fmap.offset[0, f]) and not fmap.stride[:, f].any()
         assert fmap.action_stride[f] == 0 and fmap.mask[:, f].all()
     return fmap
 
 
 # ---- evaluation ------------------------------------------------------------------------------
-#: Samples × features that one scan step handles at most (``chunk · n · F``). Large batches of
-#: many agents are processed a few episodes at a time, so that the per-step temporaries
-#: (indices, gathered weights, scatter updates) stay small whatever ``B · n`` is.
-CHUNK_ELEMENTS = 2**20
-
-
-def batch_chunk(batch: int, per_episode: int) -> int:
-    """Episodes per scan step: the largest divisor of ``batch`` with
-    ``chunk · per_episode ≤`` :data:`CHUNK_ELEMENTS` (at least 1)."""
-    fits = [c for c in range(1, batch + 1) if batch % c == 0 and c * per_episode <= CHUNK_ELEMENTS]
-    return max(fits, default=1)
-
-
 def feature_indices(
     fmap: FeatureMap, states: jax.Array, t: jax.Array | int, actions: jax.Array | None
 ) -> jax.Array:
@@ -369,92 +347,17 @@ def feature_indices(
     return idx.astype(jnp.int32)
 
 
-def _flat(fmap: FeatureMap, idx: jax.Array) -> jax.Array:
-    """Row of the feature-major ``weights.reshape(D·n, M)``: ``idx[..., i, f] · n + i``."""
-    return idx * fmap.num_agents + jnp.arange(fmap.num_agents, dtype=jnp.int32)[:, None]
-
-
-# Gathers and scatters go one feature column at a time with 1-D row indices, read from
-# column-major indices ([..., F', n]: a column's rows contiguous), which on CPU is several
-# times faster than gathering [..., n, F] at once and keeps the temporaries at [..., n, M];
-# few columns are unrolled, many (large κ) run in a fori_loop (benchmarks/README.md).
-_UNROLL_SLOTS = 16
-
-
-def _gather_rows(table: jax.Array, rows: jax.Array) -> jax.Array:
-    """``table[rows]`` for ``table: [N, M]`` and any integer ``rows`` → ``[*rows.shape, M]``."""
-    return table[rows.reshape(-1)].reshape(*rows.shape, table.shape[-1])
-
-
-def _scatter_rows(table: jax.Array, rows: jax.Array, values: jax.Array) -> jax.Array:
-    """``table[rows] += values`` (repeated rows accumulate); values ``[*rows.shape, M]``."""
-    return table.at[rows.reshape(-1)].add(values.reshape(rows.size, -1).astype(table.dtype))
-
-
-def _for_columns(columns: np.ndarray, body: Callable[[Any, Any], Any], init: Any) -> Any:
-    """``carry = body(column, carry)`` over the given feature columns."""
-    if len(columns) <= _UNROLL_SLOTS:
-        carry = init
-        for column in columns:
-            carry = body(int(column), carry)
-        return carry
-    cols = jnp.asarray(columns, jnp.int32)
-    return jax.lax.fori_loop(0, len(columns), lambda k, c: body(cols[k], c), init)
-
-
-def _step_slab(table: jax.Array, fmap: FeatureMap, column: int, t: Any) -> jax.Array:
-    """Rows ``(offset_f + t)·n … + n`` of the table: the step block's ``[n, M]`` slab at step t
-    (column ``f`` is a step column: its offset is the same for every agent, its strides 0)."""
-    n = fmap.num_agents
-    start = (jnp.asarray(fmap.offset)[0, column] + t) * n
-    return jax.lax.dynamic_slice_in_dim(table, start, n, axis=0)
-
-
-def _is_step_column(fmap: FeatureMap) -> np.ndarray:
-    """``[F]`` bool: the step block's columns, whose position depends on t alone (static, so
-    it also holds for maps sliced inside compiled code). A map crossed with t (``-t``) has
-    no step block: its columns step by a whole block's width and are gathered like the rest."""
-    if fmap.name.endswith("-t"):
-        return np.zeros(len(fmap.step_stride), bool)
-    return np.asarray(fmap.step_stride) != 0
-
-
-def _step_columns(fmap: FeatureMap) -> np.ndarray:
-    """Static indices of the step columns (read and written as dense slabs at a scalar t)."""
-    return np.flatnonzero(_is_step_column(fmap))
-
-
-def sparse_columns(fmap: FeatureMap) -> np.ndarray:
-    """Static indices of the columns that are gathered and scattered: all but the step block
-    (whose position depends on t alone)."""
-    return np.flatnonzero(~_is_step_column(fmap))
-
-
-def _gather_columns(table: jax.Array, rows: jax.Array, mask: jax.Array,
-                    positions: np.ndarray) -> jax.Array:
-    """``Σ_k mask[k] · table[rows[..., k, :]]`` over the given column positions: rows
-    ``[..., F', n]`` (column-major: each column's rows are contiguous, which makes the
-    gathers several times faster than from ``[..., n, F']``), mask ``[F', n]`` →
-    ``[..., n, M]``."""
-    def add_column(k: Any, total: jax.Array) -> jax.Array:
-        rows_k = jax.lax.dynamic_index_in_dim(rows, k, axis=-2, keepdims=False)  # [..., n]
-        mask_k = jax.lax.dynamic_index_in_dim(mask, k, axis=0, keepdims=False)
-        return total + _gather_rows(table, rows_k) * mask_k[:, None]
-
-    init = jnp.zeros((*rows.shape[:-2], rows.shape[-1], table.shape[-1]), table.dtype)
-    return _for_columns(positions, add_column, init)
-
-
 def _values(table: jax.Array, fmap: FeatureMap, flat: jax.Array) -> jax.Array:
     """``Σ_f mask · table[flat[..., f]]`` over every column: ``[..., n, F]`` rows →
     ``[..., n, M]`` (time steps of any shape: the step block is gathered too)."""
     mask = jnp.asarray(fmap.mask, table.dtype).T
-    return _gather_columns(table, jnp.swapaxes(flat, -1, -2), mask, np.arange(fmap.num_slots))
+    return kernels.gather_columns(table, jnp.swapaxes(flat, -1, -2), mask,
+                                  np.arange(fmap.num_slots), fmap.kernel)
 
 
 def linear_values(weights: jax.Array, fmap: FeatureMap, idx: jax.Array) -> jax.Array:
     """``φ_iᵀ w_i^m`` (G.6): weights ``[D, n, M]``, indices ``[..., n, F]`` → ``[..., n, M]``."""
-    return _values(weights.reshape(-1, weights.shape[-1]), fmap, _flat(fmap, idx))
+    return _values(weights.reshape(-1, weights.shape[-1]), fmap, feature_rows(fmap, idx))
 
 
 def action_values(
@@ -471,34 +374,9 @@ def action_values(
     Returns:
         ``[..., n, A, M]``.
     """
-    flat = _flat(fmap, feature_indices(fmap, states, t, None))  # [..., n, F], a_i = 0
+    flat = feature_rows(fmap, feature_indices(fmap, states, t, None))  # [..., n, F], a_i = 0
     table = weights.reshape(-1, weights.shape[-1])
-    return _action_values_rows(table, fmap, jnp.swapaxes(flat, -1, -2))
-
-
-def _action_values_rows(table: jax.Array, fmap: FeatureMap, rows: jax.Array,
-                        t: Any = None) -> jax.Array:
-    """:func:`action_values` from the rows of ``a_i = 0`` in column-major ``[..., F', n]``:
-    over all columns, or, with a scalar ``t``, over the :func:`sparse_columns` only (step
-    slabs are read densely)."""
-    cols = np.arange(fmap.num_slots) if t is None else sparse_columns(fmap)
-    mask = jnp.asarray(fmap.mask, table.dtype).T[cols]  # [F', n]
-    uses_action = np.asarray(fmap.action_stride, bool)[cols]
-    fixed = _gather_columns(table, rows, mask, np.flatnonzero(~uses_action))  # [..., n, M]
-    if t is not None:
-        for f in _step_columns(fmap):
-            fixed = fixed + _step_slab(table, fmap, int(f), t)
-    # Action a moves the index by a, the feature-major row by a·n.
-    acts = jnp.arange(fmap.num_actions, dtype=jnp.int32) * fmap.num_agents
-
-    def add_action(k: Any, total: jax.Array) -> jax.Array:
-        rows_k = jax.lax.dynamic_index_in_dim(rows, k, axis=-2, keepdims=False)  # [..., n]
-        mask_k = jax.lax.dynamic_index_in_dim(mask, k, axis=0, keepdims=False)
-        return total + _gather_rows(table, rows_k[..., None] + acts) * mask_k[:, None, None]
-
-    init = jnp.broadcast_to(fixed[..., None, :], (*fixed.shape[:-1], fmap.num_actions,
-                                                  table.shape[-1]))
-    return _for_columns(np.flatnonzero(uses_action), add_action, init)
+    return action_values_rows(table, fmap, jnp.swapaxes(flat, -1, -2))
 
 
 def batch_indices(fmap: FeatureMap, states: jax.Array, actions: jax.Array) -> jax.Array:
@@ -517,7 +395,7 @@ def batch_indices(fmap: FeatureMap, states: jax.Array, actions: jax.Array) -> ja
     """
     horizon = actions.shape[0]
     cols = jnp.asarray(sparse_columns(fmap))
-    dtype = _index_dtype(fmap)
+    dtype = compact_dtype(fmap.num_features)
 
     def one_step(_: None, t: jax.Array) -> tuple[None, jax.Array]:
         idx = feature_indices(fmap, states[t].astype(jnp.int32), t,
@@ -525,95 +403,6 @@ def batch_indices(fmap: FeatureMap, states: jax.Array, actions: jax.Array) -> ja
         return None, jnp.swapaxes(jnp.take(idx, cols, axis=-1), -1, -2).astype(dtype)
 
     return jax.lax.scan(one_step, None, jnp.arange(horizon))[1]
-
-
-def _index_dtype(fmap: FeatureMap) -> Any:
-    return compact_dtype(fmap.num_features)
-
-
-def _rows(fmap: FeatureMap, idx: jax.Array) -> jax.Array:
-    """Feature-major rows ``d · n + i`` of compact :func:`batch_indices` ``[..., F', n]``
-    (int32, same layout)."""
-    return idx.astype(jnp.int32) * fmap.num_agents + jnp.arange(fmap.num_agents,
-                                                                dtype=jnp.int32)
-
-
-def _scatter_sparse(acc: jax.Array, fmap: FeatureMap, rows: jax.Array,
-                    values: jax.Array) -> jax.Array:
-    """``acc[rows[..., k, :]] += mask · values`` for every sparse column k (``values:
-    [..., n, M']``, rows ``[..., F', n]``). The step block is added apart
-    (:func:`_add_step_slabs`)."""
-    cols = sparse_columns(fmap)
-    mask = jnp.asarray(fmap.mask, acc.dtype).T[cols]  # [F', n]
-
-    def add_column(k: Any, acc: jax.Array) -> jax.Array:
-        rows_k = jax.lax.dynamic_index_in_dim(rows, k, axis=-2, keepdims=False)
-        mask_k = jax.lax.dynamic_index_in_dim(mask, k, axis=0, keepdims=False)
-        return _scatter_rows(acc, rows_k, values * mask_k[:, None])
-
-    return _for_columns(np.arange(len(cols)), add_column, acc)
-
-
-def _add_step_slabs(acc: jax.Array, fmap: FeatureMap, per_step: jax.Array) -> jax.Array:
-    """Add ``per_step: [H, n, M']`` (a batch's values summed over episodes at each t) to the
-    step block's rows ``(offset + t)·n + i``: one contiguous ``H·n`` slab, written once per
-    batch instead of once per scan step."""
-    n = fmap.num_agents
-    flat = per_step.reshape(-1, per_step.shape[-1]).astype(acc.dtype)
-    for f in _step_columns(fmap):
-        start = jnp.asarray(fmap.offset)[0, int(f)] * n
-        slab = jax.lax.dynamic_slice_in_dim(acc, start, flat.shape[0], axis=0)
-        acc = jax.lax.dynamic_update_slice_in_dim(acc, slab + flat, start, axis=0)
-    return acc
-
-
-def _step_values(table: jax.Array, fmap: FeatureMap, rows: jax.Array, t: Any) -> jax.Array:
-    """``φ_iᵀ w_i`` at one scalar step t from rows ``[..., F', n]`` → ``[..., n, M]``."""
-    cols = sparse_columns(fmap)
-    mask = jnp.asarray(fmap.mask, table.dtype).T[cols]
-    q = _gather_columns(table, rows, mask, np.arange(len(cols)))
-    for f in _step_columns(fmap):
-        q = q + _step_slab(table, fmap, int(f), t)
-    return q
-
-
-def step_action_values(weights: jax.Array, fmap: FeatureMap, idx: jax.Array,
-                       actions: jax.Array, t: Any) -> jax.Array:
-    """:func:`action_values` at one scalar step from that step's :func:`batch_indices`
-    ``idx: [..., F', n]`` and the actions taken ``[..., n]`` → ``[..., n, A, M]``."""
-    stride = jnp.asarray(np.asarray(fmap.action_stride)[sparse_columns(fmap)], jnp.int32)
-    rows = _rows(fmap, idx) - (stride[:, None] * actions[..., None, :]) * fmap.num_agents
-    return _action_values_rows(weights.reshape(-1, weights.shape[-1]), fmap, rows, t)
-
-# ---- scanning a batch ------------------------------------------------------------------------
-def scan_batch(
-    body: Callable[[Any, jax.Array, jax.Array], tuple[Any, Any]],
-    init: Any,
-    horizon: int,
-    batch: int,
-    chunk: int,
-    reverse: bool = False,
-) -> tuple[Any, Any]:
-    """Scan ``body(carry, t, j) -> (carry, y)`` over every step ``t < H`` and every chunk ``j``
-    of ``chunk`` episodes (``t`` outer, ascending or, with ``reverse``, descending).
-
-    The batch arrays stay where they are: ``body`` reads its slice with :func:`batch_slice`
-    (a dynamic slice of a loop constant), so no reordered copy of a ``[H, B, n, ·]`` array is
-    made. Returns ``(carry, ys)`` with ys stacked as ``[H, B / chunk, ...]``.
-    """
-    num_chunks = batch // chunk
-
-    def step(carry: Any, k: jax.Array) -> tuple[Any, Any]:
-        return body(carry, k // num_chunks, k % num_chunks)
-
-    carry, ys = jax.lax.scan(step, init, jnp.arange(horizon * num_chunks), reverse=reverse)
-    ys = jax.tree_util.tree_map(lambda y: y.reshape(horizon, num_chunks, *y.shape[1:]), ys)
-    return carry, ys
-
-
-def batch_slice(x: jax.Array, t: jax.Array, j: jax.Array, chunk: int) -> jax.Array:
-    """``x[t, j·chunk : (j+1)·chunk]`` of a time-major ``[T, B, ...]`` array."""
-    return jax.lax.dynamic_slice_in_dim(x[t], j * chunk, chunk, axis=0)
 
 
 # ---- linear TD(0) ----------------------------------------------------------------------------
@@ -639,12 +428,12 @@ def visit_counts(fmap: FeatureMap, states: jax.Array, actions: jax.Array,
     ones = jnp.ones((chunk, n, 1), jnp.float32)
 
     def body(counts: jax.Array, t: jax.Array, j: jax.Array) -> tuple[jax.Array, None]:
-        rows = _rows(fmap, batch_slice(idx, t, j, chunk))  # [c, F', n]
-        return _scatter_sparse(counts, fmap, rows, ones), None
+        rows = batch_rows(fmap, batch_slice(idx, t, j, chunk))  # [c, F', n]
+        return scatter_sparse(counts, fmap, rows, ones), None
 
     init = jnp.zeros((fmap.num_features * n, 1), jnp.float32)
     counts, _ = scan_batch(body, init, horizon, batch, chunk)
-    counts = _add_step_slabs(counts, fmap, jnp.full((horizon, n, 1), batch, jnp.float32))
+    counts = add_step_slabs(counts, fmap, jnp.full((horizon, n, 1), batch, jnp.float32))
     return counts.reshape(fmap.num_features, n)
 
 
@@ -706,11 +495,11 @@ def _td_sums(
 
     def body(carry: tuple[jax.Array, ...], t: jax.Array, j: jax.Array):
         q_next, acc, per_step, sq = carry  # q_next: [B / c, c, n, M], Q̂ at t + 1 (0 at H − 1)
-        rows = _rows(fmap, batch_slice(idx, t, j, chunk))  # [c, F', n]
-        q = _step_values(table, fmap, rows, t)  # [c, n, M]
+        rows = batch_rows(fmap, batch_slice(idx, t, j, chunk))  # [c, F', n]
+        q = step_values(table, fmap, rows, t)  # [c, n, M]
         delta = batch_slice(rewards, t, j, chunk) + gamma * q_next[j] - q
         values = jnp.concatenate([delta, ones], axis=-1) if with_counts else delta
-        acc = _scatter_sparse(acc, fmap, rows, values)
+        acc = scatter_sparse(acc, fmap, rows, values)
         per_step = per_step.at[t].add(jnp.sum(values, axis=0))  # [H, n, ·], the step block
         return (q_next.at[j].set(q), acc, per_step, sq + jnp.sum(delta**2, axis=(0, 1))), None
 
@@ -721,7 +510,7 @@ def _td_sums(
         jnp.zeros(num_obj, weights.dtype),
     )
     (_, acc, per_step, sq), _ = scan_batch(body, init, horizon, batch, chunk, reverse=True)
-    return _add_step_slabs(acc, fmap, per_step), sq
+    return add_step_slabs(acc, fmap, per_step), sq
 
 
 #: Agents per block of the critic fit. Each agent's TD reads only its own weights and samples,
@@ -763,11 +552,9 @@ def td_update(
     size = float(np.prod(actions.shape))
     bound = int(np.prod(actions.shape[:2])) + 1  # counts are at most B·H
     n = fmap.num_agents
-    block = max(1, min(CRITIC_BLOCK, n))
-    full, rest = divmod(n, block)
 
     def fit(w: jax.Array, start: Any, count: int, r: jax.Array):
-        fm = _agent_block(fmap, start, count) if count < n else fmap
+        fm = agent_block(fmap, start, count) if count < n else fmap
         if idx is None:  # the block's indices: its own actions, everyone's states
             ix = batch_indices(fm, states, jax.lax.dynamic_slice_in_dim(actions, start, count,
                                                                         axis=-1))
@@ -775,34 +562,8 @@ def td_update(
             ix = jax.lax.dynamic_slice_in_dim(idx, start, count, axis=-1)
         return _td_passes(w, fm, ix, r, gamma, lr, passes, bound)
 
-    if full == 1 and rest == 0:
-        weights, sq = fit(weights, 0, n, rewards)
-        return weights, jnp.sqrt(sq / size)
-
-    def one_block(k: jax.Array, carry: tuple[jax.Array, jax.Array]):
-        weights, sq = carry
-        start = k * block
-        w_b, sq_b = fit(jax.lax.dynamic_slice_in_dim(weights, start, block, axis=1), start,
-                        block, jax.lax.dynamic_slice_in_dim(rewards, start, block, axis=-2))
-        return jax.lax.dynamic_update_slice_in_dim(weights, w_b, start, axis=1), sq + sq_b
-
-    init = (weights, jnp.zeros(weights.shape[-1], weights.dtype))
-    weights, sq = jax.lax.fori_loop(0, full, one_block, init)
-    if rest:
-        start = full * block
-        w_b, sq_b = fit(weights[:, start:], start, rest, rewards[..., start:, :])
-        weights, sq = weights.at[:, start:].set(w_b), sq + sq_b
+    weights, sq = over_agent_blocks(fit, weights, rewards, CRITIC_BLOCK)
     return weights, jnp.sqrt(sq / size)
-
-
-def _agent_block(fmap: FeatureMap, start: Any, size: int) -> FeatureMap:
-    """The feature map of agents ``start … start + size − 1`` (their rows of every array;
-    ``source`` keeps global agent ids, which only :func:`batch_indices` reads)."""
-    def rows(x: Any) -> jax.Array:
-        return jax.lax.dynamic_slice_in_dim(jnp.asarray(x), start, size, axis=0)
-
-    return dataclasses.replace(fmap, offset=rows(fmap.offset), source=rows(fmap.source),
-                               stride=rows(fmap.stride), mask=rows(fmap.mask))
 
 
 def _td_passes(
