@@ -39,6 +39,7 @@ nav:
       - Exact evaluation: api/exact.md
       - Multi-objective tools: api/mo.md
       - Algorithms: api/algos.md
+      - Kernels: api/kernels.md
       - Experiments: api/experiments.md
       - Graphs and testing: api/graphs.md
 

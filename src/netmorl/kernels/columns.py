@@ -73,7 +73,8 @@ def gather_rows(table: jax.Array, rows: jax.Array) -> jax.Array:
 def scatter_rows(table: jax.Array, rows: jax.Array, values: jax.Array) -> jax.Array:
     """``table[rows] += values`` (repeated rows accumulate); values ``[*rows.shape, M]``
     (one 1-D scatter-add)."""
-    return table.at[rows.reshape(-1)].add(values.reshape(rows.size, -1).astype(table.dtype))
+    flat = values.reshape(rows.size, values.shape[-1])  # (not -1: rows may be empty)
+    return table.at[rows.reshape(-1)].add(flat.astype(table.dtype))
 
 
 def for_columns(columns: np.ndarray, body: Callable[[Any, Any], Any], init: Any) -> Any:
