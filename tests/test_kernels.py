@@ -160,18 +160,21 @@ def test_feature_products_on_reference_kernels():
     rewards = jnp.asarray(rng.normal(size=(spec.horizon, batch, spec.n, 2)), jnp.float32)
     gamma = jnp.asarray([0.9, 0.8], jnp.float32)
     weights = jnp.asarray(rng.normal(size=(fast.num_features, spec.n, 2)), jnp.float32)
-    idx = features.feature_indices(fast, states[0], 0, actions[0])
-    np.testing.assert_allclose(features.linear_values(weights, fast, idx),
-                               features.linear_values(weights, ref, idx), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(features.action_values(weights, fast, states[1], 1),
-                               features.action_values(weights, ref, states[1], 1),
-                               rtol=1e-5, atol=1e-6)
-    np.testing.assert_array_equal(features.visit_counts(fast, states, actions),
-                                  features.visit_counts(ref, states, actions))
-    w_fast, rms_fast = features.td_update(weights, fast, states, actions, rewards, gamma, 1.0, 2)
-    w_ref, rms_ref = features.td_update(weights, ref, states, actions, rewards, gamma, 1.0, 2)
-    np.testing.assert_allclose(w_fast, w_ref, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(rms_fast, rms_ref, rtol=1e-5)
+
+    @jax.jit
+    def products(fmap, weights):
+        idx = features.feature_indices(fmap, states[0], 0, actions[0])
+        return (features.linear_values(weights, fmap, idx),
+                features.action_values(weights, fmap, states[1], 1),
+                features.visit_counts(fmap, states, actions),
+                *features.td_update(weights, fmap, states, actions, rewards, gamma, 1.0, 2))
+
+    ours, theirs = products(fast, weights), products(ref, weights)
+    for name, x, y in zip(["values", "action values", "counts", "weights", "td_rms"], ours,
+                          theirs, strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6, err_msg=name)
+    np.testing.assert_array_equal(ours[2], theirs[2])  # counts are exact integers
+    w_fast = ours[3]
     assert float(jnp.max(jnp.abs(w_fast - weights))) > 1e-3  # the step did something
 
 
