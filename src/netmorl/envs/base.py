@@ -221,7 +221,9 @@ def _static_key(value: Any) -> Any:
     try:
         hash(value)
     except TypeError:
-        return ("id", id(value), value)  # unhashable and not a known container: identity
+        # Unhashable and not a known container: by identity (the split keeps it alive, so
+        # its id is not reused while the key is compared).
+        return ("id", id(value))
     return (type(value), value)
 
 
