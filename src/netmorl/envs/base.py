@@ -491,8 +491,9 @@ class NetworkedEnv(ABC):
                 f"got {sorted(arrays)}"
             )
         mine = self.arrays()
-        for name in split.leaf_names:
-            have, need = jax.tree_util.tree_map(jnp.shape, (arrays[name], mine[name]))
+        for name in split.leaf_names:  # a leaf may be a pytree (a wrapped environment)
+            have, need = ([jnp.shape(x) for x in jax.tree_util.tree_leaves(tree)]
+                          for tree in (arrays[name], mine[name]))
             if have != need:
                 raise ValueError(
                     f"array {name!r} has shape {have}, {type(self).__name__} needs {need}"
