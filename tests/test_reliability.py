@@ -551,6 +551,10 @@ def test_a_checkpoint_holds_typed_keys(tmp_path):
 def test_a_ray_that_cannot_start_exits_2_and_writes_nothing(tmp_path, monkeypatch):
     pytest.importorskip("ray")
     monkeypatch.setenv("RAY_TMPDIR", "/proc/netmorl-no-ray")  # where Ray cannot write
+    # No token of the user's: a failed start must not leave Ray's driver holding one that a
+    # later local cluster of this process (another test) does not have.
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.delenv("RAY_AUTH_TOKEN_PATH", raising=False)
     out = tmp_path / "sweep"
     line = one_line_exit_2(
         invoke("sweep", "--env", "epidemic-v0", "--algo", "moac", "--iterations", "1",

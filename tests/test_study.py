@@ -236,7 +236,8 @@ def test_reproduce_paper_tiny(
     # Re-running skips every finished run (attempts 0) and rewrites the same table.
     again = study.reproduce_paper(tmp_path, budget=TINY, progress=False, echo=False)
     assert {r["attempts"] for r in load_results(tmp_path)} == {0}
-    strip = re.compile(r"on \d{4}-\d\d-\d\d \d\d:\d\d UTC")
+    # The date and the machine's load change between the two writes; nothing else may.
+    strip = re.compile(r"on \d{4}-\d\d-\d\d \d\d:\d\d UTC|written: [\d., ]+|written: unknown")
     assert strip.sub("", again.read_text()) == strip.sub("", report)
 
 

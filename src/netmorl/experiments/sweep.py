@@ -578,11 +578,18 @@ def _start_ray(workers: int | None, address: str | None) -> bool:
         # Ray starts its daemons with subprocess (fork and exec at once), which JAX's
         # fork warning cannot tell from a bare fork.
         warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
+        where = f"join the Ray cluster at {address}" if address else "start a local Ray"
+        if address is None:
+            try:
+                _local_ray_token()
+            except OSError as err:  # before Ray is touched: a failed shutdown would leave
+                # Ray's driver holding "no token" for the rest of the process
+                raise _NoRay(f"could not {where} (cannot write its token: {err}); nothing was "
+                             "written") from None
         try:
             if address is not None:
                 ray.init(address=address, log_to_driver=False)
             else:
-                _local_ray_token()
                 ray.init(
                     num_cpus=workers or os.cpu_count() or 1,
                     include_dashboard=False,
@@ -591,7 +598,6 @@ def _start_ray(workers: int | None, address: str | None) -> bool:
         except Exception as err:  # Ray raises many kinds; all mean "no cluster"
             with contextlib.suppress(Exception):
                 ray.shutdown()
-            where = f"join the Ray cluster at {address}" if address else "start a local Ray"
             reason = " ".join(f"{type(err).__name__}: {err}".split())[:300]
             raise _NoRay(f"could not {where} ({reason}); nothing was written") from None
     return True
