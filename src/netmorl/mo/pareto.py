@@ -112,6 +112,23 @@ def hypervolume(points: ArrayLike, ref: ArrayLike, maximize: bool = True) -> flo
     )
 
 
+def _two_sets(
+    what: str, points: ArrayLike, reference: ArrayLike, name: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """``points [N, d]`` and a reference set ``[K, d]``, both non-empty with one ``d``."""
+    array = _as_points(points)
+    ref = _as_points(reference, name=name)
+    if array.shape[0] == 0 or ref.shape[0] == 0:
+        raise ValueError(
+            f"{what} needs non-empty sets, got points {array.shape} and {name} {ref.shape}"
+        )
+    if ref.shape[1] != array.shape[1]:
+        raise ValueError(
+            f"{name} must have {array.shape[1]} columns like points, got shape {ref.shape}"
+        )
+    return array, ref
+
+
 def igd(points: ArrayLike, reference_front: ArrayLike) -> float:
     """Inverted generational distance, by ``moocore.igd``.
 
@@ -121,18 +138,7 @@ def igd(points: ArrayLike, reference_front: ArrayLike) -> float:
 
     points: [N, d] with N ≥ 1; reference_front: [K, d] with K ≥ 1.
     """
-    array = _as_points(points)
-    reference = _as_points(reference_front, name="reference_front")
-    if array.shape[0] == 0 or reference.shape[0] == 0:
-        raise ValueError(
-            f"igd needs non-empty sets, got points {array.shape} and "
-            f"reference_front {reference.shape}"
-        )
-    if reference.shape[1] != array.shape[1]:
-        raise ValueError(
-            f"reference_front must have {array.shape[1]} columns like points, "
-            f"got shape {reference.shape}"
-        )
+    array, reference = _two_sets("igd", points, reference_front, "reference_front")
     return float(moocore.igd(array, ref=reference))
 
 
@@ -161,18 +167,7 @@ def epsilon_additive(points: ArrayLike, reference_set: ArrayLike, maximize: bool
 
     points (A): ``[N, d]``, N ≥ 1; reference_set (R): ``[K, d]``, K ≥ 1.
     """
-    array = _as_points(points)
-    reference = _as_points(reference_set, name="reference_set")
-    if array.shape[0] == 0 or reference.shape[0] == 0:
-        raise ValueError(
-            f"epsilon_additive needs non-empty sets, got points {array.shape} and "
-            f"reference_set {reference.shape}"
-        )
-    if reference.shape[1] != array.shape[1]:
-        raise ValueError(
-            f"reference_set must have {array.shape[1]} columns like points, "
-            f"got shape {reference.shape}"
-        )
+    array, reference = _two_sets("epsilon_additive", points, reference_set, "reference_set")
     return float(moocore.epsilon_additive(array, ref=reference, maximise=maximize))
 
 
