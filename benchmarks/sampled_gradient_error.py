@@ -6,6 +6,8 @@ alone. This prints it for a doubling sequence of episode counts, with the wall t
 estimate (the critic run to its fixed point on all episodes)::
 
     python -m benchmarks.sampled_gradient_error --episodes 2048,8192,32768
+    python -m benchmarks.sampled_gradient_error --case "epidemic line n=5" --map hashed-t \
+        --hash-bits 8
 
 Columns: instance, critic map, κ, episodes, max over objectives of
 ‖ĝ^m − ∇J^m‖ / ‖∇J^m‖ at θ = 0 (``netmorl.truncation.relative_error``), seconds.
@@ -37,12 +39,15 @@ def main() -> None:
                         help="comma-separated episode counts")
     parser.add_argument("--case", choices=sorted(CASES), default="3-3-2")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--map", default=None, help="critic map (default: the case's -t map)")
+    parser.add_argument("--hash-bits", type=int, default=12, help="b of the hashed maps")
     args = parser.parse_args()
     env_id, kwargs, fmap = CASES[args.case]
+    fmap = args.map or fmap
     env = netmorl.make(env_id, **kwargs)
     spec = env.spec
     kappa = spec.graph.diameter()
-    cfg = gtmoac.preset("default", kappa=kappa, features=fmap)
+    cfg = gtmoac.preset("default", kappa=kappa, features=fmap, hash_bits=args.hash_bits)
     theta = np.zeros((spec.n, spec.num_states, spec.num_actions))
     reference = exact.gradients(env, theta)
     print("| instance | map | κ | episodes | relative error | seconds |")

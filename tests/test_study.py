@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from netmorl.experiments import study  # noqa: E402
+from netmorl.experiments import study, tables  # noqa: E402
 from netmorl.experiments.sweep import load_results  # noqa: E402
 
 TINY = study.Budget(iterations=2, seeds=1, eval_every=1, robots=(2, 4))
@@ -73,7 +73,7 @@ def _fake(J, ps, lam, wall, steps, J0=(-3.0, -2.0), ps0=1e-2, rows=None):
 def test_after_first_iteration_wall_time() -> None:
     rows = [{"iteration": -1, "wall_time_s": 0.0}, {"iteration": 0, "wall_time_s": 9.0},
             {"iteration": 1, "wall_time_s": 0.5}, {"iteration": 2, "wall_time_s": 0.25}]
-    assert study._after_first(SimpleNamespace(rows=rows)) == 0.75
+    assert tables._after_first(SimpleNamespace(rows=rows)) == 0.75
 
 
 #: A hand-made exact front of two objectives and its MGDA point.

@@ -200,3 +200,80 @@ def test_reproduce_truncation_on_a_tiny_case(tmp_path, monkeypatch):
                                                   for r in data["training"])
     text = report.read_text()
     assert "## line3" in text and "quick mode: not converged" in text
+
+
+# ---- the hashed joint table --------------------------------------------------------------
+def _hashed_index_by_hand(env, fmap, states, t, actions):
+    """Knuth's multiplicative hash of each neighbourhood's mixed-radix code, one agent and
+    one sample at a time, with Python integers."""
+    spec, bits = env.spec, fmap.hash_bits
+    nbh = spec.graph.neighbourhoods(fmap.kappa)
+    out = np.zeros(states.shape, np.int64)
+    for b in range(states.shape[0]):
+        for i in range(spec.n):
+            members = [int(j) for j, m in zip(nbh.index[i], nbh.mask[i], strict=True) if m]
+            code, radix = 0, 1
+            for j in members:
+                code += int(states[b, j]) * radix
+                radix *= int(spec.state_counts[j])
+            bucket = ((code % 2**32) * 2654435761 % 2**32) >> (32 - bits)
+            width = 2**bits * spec.num_actions
+            out[b, i] = bucket * spec.num_actions + int(actions[b, i]) + t * width
+    return out
+
+
+def test_hashed_index_is_the_hash_of_the_mixed_radix_code():
+    import jax.numpy as jnp
+
+    env = netmorl.make("epidemic-v0", n=30)  # κ = 15: 2^30 joint states per agent
+    fmap = features.make_feature_map(env.spec, 15, "hashed-t", True, hash_bits=10)
+    rng = np.random.default_rng(0)
+    states = rng.integers(0, 2, size=(4, 30))
+    actions = rng.integers(0, env.spec.num_actions, size=(4, 30))
+    got = np.asarray(features.feature_indices(fmap, jnp.asarray(states, jnp.int32), 3,
+                                              jnp.asarray(actions, jnp.int32)))[..., 0]
+    np.testing.assert_array_equal(got, _hashed_index_by_hand(env, fmap, states, 3, actions))
+    # Memory is 2^b · A · H per agent, where the joint table would need 2^30 · A · H.
+    assert fmap.num_features == 2**10 * env.spec.num_actions * env.spec.horizon
+    with pytest.raises(ValueError, match="joint features for kappa=15"):
+        features.make_feature_map(env.spec, 15, "joint-t", True)
+    with pytest.raises(ValueError, match="hash_bits must be an integer in 1 … 24, got 25"):
+        features.make_feature_map(env.spec, 1, "hashed", hash_bits=25)
+
+
+def test_hashed_table_is_the_joint_table_without_collisions_and_exact_at_the_diameter():
+    """On a line epidemic of 5 the joint-t bias falls with κ to 0 at the diameter; the hashed
+    table with 2^8 buckets (more than the 32 joint states) gives the same numbers, with 2^4
+    its collisions leave a bias that no κ removes."""
+    env = netmorl.make("epidemic-v0", n=5, topology="line")
+    spec = env.spec
+    theta = 0.5 * np.random.default_rng(0).normal(size=(spec.n, spec.num_states,
+                                                        spec.num_actions))
+    model = tr.enumerate_model(env)
+    reference = exact.gradients(env, theta)
+
+    def bias(name, kappa, bits):
+        values = tr.critic_fixed_point(env, theta, kappa, name, model=model, hash_bits=bits)
+        return float(tr.relative_error(tr.projected_gradients(env, theta, values, model=model),
+                                       reference).max())
+
+    diameter = spec.graph.diameter()
+    hashed = [bias("hashed-t", k, 8) for k in range(diameter + 1)]
+    joint = [bias("joint-t", k, 8) for k in range(diameter + 1)]
+    np.testing.assert_allclose(hashed, joint, rtol=1e-8, atol=1e-12)
+    assert all(a > b for a, b in zip(hashed, hashed[1:], strict=False))  # falls with κ
+    assert hashed[-1] < 1e-10 and hashed[0] > 0.2
+    assert bias("hashed-t", diameter, 4) > 0.05  # 16 buckets for 32 states: collisions
+
+
+@pytest.mark.slow
+def test_sampled_hashed_gradient_is_within_five_percent_at_the_diameter():
+    """With 32768 episodes the sampled GT-MOAC gradient of the hashed-t critic at κ = the
+    diameter is within 5 % of the exact gradient (it has no bias there; the rest is noise)."""
+    env = netmorl.make("epidemic-v0", n=5, topology="line")
+    spec = env.spec
+    theta = np.zeros((spec.n, spec.num_states, spec.num_actions))
+    cfg = gtmoac.preset("default", kappa=spec.graph.diameter(), features="hashed-t",
+                        hash_bits=8)
+    est = gtmoac.estimate_gradients(jax.random.key(1), env, cfg, theta, 32768)
+    assert float(tr.relative_error(est, exact.gradients(env, theta)).max()) < 0.05

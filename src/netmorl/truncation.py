@@ -280,6 +280,7 @@ def critic_fixed_point(
     step_features: bool = True,
     reward_hop: int | None = None,
     model: EnumeratedModel | None = None,
+    hash_bits: int = 12,
 ) -> np.ndarray:
     """The values of GT-MOAC's critic at its exact TD(0) fixed point, ``[H, n, M, G, A]``.
 
@@ -293,7 +294,8 @@ def critic_fixed_point(
     averaged out and ``a_i(t+1) ∼ π_i`` (SARSA on the agent's own action). Features never
     active under θ are dropped and the system is solved by least squares (minimum norm),
     which leaves the values on the visited (state, action, step) triples unique.
-    ``reward_hop`` is κ_r (None: κ_r = κ, as in GT-MOAC).
+    ``reward_hop`` is κ_r (None: κ_r = κ, as in GT-MOAC); ``hash_bits`` the ``hashed`` maps'
+    b (GT-MOAC's default).
     """
     from netmorl.algos import features as feature_maps
 
@@ -301,7 +303,8 @@ def critic_fixed_point(
     theta = _theta(env, theta)
     spec = env.spec
     kappa_r = kappa if reward_hop is None else reward_hop
-    fmap = feature_maps.make_feature_map(spec, kappa, features, step_features)
+    fmap = feature_maps.make_feature_map(spec, kappa, features, step_features,
+                                         hash_bits=hash_bits)
     pol = _policy(model, theta)
     rewards = _agent_rewards(model, env, kappa_r)  # [n, G, GA, M]
     n, num_actions, horizon = spec.n, spec.num_actions, model.horizon

@@ -16,8 +16,15 @@ per sample. Weights of all agents live in one feature-major table ``weights: [D,
 (D the padded feature dimension, the same layout for every agent): ``weights[d, i, m]`` is
 ``w_i^m[d]`` (why feature-major: :mod:`netmorl.kernels.feature_rows`).
 
-Maps: ``additive``, ``local``, ``pairwise``, ``joint`` (:data:`FEATURE_MAPS`), each also
-crossed with the time step (``<map>-t``); ``step_features`` appends a one-hot block of t.
+Maps: ``additive``, ``local``, ``pairwise``, ``joint``, ``hashed`` (:data:`FEATURE_MAPS`),
+each also crossed with the time step (``<map>-t``); ``step_features`` appends a one-hot block
+of t. ``hashed`` is the ``joint`` table stored sparsely: the neighbourhood's joint state is
+coded in mixed radix, ``c = Σ_j s_j · Π_{k<j} S_k`` (mod 2^32), and hashed into ``2^b``
+buckets per agent, ``h(c) = ⌊(c · 2654435761 mod 2^32) / 2^(32−b)⌋`` (Knuth's multiplicative
+hash), entry ``h(c) · A + a_i``. Its memory is ``2^b · A`` weights per agent whatever the
+number of joint states; configurations that share a bucket share a weight (a bias that
+vanishes as ``2^b`` grows past the configurations actually visited), the index is no longer
+affine in the states (:func:`feature_indices` computes it).
 Their blocks and index formulas are on docs/gtmoac.md ("Feature layouts"); the neighbourhood
 ``N_i^κ`` fills ``K`` padded slots, slot 0 being ``i``, and padding slots are masked out (they
 point at a valid index but contribute nothing); ``F_i`` counts agent i's unmasked slots.
@@ -85,7 +92,11 @@ __all__ = [
 ]
 
 #: The base maps, and each crossed with the time step (``-t``: every block one-hot in t too).
-BASE_FEATURE_MAPS: tuple[str, ...] = ("additive", "local", "pairwise", "joint")
+BASE_FEATURE_MAPS: tuple[str, ...] = ("additive", "local", "pairwise", "joint", "hashed")
+#: Default ``b`` of the ``hashed`` map: 2^b buckets per agent.
+HASH_BITS = 12
+#: Knuth's multiplicative hash constant, ⌊2^32 / φ⌋ (odd).
+_HASH_MULTIPLIER = 2654435761
 FEATURE_MAPS: tuple[str, ...] = BASE_FEATURE_MAPS + tuple(f"{m}-t" for m in BASE_FEATURE_MAPS)
 
 #: Largest padded feature dimension ``D`` per agent (indices are int32; tables stay sane).
@@ -115,6 +126,8 @@ class FeatureMap:
         mask: ``[n, F]`` bool, False on padding slots.
         kernel: which :mod:`netmorl.kernels` compute the products on this map, ``"fast"`` or
             ``"reference"`` (static; the same numbers up to float rounding).
+        hash_bits: ``b`` of the ``hashed`` map (2^b buckets per agent; its ``stride`` holds
+            the mixed-radix multipliers mod 2^32 as int32 bit patterns), 0 for every other.
     """
 
     name: str
@@ -129,6 +142,7 @@ class FeatureMap:
     stride: Any
     mask: Any
     kernel: str = "fast"
+    hash_bits: int = 0
 
     def __post_init__(self) -> None:
         kernels.check_kernel(self.kernel)
@@ -157,7 +171,7 @@ jax.tree_util.register_dataclass(
     FeatureMap,
     data_fields=["offset", "source", "stride", "mask"],
     meta_fields=["name", "kappa", "step_features", "num_features", "num_actions", "step_stride",
-                 "action_stride", "kernel"],
+                 "action_stride", "kernel", "hash_bits"],
 )
 
 
@@ -229,6 +243,24 @@ def _joint_block(
                   size, action=True)
 
 
+def _hashed_block(
+    index: np.ndarray, mask: np.ndarray, state_counts: np.ndarray, num_actions: int,
+    hash_bits: int,
+) -> _Block:
+    """The tuple ``(s_{N_i^κ}, a_i)`` hashed into ``2^hash_bits`` buckets (module docstring):
+    ``stride`` holds the mixed-radix multipliers mod 2^32 as int32 bit patterns; the hash and
+    the ``× A`` are applied by :func:`feature_indices`."""
+    n = index.shape[0]
+    counts = np.where(mask, state_counts[index], 1).astype(object)  # exact integers
+    radix = np.ones_like(counts)
+    for k in range(1, counts.shape[1]):
+        radix[:, k] = radix[:, k - 1] * counts[:, k - 1]
+    wrapped = np.vectorize(lambda v: int(v) % 2**32, otypes=[np.uint64])(radix)
+    stride = np.where(mask, wrapped.astype(np.uint32).view(np.int32), 0)[:, None, :]
+    return _Block(index[:, None, :], stride, np.ones((n, 1), bool), np.zeros((n, 1), np.int64),
+                  (2**hash_bits) * num_actions, action=True)
+
+
 def _cross_time(block: _Block, horizon: int) -> _Block:
     """``block`` with one copy per time step: entry ``e`` at step t moves to ``t·size + e``."""
     return dataclasses.replace(block, size=block.size * horizon, time_stride=block.size)
@@ -236,20 +268,26 @@ def _cross_time(block: _Block, horizon: int) -> _Block:
 
 def make_feature_map(
     spec: EnvSpec, kappa: int, name: str = "local", step_features: bool = False,
-    kernel: str | None = None,
+    kernel: str | None = None, hash_bits: int = HASH_BITS,
 ) -> FeatureMap:
     """The feature map ``name`` of every agent over ``N_i^κ`` (module docstring for layouts).
 
     ``kernel`` picks the :mod:`netmorl.kernels` its products run on (default: the
     :func:`netmorl.kernels.default_kernel`, ``"fast"`` unless inside
-    :func:`netmorl.kernels.using`).
+    :func:`netmorl.kernels.using`). ``hash_bits`` is the ``hashed`` map's ``b`` (ignored by
+    the others).
 
     Raises:
-        ValueError: unknown ``name`` or ``kernel``, or a table wider than :data:`MAX_FEATURES`.
+        ValueError: unknown ``name`` or ``kernel``, a ``hash_bits`` outside 1 … 24, or a table
+            wider than :data:`MAX_FEATURES`.
     """
     kernel = kernels.check_kernel(kernels.default_kernel() if kernel is None else kernel)
     if name not in FEATURE_MAPS:
         raise ValueError(f"unknown feature map {name!r}; choose one of {list(FEATURE_MAPS)}")
+    if isinstance(hash_bits, bool) or not isinstance(hash_bits, (int, np.integer)) or not (
+        1 <= hash_bits <= 24
+    ):
+        raise ValueError(f"hash_bits must be an integer in 1 … 24, got {hash_bits!r}")
     base, crossed = (name[:-2], True) if name.endswith("-t") else (name, False)
     nbh = spec.graph.neighbourhoods(kappa)
     index, mask = nbh.index.astype(np.int64), nbh.mask
@@ -264,8 +302,10 @@ def make_feature_map(
     elif base == "pairwise":
         blocks = [_slot_block(index[:, 1:], mask[:, 1:], num_states, num_actions),
                   _own_block(n, pair, num_actions)]
-    else:
+    elif base == "joint":
         blocks = [_joint_block(index, mask, spec.state_counts, num_actions, kappa)]
+    else:
+        blocks = [_hashed_block(index, mask, spec.state_counts, num_actions, int(hash_bits))]
     if crossed:
         blocks = [_cross_time(b, spec.horizon) for b in blocks if b.size > 0]
     elif step_features:
@@ -313,6 +353,7 @@ def make_feature_map(
         ),
         mask=np.concatenate([b.mask for b in blocks], axis=1),
         kernel=kernel,
+        hash_bits=int(hash_bits) if base == "hashed" else 0,
     )
     # Step columns are read and written as dense slabs (step_slab): the same offset for
     # every agent, no state or action terms.
@@ -339,7 +380,12 @@ def feature_indices(
         ``[..., n, F]`` int32 indices into the feature dimension ``D``.
     """
     src_states = jnp.take(states, jnp.asarray(fmap.source), axis=-1)  # [..., n, F, R]
-    idx = jnp.asarray(fmap.offset) + jnp.sum(src_states * jnp.asarray(fmap.stride), axis=-1)
+    code = jnp.sum(src_states.astype(jnp.int32) * jnp.asarray(fmap.stride), axis=-1)
+    if fmap.hash_bits:  # c mod 2^32 (int32 products wrap), then the bucket (module docstring)
+        mixed = jax.lax.bitcast_convert_type(code, jnp.uint32) * jnp.uint32(_HASH_MULTIPLIER)
+        bucket = jax.lax.shift_right_logical(mixed, jnp.uint32(32 - fmap.hash_bits))
+        code = bucket.astype(jnp.int32) * fmap.num_actions
+    idx = jnp.asarray(fmap.offset) + code
     t = jnp.asarray(t, jnp.int32)
     idx = idx + jnp.asarray(fmap.step_stride) * t.reshape(t.shape + (1, 1))
     if actions is not None:

@@ -130,10 +130,15 @@ class Config:
     )
     critic_passes: int = documented(4, "TD(0) passes over each iteration's batch (≥ 1).")
     features: Literal[
-        "additive", "local", "pairwise", "joint", "additive-t", "local-t", "pairwise-t", "joint-t"
+        "additive", "local", "pairwise", "joint", "hashed", "additive-t", "local-t",
+        "pairwise-t", "joint-t", "hashed-t",
     ] = documented(
         "local", "Critic feature map (G.6); in a ``-t`` map every block is one-hot in the step t "
-        "too.",
+        "too; ``hashed`` is the joint table in 2^hash_bits buckets per agent.",
+    )
+    hash_bits: int = documented(
+        12, "b of the ``hashed`` maps: their joint states are hashed into 2^b buckets per agent "
+        "(1 … 24; the other maps ignore it).",
     )
     step_features: bool = documented(
         True, "Append a one-hot of the step t to the features (finite horizon: Q depends on t)."
@@ -160,6 +165,9 @@ class Config:
     def __post_init__(self) -> None:
         for name in ("kappa", "consensus_rounds"):
             _check_int(name, getattr(self, name), minimum=0)
+        _check_int("hash_bits", self.hash_bits, minimum=1)
+        if self.hash_bits > 24:
+            raise ValueError(f"hash_bits must be at most 24, got {self.hash_bits}")
         if self.reward_hop is not None:
             _check_int("reward_hop", self.reward_hop, minimum=0)
         for name in ("batch_size", "critic_passes"):
@@ -229,7 +237,8 @@ class State(NamedTuple):
 
 
 def _feature_map(env: NetworkedEnv, cfg: Config) -> features.FeatureMap:
-    return features.make_feature_map(env.spec, cfg.kappa, cfg.features, cfg.step_features)
+    return features.make_feature_map(env.spec, cfg.kappa, cfg.features, cfg.step_features,
+                                     hash_bits=cfg.hash_bits)
 
 
 def _preference(env: NetworkedEnv, cfg: Config) -> np.ndarray:

@@ -37,14 +37,8 @@ import numpy as np
 
 from netmorl.experiments import plots, store
 from netmorl.experiments.spec import RunSpec
-from netmorl.experiments.study import (
-    Method,
-    _machine,
-    _mean_std,
-    _median_range,
-    enable_compilation_cache,
-    run_times,
-)
+from netmorl.experiments.study import Method, _machine, enable_compilation_cache
+from netmorl.experiments.tables import _mean_std, _median_range, run_times
 from netmorl.mo import dominates
 
 __all__ = [
