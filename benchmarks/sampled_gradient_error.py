@@ -29,6 +29,8 @@ from netmorl.algos import gtmoac
 #: (name, env id, env arguments, critic map): the -t map that is exact at the diameter.
 CASES = {
     "3-3-2": ("robot-paths-v0", {"network": "3-3-2"}, "pairwise-t"),
+    "4-3-1": ("robot-paths-v0", {"network": "4-3-1"}, "pairwise-t"),
+    "5-5-5-3": ("robot-paths-v0", {"network": "5-5-5-3"}, "pairwise-t"),
     "epidemic line n=5": ("epidemic-v0", {"n": 5, "topology": "line"}, "joint-t"),
 }
 
