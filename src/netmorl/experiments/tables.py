@@ -27,9 +27,6 @@ __all__ = [
     "summary_table",
 ]
 
-ENV_ID = "robot-paths-v0"
-
-
 def _mean_std(values: Sequence[float | None] | np.ndarray, fmt: str) -> str:
     arr = np.asarray([v for v in values if v is not None], dtype=np.float64)
     if arr.size == 0:
@@ -66,7 +63,9 @@ def _front_of(runs: Sequence[Any]) -> Any:
     from netmorl.experiments.reference import find_reference
 
     summary = runs[0].summary
-    return find_reference(summary.get("env", ENV_ID), summary.get("env_kwargs") or {})
+    if "env" not in summary:  # a summary written before it named its environment
+        return None
+    return find_reference(summary["env"], summary.get("env_kwargs") or {})
 
 
 def _zero_point(runs: Sequence[Any]) -> np.ndarray | None:
