@@ -37,7 +37,7 @@ import numpy as np
 from netmorl.algos import features, runner
 from netmorl.algos.policy import action_probs, discounted_returns, rollout
 from netmorl.algos.reduce import sum_last
-from netmorl.algos.registry import Algorithm, Update
+from netmorl.algos.registry import Algorithm, Update, check_preference
 from netmorl.algos.registry import check_int as _check_int
 from netmorl.algos.registry import is_real as _is_real
 from netmorl.config import check_choices, documented
@@ -188,15 +188,7 @@ class Config:
         for name in ("step_features", "baseline"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        if self.preference is not None:
-            pref = self.preference
-            if not isinstance(pref, tuple) or not pref or not all(_is_real(p) for p in pref):
-                raise ValueError(f"preference must be a non-empty tuple of numbers, got {pref!r}")
-            arr = np.asarray(pref, dtype=np.float64)
-            if not np.all(np.isfinite(arr)) or np.any(arr < 0) or arr.sum() <= 0:
-                raise ValueError(
-                    f"preference must be finite, non-negative and not all zero, got {list(pref)}"
-                )
+        check_preference(self.preference)
 
     @property
     def reward_radius(self) -> int:

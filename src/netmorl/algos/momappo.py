@@ -61,7 +61,8 @@ import jax
 import numpy as np
 
 from netmorl.algos import runner
-from netmorl.algos.registry import Algorithm, Update
+from netmorl.algos.registry import Algorithm, Update, check_preference
+from netmorl.algos.registry import is_real as _real
 from netmorl.config import documented
 from netmorl.envs.base import NetworkedEnv
 
@@ -176,19 +177,7 @@ class Config:
             )
         if not isinstance(self.anneal_lr, bool):
             raise ValueError(f"anneal_lr must be a bool, got {self.anneal_lr!r}")
-        if self.preference is not None:
-            pref = self.preference
-            if not isinstance(pref, tuple) or not pref or not all(_real(p) for p in pref):
-                raise ValueError(f"preference must be a non-empty tuple of numbers, got {pref!r}")
-            arr = np.asarray(pref, dtype=np.float64)
-            if not np.all(np.isfinite(arr)) or np.any(arr < 0) or arr.sum() <= 0:
-                raise ValueError(
-                    f"preference must be finite, non-negative and not all zero, got {list(pref)}"
-                )
-
-
-def _real(value: Any) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+        check_preference(self.preference)
 
 
 def _positive(value: Any) -> bool:

@@ -37,6 +37,7 @@ __all__ = [
     "Registry",
     "Update",
     "check_int",
+    "check_preference",
     "get",
     "is_real",
 ]
@@ -180,6 +181,20 @@ def get(name: str) -> Algorithm:
 def is_real(value: Any) -> bool:
     """``value`` is a real number (an int or float, NumPy's too), not a bool."""
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def check_preference(pref: Any) -> None:
+    """``pref`` is None or a non-empty tuple of finite, non-negative numbers, not all zero
+    (a ``ValueError`` naming it otherwise)."""
+    if pref is None:
+        return
+    if not isinstance(pref, tuple) or not pref or not all(is_real(p) for p in pref):
+        raise ValueError(f"preference must be a non-empty tuple of numbers, got {pref!r}")
+    arr = np.asarray(pref, dtype=np.float64)
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0) or arr.sum() <= 0:
+        raise ValueError(
+            f"preference must be finite, non-negative and not all zero, got {list(pref)}"
+        )
 
 
 def check_int(name: str, value: Any, minimum: int) -> None:
