@@ -8,13 +8,15 @@ Every number comes from fresh Python processes started as a user starts them
   ``import_jax_s``, ``import jax`` measured the same way, and ``import_make_s``,
   ``import netmorl`` plus building the ``3-3-2`` robot-paths environment);
 * ``first_iteration_s``: ``netmorl train --network 3-3-2 --iterations 60`` with an empty
-  persistent compilation cache, the first iteration's ``wall_time_s`` in its
-  ``metrics.csv`` (tracing and compiling the update, then running it);
+  persistent compilation cache, the seconds until iteration 0's result exists: the
+  ``wall_time_s`` of the rows of its first chunk summed (tracing and compiling the update,
+  running the chunk's 10 iterations and the exact evaluation ending it);
 * ``cached_first_iteration_s``: the same command again with the cache the first one filled;
 * ``whole_command_s``: ``{"cold": …, "warm": …}``, wall seconds of those two processes;
 * ``small_n_train_agent_steps_per_s``: steady training at n = 6, B = 16 (the ``default``
   preset on ``3-3-2``): ``netmorl train --iterations 400 --eval-every 0`` with a warm cache,
-  agent-steps of the iterations after the first over their summed ``wall_time_s``.
+  agent-steps of the iterations after the first chunk (50, the checkpoint period) over
+  their summed ``wall_time_s``.
 
 Each is the median over ``--repeats`` repeats (the runs of every repeat are in ``runs``),
 with the load average before and after.
@@ -52,8 +54,8 @@ FIELDS: tuple[str, ...] = ("startup_import_s", "first_iteration_s", "cached_firs
 _CACHE_VARIABLES = ("JAX_COMPILATION_CACHE_DIR", "JAX_ENABLE_COMPILATION_CACHE",
                     "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "NETMORL_NO_CACHE")
 
-__all__ = ["FIELDS", "empty_fields", "first_iteration_seconds", "import_seconds", "main",
-           "measure", "steady_agent_steps_per_s", "train_process"]
+__all__ = ["FIELDS", "empty_fields", "first_chunk_end", "first_iteration_seconds",
+           "import_seconds", "main", "measure", "steady_agent_steps_per_s", "train_process"]
 
 
 def process_env(cache_home: Path) -> dict[str, str]:
@@ -98,23 +100,44 @@ def _iteration_rows(run_dir: Path) -> list[dict[str, str]]:
         return [row for row in csv.DictReader(handle) if int(row["iteration"]) >= 0]
 
 
+def first_chunk_end(run_dir: Path) -> int:
+    """The iteration where the run's first chunk ends: ``netmorl train`` runs its iterations
+    in chunks of one compiled loop (ending at every exact evaluation and checkpoint, from
+    ``config.json``), and every row of a chunk carries an equal share of its seconds."""
+    from netmorl.algos.runner import chunk_ends
+
+    config = json.loads((run_dir / "config.json").read_text())
+    spec = config["spec"]
+    every = (int(spec.get("eval_every", 0)), int(config.get("checkpoint_every", 0)))
+    ends = chunk_ends(0, int(spec["iterations"]), every)
+    if not ends:
+        raise ValueError(f"{run_dir / 'config.json'} describes a run without iterations")
+    return ends[0]
+
+
 def first_iteration_seconds(run_dir: Path) -> float:
-    """``wall_time_s`` of iteration 0 in ``run_dir/metrics.csv`` (row -1 is θ_0)."""
-    for row in _iteration_rows(run_dir):
-        if int(row["iteration"]) == 0:
-            return float(row["wall_time_s"])
-    raise ValueError(f"{run_dir / 'metrics.csv'} has no row of iteration 0")
+    """Seconds until iteration 0's result exists: the whole first chunk (tracing, compiling
+    or loading the program from the cache, running the chunk's iterations and the exact
+    evaluation that ends it), the summed ``wall_time_s`` of its rows in ``metrics.csv``
+    (row -1 is θ_0). Iteration 0 alone is not timed apart: it ends with its chunk."""
+    end = first_chunk_end(run_dir)
+    rows = [row for row in _iteration_rows(run_dir) if int(row["iteration"]) < end]
+    if not any(int(row["iteration"]) == 0 for row in rows):
+        raise ValueError(f"{run_dir / 'metrics.csv'} has no row of iteration 0")
+    return sum(float(row["wall_time_s"]) for row in rows)
 
 
 def steady_agent_steps_per_s(run_dir: Path) -> float:
-    """Agent-steps per second of the iterations after the first: their agent-steps (from
-    ``summary.json``, B·H·n per iteration) over their summed ``wall_time_s``."""
-    rows = [row for row in _iteration_rows(run_dir) if int(row["iteration"]) >= 1]
+    """Agent-steps per second of the iterations after the first chunk (which carries the
+    compilation): their agent-steps (from ``summary.json``, B·H·n per iteration) over their
+    summed ``wall_time_s``."""
+    end = first_chunk_end(run_dir)
+    rows = [row for row in _iteration_rows(run_dir) if int(row["iteration"]) >= end]
     summary = json.loads((run_dir / "summary.json").read_text())
     per_iteration = summary["agent_steps"] / summary["iterations"]
     seconds = sum(float(row["wall_time_s"]) for row in rows)
     if not rows or seconds <= 0:
-        raise ValueError(f"{run_dir} has no timed iteration after the first")
+        raise ValueError(f"{run_dir} has no timed iteration after the first chunk")
     return per_iteration * len(rows) / seconds
 
 

@@ -200,14 +200,32 @@ def test_train_with_a_file_in_place_of_the_cache_folder_warns_and_runs(tmp_path:
 
 
 # ---- the start-up benchmark's arithmetic --------------------------------------------------
+def _fake_run(run_dir: Path, walls: list[float], eval_every: int, checkpoint_every: int) -> None:
+    """A run directory with the θ_0 row and one ``wall_time_s`` per iteration."""
+    run_dir.mkdir(exist_ok=True)
+    (run_dir / "metrics.csv").write_text(
+        "iteration,wall_time_s\n-1,0.0\n" + "".join(f"{i},{w}\n" for i, w in enumerate(walls)))
+    (run_dir / "summary.json").write_text(
+        json.dumps({"agent_steps": len(walls) * 960, "iterations": len(walls)}))
+    (run_dir / "config.json").write_text(json.dumps({
+        "spec": {"iterations": len(walls), "eval_every": eval_every},
+        "checkpoint_every": checkpoint_every}))
+
+
 def test_first_iteration_and_steady_throughput_from_a_run_directory(tmp_path: Path) -> None:
-    rows = [(-1, 0.0), (0, 3.0), (1, 0.1), (2, 0.3)]
-    (tmp_path / "metrics.csv").write_text(
-        "iteration,wall_time_s\n" + "".join(f"{i},{w}\n" for i, w in rows))
-    (tmp_path / "summary.json").write_text(json.dumps({"agent_steps": 3 * 960, "iterations": 3}))
-    assert startup.first_iteration_seconds(tmp_path) == 3.0
-    # Iterations 1 and 2: 2 × 960 agent-steps in 0.4 s.
-    assert startup.steady_agent_steps_per_s(tmp_path) == pytest.approx(2 * 960 / 0.4)
+    # Chunks end at 2 (eval every 2), 3 (checkpoint every 3), 4, 6 (both) and 7 (the end).
+    walls = [1.5, 1.5, 0.1, 0.2, 0.2, 0.1, 0.4]
+    _fake_run(tmp_path, walls, eval_every=2, checkpoint_every=3)
+    assert startup.first_chunk_end(tmp_path) == 2
+    assert startup.first_iteration_seconds(tmp_path) == pytest.approx(3.0)
+    # Iterations 2…6: 5 × 960 agent-steps in 1.0 s.
+    assert startup.steady_agent_steps_per_s(tmp_path) == pytest.approx(5 * 960 / 1.0)
+    # Neither period: one chunk, the whole run, so nothing is steady.
+    _fake_run(tmp_path, walls[:3], eval_every=0, checkpoint_every=0)
+    assert startup.first_chunk_end(tmp_path) == 3
+    assert startup.first_iteration_seconds(tmp_path) == pytest.approx(3.1)
+    with pytest.raises(ValueError, match="no timed iteration after the first chunk"):
+        startup.steady_agent_steps_per_s(tmp_path)
     (tmp_path / "metrics.csv").write_text("iteration,wall_time_s\n-1,0.0\n")
     with pytest.raises(ValueError, match="no row of iteration 0"):
         startup.first_iteration_seconds(tmp_path)
