@@ -253,10 +253,12 @@ def _time_on_arrays(fn: Callable[..., Any], layout: Layout, repeats: int,
                     extra: Sequence[Any] = ()) -> float:
     """:func:`_median_s` of ``fn(layout, *extra)`` with the layout's arrays and ``extra``
     passed as arguments (not embedded as constants); its sizes stay static."""
-    arrays = tuple(layout[:5])
+    arrays = (layout.local, layout.rows, layout.values, layout.values_t, layout.table)
 
     def call(*args: Any) -> Any:
-        return fn(Layout(*args[:5], *layout[5:]), *args[5:])
+        traced = layout._replace(local=args[0], rows=args[1], values=args[2], values_t=args[3],
+                                 table=args[4])
+        return fn(traced, *args[len(arrays):])
 
     return _median_s(call, (*arrays, *extra), repeats)
 
@@ -284,10 +286,11 @@ def bytes_per_agent_step(columns: int, passes: int, m: int) -> int:
     return columns * (passes * (gather + scatter) + counts)
 
 
-def measure(n: int, repeats: int = 7, seed: int = 0) -> dict[str, Any]:
+def measure(n: int, repeats: int = 7, seed: int = 0,
+            bandwidth_floats: int = BANDWIDTH_FLOATS) -> dict[str, Any]:
     """Nanoseconds per row of the critic's gather and of each formulation of its TD sums at
-    n agents, the memory bandwidth, and the training ceilings they imply for the
-    ``default`` preset with B = 8."""
+    n agents, the memory bandwidth (:func:`bandwidth_gb_per_s` on ``bandwidth_floats``),
+    and the training ceilings they imply for the ``default`` preset with B = 8."""
     from netmorl.algos import gtmoac
 
     cfg = gtmoac.preset("default", batch_size=BATCH_SIZE)
@@ -325,7 +328,7 @@ def measure(n: int, repeats: int = 7, seed: int = 0) -> dict[str, Any]:
     # Counts scatter one float per row; bound it by the M-float scatter's cost.
     critic_floor_s = (cfg.critic_passes * (gather_ns + scatter_ns[best]) + scatter_ns[best]) \
         * columns * agent_steps * 1e-9
-    bandwidth = bandwidth_gb_per_s(repeats)
+    bandwidth = bandwidth_gb_per_s(repeats, bandwidth_floats)
     moved = bytes_per_agent_step(columns, cfg.critic_passes, m)
     fastest = max(bandwidth.values())
     return {

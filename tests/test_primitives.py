@@ -75,3 +75,20 @@ def test_bytes_per_agent_step() -> None:
 def test_column_widths_from_offsets() -> None:
     offsets = np.array([0, 16, 32, 96, 80])
     assert primitives.column_widths(offsets, 111, np.array([0, 1, 2, 4])) == (16, 16, 48, 16)
+
+
+def test_measure_reports_every_formulation_and_consistent_ceilings() -> None:
+    result = primitives.measure(20, repeats=1, bandwidth_floats=2**16)
+    sums = result["td_sums_ns_per_row"]
+    assert set(sums) == set(primitives.FORMULATIONS) and all(v > 0 for v in sums.values())
+    assert result["best_td_sums"] == min(sums, key=sums.__getitem__)
+    assert result["scatter_ns_per_row"] == sums["row_scatter"]
+    assert result["bytes_per_agent_step"] == primitives.bytes_per_agent_step(6, 4, 3)
+    steps = 15 * 8 * 20  # H · B · n of one iteration
+    floor = (4 * (result["gather_ns_per_row"] + sums[result["best_td_sums"]])
+             + sums[result["best_td_sums"]]) * 6 * steps * 1e-9
+    assert result["critic_floor_s"] == pytest.approx(floor)
+    assert result["train_ceiling_agent_steps_per_s"] == pytest.approx(steps / floor)
+    fastest = max(result["bandwidth_gb_per_s"].values())
+    assert result["bandwidth_ceiling_agent_steps_per_s"] == pytest.approx(
+        fastest * 1e9 / result["bytes_per_agent_step"])
