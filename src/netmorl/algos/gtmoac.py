@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from netmorl.algos import features, runner
+from netmorl.algos import critic_solve, features, runner
 from netmorl.algos.policy import action_probs, discounted_returns, rollout
 from netmorl.algos.reduce import sum_last
 from netmorl.algos.registry import Algorithm, Update, check_preference
@@ -802,16 +802,23 @@ def estimate_gradients(
     *,
     max_passes: int = 2000,
     tol: float = 1e-5,
+    solve: Literal["auto", "td"] = "auto",
 ) -> np.ndarray:
     """GT-MOAC's per-objective gradient estimate at a frozen policy θ, critic at its fixed point.
 
     Samples ``episodes`` episodes under π_θ (``key`` drives them), forms the truncated rewards
-    (docs/method.md eq. (G.1)), runs the critic's batch TD(0) steps (G.8) from zero weights
-    on all episodes until ten passes change no weight by more than ``tol`` times the largest
-    weight (at most ``max_passes`` passes), and returns the actor gradient (G.9) under that
+    (docs/method.md eq. (G.1)), fits the critic to the fixed point of its batch TD(0) steps
+    (G.8) from zero weights on all episodes, and returns the actor gradient (G.9) under that
     critic: the number to compare with :func:`netmorl.exact.gradients`. Its error mixes
     sampling noise, which falls with ``episodes``, and the bias of the critic's feature class,
     which does not (:mod:`netmorl.truncation` computes the bias exactly).
+
+    The fixed point: for a time-crossed map (``-t``) it is solved step by step
+    (:func:`netmorl.algos.critic_solve.fixed_point`, docs/truncation.md eq. (T.1)), on
+    episodes sampled :data:`~netmorl.algos.critic_solve.CHUNK_EPISODES` at a time (chunk
+    ``c > 0`` driven by ``fold_in(key, c)``), so memory grows with the stored episodes only;
+    otherwise (or with ``solve="td"``) the TD passes run until ten passes change no weight by
+    more than ``tol`` times the largest weight (at most ``max_passes`` passes) on one batch.
 
     Args:
         key: PRNG key; env: the environment; cfg: the GT-MOAC config (``kappa``,
@@ -819,23 +826,28 @@ def estimate_gradients(
             read; the λ and actor fields are not).
         theta: ``[n, S, A]`` policy logits.
         episodes: number of sampled episodes (≥ 1).
-        max_passes, tol: the fixed-point iteration's limit and tolerance.
+        max_passes, tol: the TD iteration's limit and tolerance.
+        solve: ``"auto"`` (the step-by-step solve where the map allows) or ``"td"`` (the TD
+            passes for every map).
 
     Returns:
         ``[M, n, S, A]`` float64 gradient estimates.
     """
-    return make_gradient_estimator(env, cfg, episodes, max_passes=max_passes, tol=tol)(
-        key, theta)
+    return make_gradient_estimator(env, cfg, episodes, max_passes=max_passes, tol=tol,
+                                   solve=solve)(key, theta)
 
 
 def make_gradient_estimator(
-    env: NetworkedEnv, cfg: Config, episodes: int, *, max_passes: int = 2000, tol: float = 1e-5
+    env: NetworkedEnv, cfg: Config, episodes: int, *, max_passes: int = 2000,
+    tol: float = 1e-5, solve: Literal["auto", "td"] = "auto",
 ) -> Callable[[jax.Array, Any], np.ndarray]:
     """:func:`estimate_gradients` compiled once for ``(env, cfg, episodes)``: a function
     ``(key, theta) -> [M, n, S, A]`` to call at many θ."""
     _check(env, cfg)
     _check_int("episodes", episodes, minimum=1)
     _check_int("max_passes", max_passes, minimum=1)
+    if solve not in ("auto", "td"):
+        raise ValueError(f"solve must be 'auto' or 'td', got {solve!r}")
     spec = env.spec
     shape = (spec.n, spec.num_states, spec.num_actions)
     tables = make_tables(env, cfg)
@@ -866,7 +878,35 @@ def make_gradient_estimator(
             unfinished, fit, (zero, jnp.asarray(jnp.inf, jnp.float32), jnp.asarray(0)))
         return actor_gradients(theta, critic, fmap, states, actions, gamma, cfg.baseline, idx)
 
-    compiled = jax.jit(estimate)
+    def sample(tab: Tables, key: jax.Array, theta: jax.Array, count: int) -> tuple[Any, ...]:
+        traj = rollout(env.with_arrays(tab.env_arrays), theta, key, count,
+                       lambda r: truncated_rewards(r, tab.reward_index, tab.reward_mask),
+                       compact=True)
+        return traj.states[:-1], traj.actions, traj.rewards
+
+    def chunk_gradients(tab: Tables, theta: jax.Array, critic: jax.Array, states: jax.Array,
+                        actions: jax.Array) -> jax.Array:
+        return actor_gradients(theta, critic, tab.fmap, states, actions, gamma, cfg.baseline)
+
+    chunk = critic_solve.CHUNK_EPISODES
+    sizes = [min(chunk, episodes - start) for start in range(0, episodes, chunk)]
+    sample_jit = jax.jit(sample, static_argnums=3)
+    gradients_jit = jax.jit(chunk_gradients)
+
+    def solved(tab: Tables, key: jax.Array, theta: jax.Array) -> np.ndarray:
+        parts = [sample_jit(tab, key if c == 0 else jax.random.fold_in(key, c), theta, size)
+                 for c, size in enumerate(sizes)]
+        states, actions, rewards_bar = (jnp.concatenate(x, axis=1) for x in zip(*parts,
+                                                                                strict=True))
+        critic = critic_solve.fixed_point(tab.fmap, spec.num_states, states, actions,
+                                          rewards_bar, gamma)
+        total = np.zeros((spec.num_objectives,) + shape)
+        for (s, a, _), size in zip(parts, sizes, strict=True):
+            total += np.asarray(gradients_jit(tab, theta, critic, s, a), np.float64) * size
+        return total / episodes
+
+    exact_solve = solve == "auto" and cfg.features in critic_solve.TIME_CROSSED
+    compiled = solved if exact_solve else jax.jit(estimate)
 
     def call(key: jax.Array, theta: Any) -> np.ndarray:
         theta = jnp.asarray(theta, jnp.float32)
