@@ -3,19 +3,22 @@
 At κ = the interaction graph's diameter the time-crossed critic maps have no bias
 (docs/truncation.md), so the error of ``gtmoac.estimate_gradients`` there is sampling noise
 alone. This prints it for a doubling sequence of episode counts, with the wall time of each
-estimate (the critic run to its fixed point on all episodes)::
+estimate (the critic fitted to its fixed point on all episodes: for these ``-t`` maps the exact
+step-by-step solve of ``netmorl.algos.critic_solve``) and the process's peak memory so far::
 
     python -m benchmarks.sampled_gradient_error --episodes 2048,8192,32768
     python -m benchmarks.sampled_gradient_error --case "epidemic line n=5" --map hashed-t \
         --hash-bits 8
 
 Columns: instance, critic map, κ, episodes, max over objectives of
-‖ĝ^m − ∇J^m‖ / ‖∇J^m‖ at θ = 0 (``netmorl.truncation.relative_error``), seconds.
+‖ĝ^m − ∇J^m‖ / ‖∇J^m‖ at θ = 0 (``netmorl.truncation.relative_error``), seconds, peak
+resident memory of the process (MB, ``resource.getrusage``: a high-water mark over the run).
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import time
 
 import jax
@@ -52,14 +55,16 @@ def main() -> None:
     cfg = gtmoac.preset("default", kappa=kappa, features=fmap, hash_bits=args.hash_bits)
     theta = np.zeros((spec.n, spec.num_states, spec.num_actions))
     reference = exact.gradients(env, theta)
-    print("| instance | map | κ | episodes | relative error | seconds |")
-    print("|---|---|---|---|---|---|")
+    print("| instance | map | κ | episodes | relative error | seconds | peak MB |")
+    print("|---|---|---|---|---|---|---|")
     for episodes in (int(e) for e in args.episodes.split(",")):
         start = time.perf_counter()
         est = gtmoac.estimate_gradients(jax.random.key(args.seed), env, cfg, theta, episodes)
         error = float(tr.relative_error(est, reference).max())
+        seconds = time.perf_counter() - start
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB on Linux
         print(f"| {args.case} | `{fmap}` | {kappa} | {episodes} | {error:.3f} | "
-              f"{time.perf_counter() - start:.1f} |", flush=True)
+              f"{seconds:.1f} | {peak:.0f} |", flush=True)
 
 
 if __name__ == "__main__":
