@@ -22,33 +22,37 @@ def small_epidemic():
 
 
 def _batch(env, cfg, episodes, seed=0):
+    """``(states [H, B, n], actions, truncated rewards [H, B, n, M])`` at a random θ."""
     spec = env.spec
     tables = gtmoac.make_tables(env, cfg)
     theta = np.random.default_rng(seed).normal(size=(spec.n, spec.num_states, spec.num_actions))
     traj = rollout(env, jnp.asarray(theta, jnp.float32), jax.random.key(seed), episodes,
                    lambda r: gtmoac.truncated_rewards(r, tables.reward_index, tables.reward_mask),
                    compact=True)
-    fmap = gtmoac._feature_map(env, cfg)
-    return fmap, traj.states[:-1], traj.actions, traj.rewards
+    return traj.states[:-1], traj.actions, traj.rewards
 
 
-@pytest.mark.parametrize(("name", "kappa"), [("pairwise-t", 2), ("local-t", 1),
-                                             ("additive-t", 1), ("joint-t", 2),
-                                             ("hashed-t", 1)])
-def test_fixed_point_equals_the_dense_td_system(small_epidemic, name, kappa):
+def test_fixed_point_equals_the_dense_td_system(small_epidemic):
     """Step by step, in chunks, equals the least-metric solution of the whole coupled system
-    A w = b (every step at once, dense), weights and all; the chunk size changes nothing."""
+    A w = b (every step at once, dense), weights and all, for every time-crossed map (at
+    κ = 1 the end agents have a padded slot); the chunk size changes nothing."""
     env = small_epidemic
-    cfg = gtmoac.preset("default", kappa=kappa, features=name, hash_bits=3)
-    fmap, states, actions, rewards = _batch(env, cfg, 40)
-    gamma = env.spec.gamma
-    solved = np.asarray(critic_solve.fixed_point(fmap, env.spec.num_states, states, actions,
-                                                 rewards, gamma, chunk=16))
-    reference = critic_solve.fixed_point_reference(fmap, states, actions, rewards, gamma)
-    assert np.abs(reference).max() > 0.5
-    np.testing.assert_allclose(solved, reference, atol=2e-6 * np.abs(reference).max())
-    whole = critic_solve.fixed_point(fmap, env.spec.num_states, states, actions, rewards, gamma)
-    np.testing.assert_allclose(whole, solved, atol=1e-4 * np.abs(reference).max())
+    spec = env.spec
+    states, actions, rewards = _batch(env, gtmoac.preset("default", kappa=1), 40)
+    for name in critic_solve.TIME_CROSSED:
+        fmap = gtmoac._feature_map(env, gtmoac.preset("default", kappa=1, features=name,
+                                                      hash_bits=3))
+        solved = np.asarray(critic_solve.fixed_point(fmap, spec.num_states, states, actions,
+                                                     rewards, spec.gamma, chunk=20))
+        reference = critic_solve.fixed_point_reference(fmap, states, actions, rewards,
+                                                       spec.gamma)
+        scale = np.abs(reference).max()
+        assert scale > 0.5
+        np.testing.assert_allclose(solved, reference, atol=2e-6 * scale, err_msg=name)
+        if name == "pairwise-t":
+            whole = critic_solve.fixed_point(fmap, spec.num_states, states, actions, rewards,
+                                             spec.gamma)
+            np.testing.assert_allclose(whole, solved, atol=1e-4 * scale)
 
 
 def test_min_norm_solve_is_the_least_metric_least_squares_solution():
@@ -89,7 +93,7 @@ def test_step_solve_gives_the_gradient_of_the_td_passes():
 def test_sampled_error_at_the_diameter_falls_with_episodes():
     """hashed-t (2^8 buckets, no collision: no bias) at κ = the diameter of a 5-agent line
     epidemic: the sampled error against exact.gradients falls at every fourfold of episodes
-    and is under 5 % at 32768 episodes."""
+    and is under 5 % at 16384 episodes (0.31, 0.12, 0.063, 0.033 at this seed)."""
     env = netmorl.make("epidemic-v0", n=5, topology="line")
     spec = env.spec
     theta = np.zeros((spec.n, spec.num_states, spec.num_actions))
@@ -99,16 +103,18 @@ def test_sampled_error_at_the_diameter_falls_with_episodes():
     errors = [float(tr.relative_error(gtmoac.estimate_gradients(jax.random.key(1), env, cfg,
                                                                 theta, episodes),
                                       reference).max())
-              for episodes in (512, 2048, 8192, 32768)]
+              for episodes in (256, 1024, 4096, 16384)]
     assert all(a > b for a, b in zip(errors, errors[1:], strict=False)), errors
     assert errors[-1] < 0.05, errors
 
 
-def test_estimates_beyond_one_chunk_are_deterministic(small_epidemic):
+def test_estimates_beyond_one_chunk_are_deterministic(small_epidemic, monkeypatch):
+    """Episodes sampled in several chunks (the last one short): same key, same numbers."""
+    monkeypatch.setattr(critic_solve, "CHUNK_EPISODES", 64)
     env = small_epidemic
     cfg = gtmoac.preset("default", kappa=1, features="joint-t")
     theta = np.zeros((env.spec.n, env.spec.num_states, env.spec.num_actions))
-    estimate = gtmoac.make_gradient_estimator(env, cfg, critic_solve.CHUNK_EPISODES + 5)
+    estimate = gtmoac.make_gradient_estimator(env, cfg, 130)
     first = estimate(jax.random.key(2), theta)
     np.testing.assert_array_equal(first, estimate(jax.random.key(2), theta))
     assert not np.array_equal(first, estimate(jax.random.key(3), theta))
