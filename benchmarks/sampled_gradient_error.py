@@ -2,13 +2,14 @@
 
 At κ = the interaction graph's diameter the time-crossed critic maps have no bias
 (docs/truncation.md), so the error of ``gtmoac.estimate_gradients`` there is sampling noise
-alone. This prints it for a doubling sequence of episode counts, with the wall time of each
+alone. This prints it for increasing episode counts, with the wall time of each
 estimate (the critic fitted to its fixed point on all episodes: for these ``-t`` maps the exact
 step-by-step solve of ``netmorl.algos.critic_solve``) and the process's peak memory so far::
 
-    python -m benchmarks.sampled_gradient_error --episodes 2048,8192,32768
+    python -m benchmarks.sampled_gradient_error --episodes 2048,8192,32768,131072
+    python -m benchmarks.sampled_gradient_error --case 5-5-5-3 --episodes 2048,8192,32768,131072
     python -m benchmarks.sampled_gradient_error --case "epidemic line n=5" --map hashed-t \
-        --hash-bits 8
+        --hash-bits 8 --episodes 2048,8192,32768,131072
 
 Columns: instance, critic map, κ, episodes, max over objectives of
 ‖ĝ^m − ∇J^m‖ / ‖∇J^m‖ at θ = 0 (``netmorl.truncation.relative_error``), seconds, peak
