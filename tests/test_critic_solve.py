@@ -129,3 +129,18 @@ def test_bad_solve_and_map_are_refused(small_epidemic):
     fmap = gtmoac._feature_map(env, gtmoac.preset("default", features="pairwise"))
     with pytest.raises(ValueError, match="time-crossed map"):
         critic_solve.cell_layout(fmap, env.spec.num_states, env.spec.horizon)
+
+
+def test_cells_too_large_are_refused_and_estimates_fall_back_to_td(small_epidemic,
+                                                                   monkeypatch):
+    env = small_epidemic
+    spec = env.spec
+    fmap = gtmoac._feature_map(env, gtmoac.preset("default", kappa=1, features="pairwise-t"))
+    assert critic_solve.solvable(fmap, spec.num_states, spec.horizon)
+    monkeypatch.setattr(critic_solve, "MAX_GRAM_ENTRIES", 10)
+    assert not critic_solve.solvable(fmap, spec.num_states, spec.horizon)
+    states, actions, rewards = _batch(env, gtmoac.preset("default", kappa=1), 4)
+    with pytest.raises(ValueError, match="Gram entries per step"):
+        critic_solve.fixed_point(fmap, spec.num_states, states, actions, rewards, spec.gamma)
+    joint = gtmoac._feature_map(env, gtmoac.preset("default", kappa=1, features="joint-t"))
+    assert critic_solve.solvable(joint, spec.num_states, spec.horizon)  # one feature a cell

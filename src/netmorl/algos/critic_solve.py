@@ -44,6 +44,7 @@ __all__ = [
     "fixed_point",
     "fixed_point_reference",
     "min_norm_solve",
+    "solvable",
 ]
 
 #: The maps whose fixed point :func:`fixed_point` solves (every block crossed with t).
@@ -51,6 +52,10 @@ TIME_CROSSED: tuple[str, ...] = tuple(m for m in features.FEATURE_MAPS if m.ends
 
 #: Episodes per chunk when sums over samples are accumulated.
 CHUNK_EPISODES = 8192
+
+#: Largest number of Gram entries of one step (``n · C · d²``) :func:`fixed_point` stores:
+#: 128 MB in float32, 256 MB in float64 (``5-5-5-3``'s ``pairwise-t`` at κ = 4: 5.7·10⁶).
+MAX_GRAM_ENTRIES = 2**25
 
 
 @dataclass(frozen=True)
@@ -107,6 +112,19 @@ def cell_layout(fmap: features.FeatureMap, num_states: int, horizon: int) -> Cel
                  base=tuple(int(v) for v in offset[0]),
                  time_stride=tuple(int(v) for v in fmap.step_stride),
                  local=tuple(int(v) for v in local))
+
+
+def _gram_entries(layout: Cells, num_agents: int) -> int:
+    return num_agents * layout.cells * layout.dim**2 if layout.dim > 1 else 0
+
+
+def solvable(fmap: features.FeatureMap, num_states: int, horizon: int) -> bool:
+    """Whether :func:`fixed_point` takes this map: time-crossed, with one step's Gram
+    matrices within :data:`MAX_GRAM_ENTRIES`."""
+    if fmap.name not in TIME_CROSSED:
+        return False
+    layout = cell_layout(fmap, num_states, horizon)
+    return _gram_entries(layout, fmap.num_agents) <= MAX_GRAM_ENTRIES
 
 
 def _positions(fmap: features.FeatureMap, layout: Cells, states: jax.Array,
@@ -218,10 +236,18 @@ def fixed_point(
 
     Returns:
         ``[D, n, M]`` float32 critic weights (feature-major, as the critic stores them).
+
+    Raises:
+        ValueError: a map that is not time-crossed, or Gram matrices of one step with more
+            than :data:`MAX_GRAM_ENTRIES` entries.
     """
     horizon, batch, n = actions.shape
     num_obj = rewards.shape[-1]
     layout = cell_layout(fmap, num_states, horizon)
+    if _gram_entries(layout, n) > MAX_GRAM_ENTRIES:
+        raise ValueError(
+            f"{fmap.name} at kappa={fmap.kappa} needs {_gram_entries(layout, n)} Gram entries "
+            f"per step (> {MAX_GRAM_ENTRIES}) for the step-by-step solve; use the TD passes")
     fmap = fmap.on_device()
     gamma = jnp.asarray(gamma, jnp.float32)
     dense = layout.dim > 1

@@ -813,7 +813,8 @@ def estimate_gradients(
     sampling noise, which falls with ``episodes``, and the bias of the critic's feature class,
     which does not (:mod:`netmorl.truncation` computes the bias exactly).
 
-    The fixed point: for a time-crossed map (``-t``) it is solved step by step
+    The fixed point: for a time-crossed map (``-t``) whose cells fit
+    (:func:`~netmorl.algos.critic_solve.solvable`) it is solved step by step
     (:func:`netmorl.algos.critic_solve.fixed_point`, docs/truncation.md eq. (T.1)), on
     episodes sampled :data:`~netmorl.algos.critic_solve.CHUNK_EPISODES` at a time (chunk
     ``c > 0`` driven by ``fold_in(key, c)``), so memory grows with the stored episodes only;
@@ -905,7 +906,8 @@ def make_gradient_estimator(
             total += np.asarray(gradients_jit(tab, theta, critic, s, a), np.float64) * size
         return total / episodes
 
-    exact_solve = solve == "auto" and cfg.features in critic_solve.TIME_CROSSED
+    exact_solve = solve == "auto" and critic_solve.solvable(tables.fmap, spec.num_states,
+                                                            spec.horizon)
     compiled = solved if exact_solve else jax.jit(estimate)
 
     def call(key: jax.Array, theta: Any) -> np.ndarray:
