@@ -55,7 +55,7 @@ def measure(n: int, repeats: int = 7, seed: int = 0) -> dict[str, Any]:
     import jax.numpy as jnp
     import numpy as np
 
-    from netmorl.algos import gtmoac
+    from netmorl.algos import gtmoac, weighting
     from netmorl.algos.reduce import sum_last
     from netmorl.envs import RobotPaths
     from netmorl.mo import min_norm_weights
@@ -70,7 +70,7 @@ def measure(n: int, repeats: int = 7, seed: int = 0) -> dict[str, Any]:
     def blocks_from(pair: Callable[[Any, Any], Any]) -> Callable[[Any], Any]:
         def local(g: Any) -> Any:
             flat = g.reshape(num_obj, n, -1)
-            return gtmoac._symmetric({(m, k): pair(flat[m], flat[k])
+            return weighting._symmetric({(m, k): pair(flat[m], flat[k])
                                       for m, k in zip(rows, cols, strict=True)}, num_obj)
         return local
 
@@ -84,7 +84,7 @@ def measure(n: int, repeats: int = 7, seed: int = 0) -> dict[str, Any]:
 
     def whole_sums(g: Any) -> Any:
         flat = g.reshape(num_obj, -1)
-        return gtmoac._symmetric({(m, k): jnp.sum(flat[m] * flat[k])
+        return weighting._symmetric({(m, k): jnp.sum(flat[m] * flat[k])
                                   for m, k in zip(rows, cols, strict=True)}, num_obj)
 
     fused_sum = blocks_from(lambda a, b: jnp.sum(a * b, axis=-1))

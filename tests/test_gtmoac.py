@@ -14,7 +14,7 @@ import pytest
 
 import netmorl
 from netmorl import exact, graphs
-from netmorl.algos import features, gtmoac
+from netmorl.algos import features, gtmoac, weighting
 from netmorl.algos.policy import policy_gradient, rollout
 from netmorl.mo import min_norm_weights, min_norm_weights_np
 
@@ -455,7 +455,7 @@ def test_central_gram_by_product_or_local_blocks_is_the_gram(monkeypatch, from_l
     """Large gradients sum G from the local blocks, small ones take one product: both are
     g gᵀ. (S·A = 70 > 64: the local sums take two stages of the tree.)"""
     if from_local:
-        monkeypatch.setattr(gtmoac, "_LOCAL_GRAM_SIZE", 0)
+        monkeypatch.setattr(weighting, "_LOCAL_GRAM_SIZE", 0)
     rng = np.random.default_rng(2)
     grads = rng.normal(size=(3, 7, 10, 7))
     cfg = gtmoac.Config(lambda_momentum=1.0)

@@ -35,14 +35,21 @@ import jax.numpy as jnp
 import numpy as np
 
 from netmorl.algos import critic_solve, features, runner
-from netmorl.algos.policy import action_probs, discounted_returns, rollout
-from netmorl.algos.reduce import sum_last
+from netmorl.algos.actor import OWN_ACTION_MAPS, actor_coefficients, actor_gradients
+from netmorl.algos.communication import communication
+from netmorl.algos.policy import discounted_returns, rollout
 from netmorl.algos.registry import Algorithm, Update, check_preference
 from netmorl.algos.registry import check_int as _check_int
 from netmorl.algos.registry import is_real as _is_real
+from netmorl.algos.weighting import (
+    consensus_average,
+    consensus_error,
+    local_grams,
+    metropolis_weights,
+    pareto_weights,
+)
 from netmorl.config import check_choices, documented
 from netmorl.envs.base import NetworkedEnv
-from netmorl.mo import min_norm_weights
 
 __all__ = [
     "ALGORITHM",
@@ -280,7 +287,7 @@ def init(key: jax.Array, env: NetworkedEnv, cfg: Config) -> State:
 
 # ---- critic maths (G.1 – G.8) ----------------------------------------------------------------
 def truncated_rewards(rewards: jax.Array, index: Any, mask: Any) -> jax.Array:
-    """``r̄_i^m(t) = (1/n) Σ_{j ∈ N_i^{κ_r}} r_j^m(t)`` (2.1).
+    """``r̄_i^m(t) = (1/n) Σ_{j ∈ N_i^{κ_r}} r_j^m(t)`` (G.1).
 
     Args:
         rewards: ``[..., n, M]`` local reward vectors.
@@ -310,7 +317,7 @@ def fit_critic(
     cfg: Config,
     idx: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """``cfg.critic_passes`` normalised TD(0) steps on one batch (2.3).
+    """``cfg.critic_passes`` normalised TD(0) steps on one batch (G.8).
 
     Args:
         critic: ``[D, n, M]``; states ``[H (+ 1), B, n]``; actions ``[H, B, n]``;
@@ -324,359 +331,6 @@ def fit_critic(
         critic, fmap, states, actions, rewards_bar, gamma, cfg.critic_lr, cfg.critic_passes,
         idx=idx,
     )
-
-
-# ---- actor maths (G.9) -----------------------------------------------------------------------
-def actor_coefficients(
-    q_taken: jax.Array, q_mean: jax.Array | None, discount: jax.Array
-) -> jax.Array:
-    """``γ_m^t (Q̂_i^m − b_i^m)``, the weight of each score ``∇ log π_i`` in (G.9).
-
-    Args:
-        q_taken: ``[..., n, M]`` critic value of the action taken, ``Q̂_i(s_N, a_i)``.
-        q_mean: ``[..., n, M]`` state baseline ``Σ_a π_i(a|s_i) Q̂_i(s_N, a)``, or None.
-        discount: ``γ_m^t`` broadcastable to ``q_taken`` (``[M]`` at one step).
-    """
-    advantage = q_taken if q_mean is None else q_taken - q_mean
-    return discount * advantage
-
-
-def actor_gradients(
-    theta: jax.Array,
-    critic: jax.Array,
-    fmap: features.FeatureMap,
-    states: jax.Array,
-    actions: jax.Array,
-    gamma: jax.Array,
-    baseline: bool,
-    idx: jax.Array | None = None,
-) -> jax.Array:
-    """``g_i^m = (1/B) Σ_b Σ_t γ_m^t (Q̂_i^m − b_i^m) ∇_{θ_i} log π_i(a_i | s_i)`` (G.9).
-
-    The score-function sum uses the identity of :func:`netmorl.algos.policy.policy_gradient`:
-    with ``∇_{θ_i[s,·]} log π_i(a|s) = e_a − π_i(·|s)``,
-    ``g_i[s, a] = N_i[s, a] − π_i(a|s) Σ_{a'} N_i[s, a']`` where
-    ``N_i[s, a] = (1/B) Σ_{b,t: s_i=s, a_i=a} γ^t (Q̂ − b)``. Here ``N`` is accumulated by
-    scatter-adds one step and a few episodes at a time (the coefficients never form an
-    ``[H, B, n, M]`` array, the critic is read for every own action only per chunk, and
-    there is no ``[H, B, n, A, M]`` array), which keeps the actor's memory at the size of θ
-    times M at any n.
-
-    Args:
-        theta: ``[n, S, A]``; critic: ``[D, n, M]``.
-        states: ``[H (+ 1), B, n]`` (``s_H`` unused); actions: ``[H, B, n]``; gamma: ``[M]``.
-        baseline: subtract the state baseline.
-        idx: the batch's :func:`~netmorl.algos.features.batch_indices`, if computed.
-
-    Returns:
-        ``[M, n, S, A]`` gradient estimates.
-    """
-    horizon, batch, n = actions.shape
-    _, num_states, num_actions = theta.shape
-    if baseline and fmap.name in OWN_ACTION_MAPS:
-        return _own_action_gradients(theta, critic, fmap, states, actions, gamma)
-    chunk = features.batch_chunk(batch, n * num_actions * fmap.num_slots)
-    agent_row = jnp.arange(n, dtype=jnp.int32) * num_states
-    if idx is None:
-        idx = features.batch_indices(fmap, states, actions)
-
-    def body(counts: jax.Array, t: jax.Array, j: jax.Array) -> tuple[jax.Array, None]:
-        s = features.batch_slice(states, t, j, chunk).astype(jnp.int32)
-        a = features.batch_slice(actions, t, j, chunk).astype(jnp.int32)
-        idx_t = features.batch_slice(idx, t, j, chunk)
-        q_all = features.step_action_values(critic, fmap, idx_t, a, t)  # [c, n, A, M]
-        q_taken = jnp.take_along_axis(q_all, a[..., None, None], axis=-2)[..., 0, :]
-        q_mean = None
-        if baseline:
-            q_mean = jnp.einsum("cna,cnam->cnm", action_probs(theta, s), q_all)
-        coef = actor_coefficients(q_taken, q_mean, gamma ** t.astype(gamma.dtype))
-        rows = ((agent_row + s) * num_actions + a).reshape(-1)  # 1-D: the fast scatter form
-        return counts.at[rows].add(coef.reshape(rows.shape[0], -1)), None
-
-    init = jnp.zeros((n * num_states * num_actions, gamma.shape[0]), jnp.float32)
-    counts, _ = features.scan_batch(body, init, horizon, batch, chunk)
-    counts = counts.reshape(n, num_states, num_actions, -1) / batch  # N_i[s, a, m]
-    probs = jax.nn.softmax(theta, axis=-1)[..., None]
-    grad = counts - probs * counts.sum(axis=2, keepdims=True)
-    return jnp.moveaxis(grad, -1, 0)
-
-
-#: Feature maps whose only action-dependent block is agent i's own ``(s_i, a_i)`` (``local``)
-#: or ``a_i`` (``additive``): with the baseline, the advantage is a table over (i, s_i, a_i).
-OWN_ACTION_MAPS: tuple[str, ...] = ("local", "additive")
-
-
-def _own_action_gradients(
-    theta: jax.Array,
-    critic: jax.Array,
-    fmap: features.FeatureMap,
-    states: jax.Array,
-    actions: jax.Array,
-    gamma: jax.Array,
-) -> jax.Array:
-    """(G.9) with the baseline for a map in :data:`OWN_ACTION_MAPS`, in closed form.
-
-    Blocks without ``a_i`` add the same value to ``Q̂_i(s_N, a)`` for every a, so they cancel
-    in ``Q̂ − Σ_a π Q̂``: the advantage is ``Adv_i[s, a] = u_i[s, a] − Σ_{a'} π_i(a'|s)
-    u_i[s, a']`` with ``u_i[s, a]`` the own block's weight, whatever the neighbours' states.
-    Then ``N_i[s, a, m] = Adv_i[s, a, m] · C_i[s, a, m]`` with the discounted visit counts
-    ``C_i[s, a, m] = (1/B) Σ_{b,t: s_i=s, a_i=a} γ_m^t``: one scatter per agent-step and no
-    critic gathers at all. The general path gives the same numbers
-    (``tests/test_gtmoac.py``).
-
-    Agents are taken :data:`~netmorl.algos.features.CRITIC_BLOCK` at a time (each one's
-    gradient reads only its own states, actions, θ and weights): the visit sums and the
-    advantage are a block's, a few MB, and only the ``[M, n, S, A]`` gradients are whole.
-    """
-    horizon, batch, n = actions.shape
-    _, num_states, num_actions = theta.shape
-    column = int(np.flatnonzero(fmap.action_stride)[0])  # the own block
-    start = jnp.asarray(fmap.offset)[0, column]  # the same for every agent
-    state_stride = jnp.asarray(fmap.stride)[0, column, 0]  # A (local) or 0 (additive)
-    rows = (start + state_stride * jnp.arange(num_states)[:, None]
-            + jnp.arange(num_actions)[None, :])  # [S, A]
-    discounts = gamma[None, :] ** jnp.arange(horizon, dtype=gamma.dtype)[:, None]  # [H, M]
-
-    def block_gradients(first: Any, count: int) -> jax.Array:
-        """``[M, count, S, A]`` gradients of agents ``first … first + count − 1``."""
-        def agents(x: jax.Array, axis: int) -> jax.Array:
-            return jax.lax.dynamic_slice_in_dim(x, first, count, axis=axis)
-
-        own = jnp.moveaxis(agents(critic, 1)[rows], 2, 0)  # [count, S, A, M]
-        probs = jax.nn.softmax(agents(theta, 0), axis=-1)  # [count, S, A]
-        advantage = own - jnp.sum(probs[..., None] * own, axis=2, keepdims=True)
-        agent_row = jnp.arange(count, dtype=jnp.int32) * num_states
-        s_all, a_all = agents(states[:horizon], 2), agents(actions, 2)  # [H, B, count]
-
-        def body(visits: jax.Array, t: jax.Array) -> tuple[jax.Array, None]:
-            s_t, a_t = s_all[t].astype(jnp.int32), a_all[t].astype(jnp.int32)
-            flat = ((agent_row + s_t) * num_actions + a_t).reshape(-1)  # [B·count]
-            weight = jnp.broadcast_to(discounts[t], (flat.shape[0], gamma.shape[0]))
-            return visits.at[flat].add(weight), None
-
-        init = jnp.zeros((count * num_states * num_actions, gamma.shape[0]), jnp.float32)
-        visits, _ = jax.lax.scan(body, init, jnp.arange(horizon))
-        visits = visits.reshape(count, num_states, num_actions, -1) / batch  # C_i[s, a, m]
-        counts = advantage * visits  # N_i[s, a, m]
-        grad = counts - probs[..., None] * counts.sum(axis=2, keepdims=True)
-        return jnp.moveaxis(grad, -1, 0)
-
-    block = max(1, min(features.CRITIC_BLOCK, n))
-    full, rest = divmod(n, block)
-    if full == 1 and rest == 0:
-        return block_gradients(0, n)
-
-    def one_block(k: jax.Array, grads: jax.Array) -> jax.Array:
-        return jax.lax.dynamic_update_slice_in_dim(grads, block_gradients(k * block, block),
-                                                   k * block, axis=1)
-
-    grads = jnp.zeros((gamma.shape[0],) + theta.shape, jnp.float32)
-    grads = jax.lax.fori_loop(0, full, one_block, grads)
-    if rest:
-        grads = grads.at[:, full * block:].set(block_gradients(full * block, rest))
-    return grads
-
-
-# ---- Pareto weights (G.12) -------------------------------------------------------------------
-def local_grams(grads: jax.Array) -> jax.Array:
-    """Each agent's block of the Gram matrix, ``⟨g_i^m, g_i^{m'}⟩``: ``[M, n, S, A]`` →
-    ``[n, M, M]``; ``G = Σ_i`` of it.
-
-    One pair of objectives at a time (the matrix is symmetric), each sum over ``(s, a)`` a
-    tree of adds (:func:`~netmorl.algos.reduce.sum_last`): on CPU, ``jnp.sum`` of a product
-    or an einsum (a dot batched over n) is several times slower. Built as ``[n, M, M]``,
-    XLA computes every entry of an agent in one pass over its gradients (six separate
-    ``[n]`` sums would stream the gradients six times: 1.9x slower at 10^5 agents)."""
-    num_obj = grads.shape[0]
-    flat = grads.reshape(num_obj, grads.shape[1], -1)  # [M, n, S·A]
-    return _symmetric({(m, k): sum_last(flat[m] * flat[k])
-                       for m in range(num_obj) for k in range(m, num_obj)}, num_obj)
-
-
-def _symmetric(upper: dict[tuple[int, int], jax.Array], num_obj: int) -> jax.Array:
-    """The symmetric ``[..., M, M]`` matrix whose entries ``(m, k)``, ``m ≤ k``, are
-    ``upper[m, k]`` (each ``[...]``), built by stacking (no scatter)."""
-    rows = [jnp.stack([upper[min(m, k), max(m, k)] for k in range(num_obj)], axis=-1)
-            for m in range(num_obj)]
-    return jnp.stack(rows, axis=-2)
-
-
-def metropolis_weights(graph: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Metropolis consensus weights on the interaction graph, as padded neighbour arrays.
-
-    ``W_ij = 1 / (1 + max(d_i, d_j))`` on each edge, ``W_ii = 1 − Σ_j W_ij``: symmetric and
-    doubly stochastic, so repeated averaging keeps the mean and, on a connected graph,
-    converges to it.
-
-    Returns:
-        ``(neighbours [n, K], weights [n, K])``: 1-hop neighbours (padded with the agent
-        itself) and ``W_ij`` (0 on padding). The self weight is implicit.
-    """
-    nbh = graph.neighbourhoods(1)
-    index, mask = nbh.index[:, 1:], nbh.mask[:, 1:]
-    if index.shape[1] == 0:  # no edges at all
-        index, mask = nbh.index[:, :1], np.zeros_like(nbh.mask[:, :1])
-    degree = graph.degrees()
-    weights = np.where(mask, 1.0 / (1.0 + np.maximum(degree[:, None], degree[index])), 0.0)
-    return index.astype(np.int32), weights
-
-
-def consensus_average(values: jax.Array, neighbours: Any, weights: Any, rounds: Any) -> jax.Array:
-    """``rounds`` rounds of ``x_i ← x_i + Σ_j W_ij (x_j − x_i)`` (Metropolis averaging).
-
-    Args:
-        values: ``[n, ...]`` each agent's value.
-        neighbours, weights: ``[n, K]`` from :func:`metropolis_weights`.
-        rounds: K ≥ 0 (a Python int, or traced).
-
-    Returns:
-        ``[n, ...]``: every round preserves the mean over agents.
-    """
-    nbrs = jnp.asarray(neighbours)
-    w = jnp.asarray(weights, values.dtype).reshape(weights.shape + (1,) * (values.ndim - 1))
-
-    def one_round(_: int, x: jax.Array) -> jax.Array:
-        # One neighbour slot at a time: no [n, K, ...] temporary, gathers of whole rows.
-        # (Rounds stay in a loop: unrolled, XLA fuses gathers of gathers and recomputes.)
-        total = x
-        for k in range(nbrs.shape[1]):
-            total = total + w[:, k] * (x[nbrs[:, k]] - x)
-        return total
-
-    return jax.lax.fori_loop(0, rounds, one_round, values)
-
-
-def pareto_weights(
-    grads: jax.Array,
-    lam: jax.Array,
-    cfg: Config,
-    consensus: tuple[Any, Any] | None = None,
-    preference: jax.Array | None = None,
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Every agent's Pareto weights (G.12)–(G.14), with momentum ``λ ← (1 − η_λ) λ + η_λ λ̂``.
-
-    Args:
-        grads: ``[M, n, S, A]`` sampled gradients.
-        lam: ``[n, M]`` previous weights.
-        cfg: uses ``lambda_mode``, ``lambda_momentum``, ``consensus_rounds``.
-        consensus: :func:`metropolis_weights` of the graph (``consensus`` mode).
-        preference: ``[M]`` fixed λ (``fixed`` mode).
-
-    Returns:
-        ``(lam [n, M], ps_sample, lam_central [M])``: the new weights; the Pareto-stationarity
-        of the sampled gradients ``min_λ ‖Σ_m λ_m g^m‖² = λ̂ᵀGλ̂`` (an *estimate*: the noise
-        in the gradients biases it upwards; taken from G, which makes float32 rounding
-        matter only below ~1e-7·tr G, far under that noise); and the central min-norm
-        weights behind it.
-
-    G is built once: by one ``[M, ·] @ [·, M]`` product for small gradients, else as the
-    sum of the local blocks :func:`local_grams` (which consensus mode needs anyway). On CPU
-    the product is the faster at 6·10⁴ numbers per objective, 1.5x slower at 6·10⁵ and 5x
-    slower at 6·10⁶ (``python -m benchmarks.reductions``).
-
-    Consensus mode averages the ``M(M+1)/2`` distinct entries of each symmetric block, not
-    all ``M²``: every round moves that many numbers per edge.
-    """
-    num_obj, n = grads.shape[0], lam.shape[0]
-    flat = grads.reshape(num_obj, -1)
-    local = None
-    if cfg.lambda_mode == "consensus" or flat.shape[1] >= _LOCAL_GRAM_SIZE:
-        local = local_grams(grads)  # [n, M, M]
-        gram = local.sum(axis=0)
-    else:
-        gram = flat @ flat.T
-    lam_central = min_norm_weights(gram)
-    ps = jnp.maximum(lam_central @ gram @ lam_central, 0.0)
-    if cfg.lambda_mode == "fixed":
-        if preference is None:
-            raise ValueError("lambda_mode 'fixed' needs the preference weights")
-        return jnp.broadcast_to(preference, lam.shape), ps, lam_central
-    if cfg.lambda_mode == "central":
-        lam_hat = jnp.broadcast_to(lam_central, lam.shape)
-    else:
-        if consensus is None or local is None:  # (local is always set in this mode)
-            raise ValueError("lambda_mode 'consensus' needs the graph's metropolis_weights")
-        # Each agent holds n·G_i so that the consensus average is G itself; its distinct
-        # entries are averaged, not all M².
-        upper = [(m, k) for m in range(num_obj) for k in range(m, num_obj)]
-        packed = jnp.stack([local[:, m, k] for m, k in upper], axis=-1)  # [n, M(M+1)/2]
-        held = consensus_average(n * packed, *consensus, cfg.consensus_rounds)
-        lam_hat = jax.vmap(min_norm_weights)(
-            _symmetric({mk: held[:, p] for p, mk in enumerate(upper)}, num_obj))
-    eta = cfg.lambda_momentum
-    return (1.0 - eta) * lam + eta * lam_hat, ps, lam_central
-
-
-def consensus_error(lam: jax.Array, lam_prev: jax.Array, lam_central: jax.Array,
-                    cfg: Config) -> jax.Array:
-    """``max_i ‖λ̂_i − λ̂‖_∞``: how far the weights the agents found this iteration (before
-    momentum, recovered from :func:`pareto_weights`' output as
-    ``λ̂_i = (λ_i − (1 − η_λ) λ_prev,i) / η_λ``) are from the central min-norm weights of the
-    same gradients. 0 in ``central`` mode by construction; in ``consensus`` mode it is what
-    K rounds of averaging leave; not reported (0) in ``fixed`` mode."""
-    if cfg.lambda_mode != "consensus":
-        return jnp.zeros((), lam.dtype)
-    eta = cfg.lambda_momentum
-    lam_hat = (lam - (1.0 - eta) * lam_prev) / eta
-    return jnp.max(jnp.abs(lam_hat - lam_central[None, :]))
-
-
-#: Gradient size (numbers per objective) from which the central Gram is summed from the
-#: local blocks rather than computed by a product.
-_LOCAL_GRAM_SIZE = 2**19
-
-
-# ---- communication ---------------------------------------------------------------------------
-def communication(env: NetworkedEnv, cfg: Config) -> dict[str, float]:
-    """Numbers each agent sends and receives per iteration (docs/method.md, section 2.6).
-
-    Counted as sent, on every link a number crosses:
-
-    * critic states: agent i needs ``s_j(t)`` of every ``j ∈ N_i^κ \\ {i}`` at each of the
-      ``B·H`` steps. No neighbour *actions* are needed: the critic is action-averaged (G.3).
-      A number travels from its source along a shortest-path tree
-      (:meth:`~netmorl.graphs.InteractionGraph.relay_counts`): agent i receives
-      ``|N_i^κ| − 1`` per step and sends its own and those it relays;
-    * rewards: ``r_j^m(t)`` of every ``j ∈ N_i^{κ_r} \\ {i}``, ``B·H·M`` per source, routed
-      the same way;
-    * λ: ``consensus`` sends ``K·deg_i·M(M+1)/2`` (the distinct entries of one symmetric
-      M×M block per neighbour per round, what :func:`pareto_weights` averages); ``central``
-      sends its block's ``M(M+1)/2`` up to a coordinator and receives ``M`` back; ``fixed``
-      nothing.
-
-    Returns ``comm_{sent,received}_{mean,max}``, ``comm_total`` (every number on every link,
-    the coordinator's included) and the per-agent means ``comm_states``, ``comm_rewards``,
-    ``comm_lambda`` (received).
-    """
-    spec = env.spec
-    m, steps = spec.num_objectives, cfg.batch_size * spec.horizon
-    block = m * (m + 1) // 2  # distinct entries of a symmetric M×M Gram block
-    graph = spec.graph
-    others_k = graph.neighbourhoods(cfg.kappa).sizes - 1
-    others_r = graph.neighbourhoods(cfg.reward_radius).sizes - 1
-    states, states_sent = steps * others_k, steps * graph.relay_counts(cfg.kappa)
-    rewards, rewards_sent = steps * m * others_r, steps * m * graph.relay_counts(cfg.reward_radius)
-    if cfg.lambda_mode == "consensus":
-        lam_sent = lam_recv = cfg.consensus_rounds * graph.degrees() * block
-        coordinator = 0
-    elif cfg.lambda_mode == "central":
-        lam_sent, lam_recv = np.full(spec.n, block), np.full(spec.n, m)
-        coordinator = spec.n * block  # what the coordinator receives
-    else:
-        lam_sent = lam_recv = np.zeros(spec.n, np.int64)
-        coordinator = 0
-    sent = states_sent + rewards_sent + lam_sent
-    received = states + rewards + lam_recv
-    return {
-        "comm_sent_mean": float(sent.mean()),
-        "comm_sent_max": float(sent.max()),
-        "comm_received_mean": float(received.mean()),
-        "comm_received_max": float(received.max()),
-        "comm_total": float(received.sum() + coordinator),
-        "comm_states": float(states.mean()),
-        "comm_rewards": float(rewards.mean()),
-        "comm_lambda": float(lam_recv.mean()),
-    }
 
 
 # ---- update ----------------------------------------------------------------------------------
