@@ -8,6 +8,8 @@ Markers in the Markdown sources are replaced, so these pages can never drift fro
 * ``<!-- config-fields: ALGO -->``: a table of an algorithm's ``Config`` fields (type,
   default, documentation), read from the dataclass;
 * ``<!-- cli-reference -->``: the ``--help`` text of ``netmorl`` and of every subcommand;
+* ``<!-- env-arguments -->``: a table per registered environment of its ``Arguments``
+  fields (type, default, documentation), read from the dataclass;
 * ``<!-- study-report: PATH -->``: the body of a ``report.md`` written by
   ``netmorl reproduce`` (PATH relative to docs/), its image links made relative to the page.
 """
@@ -31,6 +33,8 @@ def on_page_markdown(markdown: str, page: Any, config: Any, files: Any) -> str:
         markdown = markdown.replace("<!-- gtmoac-presets -->", presets_table("gtmoac"))
     if "<!-- cli-reference -->" in markdown:
         markdown = markdown.replace("<!-- cli-reference -->", cli_reference())
+    if "<!-- env-arguments -->" in markdown:
+        markdown = markdown.replace("<!-- env-arguments -->", env_arguments_tables())
     markdown = re.sub(
         r"<!-- config-fields: (\w+) -->", lambda match: config_table(match.group(1)), markdown
     )
@@ -89,6 +93,30 @@ def config_table(algo: str) -> str:
         doc = re.sub(r"``([^`|]+)``", r"`\1`", f.doc).replace("``", "").replace("|", "\\|")
         rows.append(f"| `{f.name}` / `{option}` | {kind} | `{f.default!r}` | {doc} |")
     return "\n".join(rows)
+
+
+def _cell(text: str) -> str:
+    """Text for a Markdown table cell: ``|`` escaped, reST code spans as Markdown ones."""
+    return re.sub(r"``([^`|]+)``", r"`\1`", text).replace("``", "").replace("|", "\\|")
+
+
+def env_arguments_tables() -> str:
+    """One Markdown table per registered environment that declares its ``Arguments``:
+    argument, type, default, meaning."""
+    from netmorl.envs import arguments, registry
+
+    parts = []
+    for env_id, constructor in sorted(registry().items()):
+        declared = arguments.arguments_class(constructor)
+        if declared is None:
+            continue
+        rows = [f"### `{env_id}`", "", "| argument | type | default | meaning |",
+                "| --- | --- | --- | --- |"]
+        for f in arguments.fields(declared).values():
+            rows.append(f"| `{f.name}` | {_cell(arguments.describe(f.type))} | "
+                        f"`{f.default!r}` | {_cell(f.doc)} |")
+        parts.append("\n".join(rows))
+    return "\n\n".join(parts)
 
 
 def cli_reference() -> str:

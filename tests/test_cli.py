@@ -296,10 +296,12 @@ def test_envs_prints_plain_text_and_explains_none_defaults():
     assert "robot-paths-v0" in result.stdout and "wireless-access-v0" in result.stdout
     # The table wraps its cells to the console's width: the cell's text is checked whole.
     text = arguments_text("robot-paths-v0")
-    assert "objectives=None (all three)" in text and "horizon=None (5·(K−1))" in text
+    assert "objectives=None: The objectives kept, in the documented order (None: all three)." \
+        in text.splitlines() and "horizon=None: Steps per episode (None: 5·(K−1))." in text
     page = invoke("envs", "epidemic-v0")
     ok(page)
     assert "Graph. Any contact network" in page.stdout and "Rewards" in page.stdout
+    assert "topology='ring': Contact network built when graph is None." in page.stdout
     assert "``" not in page.stdout and "**" not in page.stdout
     bad = invoke("envs", "maze-v0")
     assert bad.exit_code == 2 and "'maze-v0'" in bad.stderr

@@ -206,7 +206,7 @@ def test_momaland_api_test_on_the_views(env_id):
 @pytest.mark.parametrize(
     ("cls", "kwargs", "message"),
     [(MOBeach, {"num_agents": 0}, "num_agents must be a positive integer, got 0"),
-     (MOBeach, {"reward_mode": "solo"}, "reward_mode must be 'individual' or 'team'"),
+     (MOBeach, {"reward_mode": "solo"}, "unknown reward_mode 'solo' for momaland:mobeach_v0"),
      (MOBeach, {"position_distribution": [1, 1]}, "position_distribution needs 6 entries"),
      (MOBeach, {"type_distribution": [-1, 2]}, "type_distribution must be nonnegative"),
      (MOBeach, {"graph": [[0, 11]]}, "out of range"),

@@ -197,7 +197,10 @@ NetworkOption = Annotated[
 ]
 EnvArgOption = Annotated[
     list[str] | None,
-    typer.Option("--env-arg", "--arg", help="An environment argument KEY=VALUE (repeatable)."),
+    typer.Option(
+        "--env-arg", "--arg",
+        help="An environment argument KEY=VALUE (repeatable; netmorl envs lists them).",
+    ),
 ]
 # The help of these two lists the registered algorithms and presets (ConfigOptionsCommand).
 AlgoOption = Annotated[str, typer.Option("--algo", help="A registered algorithm.")]
@@ -227,14 +230,18 @@ WorkersOption = Annotated[
 
 
 # ---- shared option parsing ---------------------------------------------------------------
-def _env_kwargs(network: str | None, env_args: list[str] | None) -> dict[str, Any]:
-    """Environment arguments from ``--network`` and ``--env-arg KEY=VALUE``."""
-    from netmorl.experiments.spec import parse_assignment, parse_env_value
+def _env_kwargs(env_id: str, network: str | None, env_args: list[str] | None) -> dict[str, Any]:
+    """Environment arguments from ``--network`` and ``--env-arg KEY=VALUE``, each VALUE
+    parsed with the type that ``env_id`` declares for KEY."""
+    from netmorl.envs import registry
+    from netmorl.envs.arguments import parse_value
+    from netmorl.experiments.spec import parse_assignment
 
+    constructor = registry().get(env_id) if env_args else None
     kwargs: dict[str, Any] = {}
     for text in env_args or []:
         key, value = parse_assignment(text, "environment argument")
-        kwargs[key] = parse_env_value(value)
+        kwargs[key] = parse_value(constructor, key, value)
     if network is not None:
         if "network" in kwargs:
             raise ValueError("network is given twice (--network and --env-arg network=...)")
@@ -380,10 +387,10 @@ def envs(
         typer.Argument(help="Print this environment's documentation in full.", metavar="[ENV]"),
     ] = None,
 ) -> None:
-    """List the registered environments with their arguments and defaults.
+    """List the registered environments with their arguments, defaults and documentation.
 
-    An argument whose default is None is followed by what None means. With an environment
-    id, print its documentation in full.
+    Each argument is given as --env-arg KEY=VALUE, VALUE read with the argument's type. With
+    an environment id, print its documentation in full and its arguments.
     """
     import inspect
 
@@ -394,6 +401,7 @@ def envs(
         if env_id not in environments:
             raise ValueError(f"unknown environment {env_id!r}; registered: {sorted(environments)}")
         typer.echo(plain_text(inspect.cleandoc(environments[env_id].__doc__ or "")))
+        typer.echo("\nArguments (--env-arg KEY=VALUE, default):\n" + arguments_text(env_id))
         return
     table = Table(title="registered environments (netmorl envs ID: the full documentation)")
     table.add_column("id")
@@ -407,13 +415,19 @@ def envs(
 
 
 def arguments_text(env_id: str) -> str:
-    """``"network='3-3-2', objectives=None (all three), …"``: an environment's arguments with
-    their defaults, each None followed by what its documentation says None means."""
+    """An environment's arguments with their defaults, one a line: ``network='3-3-2':
+    Layer sizes …`` from its declared ``Arguments``; for a constructor that declares none,
+    ``objectives=None (all three), …`` with what its docstring says each None means."""
     import inspect
 
-    from netmorl.envs import env_arguments, registry
+    from netmorl.envs import arguments, env_arguments, registry
 
-    notes = default_notes(inspect.cleandoc(registry()[env_id].__doc__ or ""))
+    constructor = registry()[env_id]
+    declared = arguments.arguments_class(constructor)
+    if declared is not None:
+        return "\n".join(f"{name}={f.default!r}: {f.doc}"
+                         for name, f in arguments.fields(declared).items())
+    notes = default_notes(inspect.cleandoc(constructor.__doc__ or ""))
     return ", ".join(
         f"{k}={v!r}" + (f" ({notes[k]})" if v is None and k in notes else "")
         for k, v in env_arguments(env_id).items()
@@ -454,7 +468,7 @@ def show(
         raise ValueError(f"--out {str(out)!r} must be a .png, .svg or .pdf file")
     if fmt is not None and suffix != fmt:
         raise ValueError(f"--out {str(out)!r} does not end in .{fmt} (--format {fmt})")
-    environment = make(env, **_env_kwargs(network, env_arg))
+    environment = make(env, **_env_kwargs(env, network, env_arg))
     state_values = None
     if states is not None:
         try:
@@ -532,7 +546,8 @@ def train(
         for key, (option, value) in scalars.items():
             if use(option):
                 data[key] = value
-        data["env_kwargs"] = {**data.get("env_kwargs", {}), **_env_kwargs(network, env_arg)}
+        given_env = _env_kwargs(data.get("env_id", env), network, env_arg)
+        data["env_kwargs"] = {**data.get("env_kwargs", {}), **given_env}
         overrides = {**data.get("overrides", {}), **_overrides(values, set_)}
         data["overrides"] = _with_implied(overrides, implied, data)
         return RunSpec.from_dict(data)
@@ -645,7 +660,7 @@ def sweep(
     overrides = _overrides(options, set_)
     base = RunSpec(
         env_id=env,
-        env_kwargs=_env_kwargs(network, env_arg),
+        env_kwargs=_env_kwargs(env, network, env_arg),
         algo=algo,
         preset=preset,
         overrides=_with_implied(overrides, implied, {"env_id": env, "algo": algo,
@@ -832,7 +847,7 @@ def front(
     from netmorl.envs import make
     from netmorl.experiments import front as fronts  # type: ignore[attr-defined]
 
-    kwargs = _env_kwargs(network, env_arg)
+    kwargs = _env_kwargs(env, network, env_arg)
     chosen = _preferences(preferences)
     count = make(env, **kwargs).spec.num_objectives
     if not isinstance(chosen, int) and len(chosen[0]) != count:
@@ -914,7 +929,7 @@ def reference_front(
         networks = list(refs.REFERENCE_NETWORKS) if env == "robot-paths-v0" else [None]
     jobs = []
     for net in networks:
-        kwargs = _env_kwargs(net, env_arg)
+        kwargs = _env_kwargs(env, net, env_arg)
         resolved = make(env, **kwargs).kwargs
         path = folder / refs.reference_filename(env, resolved)
         if path.exists() and not force:

@@ -77,8 +77,15 @@ def registry() -> dict[str, Callable[..., NetworkedEnv]]:
 
 
 def env_arguments(env_id: str) -> dict[str, Any]:
-    """Keyword arguments of a registered environment and their defaults."""
-    sig = inspect.signature(_lookup(env_id))
+    """Keyword arguments of a registered environment and their defaults: the fields of its
+    ``Arguments`` dataclass, else its constructor's signature (a user's plain constructor)."""
+    from netmorl.envs import arguments
+
+    constructor = _lookup(env_id)
+    declared = arguments.arguments_class(constructor)
+    if declared is not None:
+        return {name: f.default for name, f in arguments.fields(declared).items()}
+    sig = inspect.signature(constructor)
     return {
         name: (None if p.default is inspect.Parameter.empty else p.default)
         for name, p in sig.parameters.items()
@@ -86,14 +93,25 @@ def env_arguments(env_id: str) -> dict[str, Any]:
 
 
 def make(env_id: str, **kwargs: Any) -> NetworkedEnv:
-    """Build a registered environment, e.g. ``make("robot-paths-v0", network="5-5-5-3")``."""
+    """Build a registered environment, e.g. ``make("robot-paths-v0", network="5-5-5-3")``.
+
+    Raises:
+        ValueError: one line naming an unknown id, an unknown argument or a value that does
+            not fit the argument's declared type or range.
+    """
+    from netmorl.envs import arguments
+
     constructor = _lookup(env_id)
-    allowed = inspect.signature(constructor).parameters
-    unknown = sorted(set(kwargs) - set(allowed))
-    if unknown:
-        raise ValueError(
-            f"unknown argument(s) {unknown} for {env_id}; it takes {sorted(allowed)}"
-        )
+    declared = arguments.arguments_class(constructor)
+    if declared is not None:
+        arguments.check(declared, kwargs, env_id)
+    else:
+        allowed = inspect.signature(constructor).parameters
+        unknown = sorted(set(kwargs) - set(allowed))
+        if unknown:
+            raise ValueError(
+                f"unknown argument(s) {unknown} for {env_id}; it takes {sorted(allowed)}"
+            )
     return constructor(**kwargs)
 
 

@@ -51,21 +51,34 @@ are arguments whose defaults give the first release's model.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+import typing
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from netmorl import graphs
+from netmorl.config import documented
+from netmorl.envs import arguments
 from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv, broadcast_gamma
 
-__all__ = ["INTERVENTIONS", "OBJECTIVES", "TOPOLOGIES", "Epidemic", "make_graph"]
+__all__ = [
+    "INTERVENTIONS",
+    "OBJECTIVES",
+    "TOPOLOGIES",
+    "Epidemic",
+    "EpidemicArguments",
+    "make_graph",
+]
 
-TOPOLOGIES = ("ring", "grid", "line", "star", "geometric")
-INTERVENTIONS: tuple[str, ...] = ("distancing", "testing")
-OBJECTIVES: tuple[str, ...] = ("health", "economy", "equity")
+Topology = Literal["ring", "grid", "line", "star", "geometric"]
+Intervention = Literal["distancing", "testing"]
+Objective = Literal["health", "economy", "equity"]
+TOPOLOGIES: tuple[str, ...] = typing.get_args(Topology)
+INTERVENTIONS: tuple[str, ...] = typing.get_args(Intervention)
+OBJECTIVES: tuple[str, ...] = typing.get_args(Objective)
 
 
 def make_graph(topology: str, n: int, seed: int = 0) -> graphs.InteractionGraph:
@@ -153,32 +166,52 @@ def _chose(actions: jax.Array, action_id: int) -> jax.Array:
     return actions == action_id
 
 
+@dataclass(frozen=True)
+class EpidemicArguments:
+    """The arguments of ``epidemic-v0``."""
+
+    n: int | None = documented(None, "Number of agents (None: 8, or the graph's size).")
+    topology: Topology = documented("ring", "Contact network built when graph is None.")
+    beta: float = documented(0.3, "β, infection probability per infected contact.")
+    delta: float = documented(0.2, "δ, recovery probability.")
+    delta_treated: float = documented(0.6, "Recovery probability when tested.")
+    protection: float = documented(0.3, "Factor on a tested susceptible agent's infection.")
+    seed_every: int = documented(4, "Agent 0 and every seed_every-th agent start infected.")
+    horizon: int = documented(10, "Steps per episode.")
+    gamma: float | tuple[float, ...] = documented(
+        0.95, "Discount: a scalar or one per objective.")
+    seed: int = documented(0, "Seed of the geometric topology.")
+    graph: Any = documented(
+        None, "Contact network: a networkx.Graph, an InteractionGraph or an edge list.")
+    interventions: Literal["none"] | Intervention | tuple[Intervention, ...] = documented(
+        "testing", "Interventions offered: 'none', one name or a list.")
+    distancing_factor: float = documented(0.3, "Factor on a distancing agent's contacts.")
+    testing_cost: float = documented(1.0, "Economic cost of testing.")
+    distancing_cost: float = documented(1.0, "Economic cost of distancing.")
+    sickness_cost: float = documented(0.0, "Economic cost of being infected.")
+    objectives: Objective | tuple[Objective, ...] | None = documented(
+        None, "The objectives kept (None: health and economy).")
+    initial_infected: tuple[int, ...] | None = documented(
+        None, "Agents infected at the start (None: by seed_every).")
+
+
 class Epidemic(NetworkedEnv):
     __doc__ = __doc__
 
     env_id = "epidemic-v0"
 
-    def __init__(
-        self,
-        n: int | None = None,
-        topology: str = "ring",
-        beta: float = 0.3,
-        delta: float = 0.2,
-        delta_treated: float = 0.6,
-        protection: float = 0.3,
-        seed_every: int = 4,
-        horizon: int = 10,
-        gamma: float | Sequence[float] = 0.95,
-        seed: int = 0,
-        graph: Any = None,
-        interventions: str | Sequence[str] = "testing",
-        distancing_factor: float = 0.3,
-        testing_cost: float = 1.0,
-        distancing_cost: float = 1.0,
-        sickness_cost: float = 0.0,
-        objectives: str | Sequence[str] | None = None,
-        initial_infected: Sequence[int] | None = None,
-    ) -> None:
+    Arguments = EpidemicArguments
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Build the environment from keyword arguments (:class:`EpidemicArguments`)."""
+        args = arguments.check(EpidemicArguments, kwargs, self.env_id)
+        n, topology, seed, graph = args.n, args.topology, args.seed, args.graph
+        beta, delta, delta_treated = args.beta, args.delta, args.delta_treated
+        protection, distancing_factor = args.protection, args.distancing_factor
+        testing_cost, distancing_cost = args.testing_cost, args.distancing_cost
+        sickness_cost, seed_every, horizon = args.sickness_cost, args.seed_every, args.horizon
+        interventions, objectives = args.interventions, args.objectives
+        initial_infected, gamma = args.initial_infected, args.gamma
         rates = {name: _nonnegative(name, value, at_most_one=True) for name, value in
                  [("beta", beta), ("delta", delta), ("delta_treated", delta_treated),
                   ("protection", protection), ("distancing_factor", distancing_factor)]}

@@ -94,17 +94,25 @@ the drawn probabilities and worker counts.
 from __future__ import annotations
 
 import random
-from collections.abc import Sequence
-from typing import Any, cast
+from dataclasses import dataclass
+from typing import Any, Literal, cast
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from netmorl import graphs
+from netmorl.config import documented
+from netmorl.envs import arguments
 from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv, broadcast_gamma
 
-__all__ = ["MOBeach", "MOGemMining", "gem_mining_instance"]
+__all__ = [
+    "MOBeach",
+    "MOBeachArguments",
+    "MOGemMining",
+    "MOGemMiningArguments",
+    "gem_mining_instance",
+]
 
 
 def _positive_int(name: str, value: Any) -> int:
@@ -130,6 +138,26 @@ def _user_graph(graph: Any, n: int) -> graphs.InteractionGraph:
 
 
 # ---- the beach problem -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MOBeachArguments:
+    """The arguments of ``momaland:mobeach_v0`` (MOMAland's names)."""
+
+    num_agents: int = documented(10, "Beach-goers (MOMAland's default is 100).")
+    sections: int = documented(6, "Beach sections on a line.")
+    capacity: int = documented(7, "Capacity of every section.")
+    num_timesteps: int = documented(1, "H, steps per episode.")
+    reward_mode: Literal["individual", "team"] = documented(
+        "individual", "Rewards of the agent's section, or of the whole beach.")
+    type_distribution: tuple[float, ...] = documented(
+        (0.3, 0.7), "Weights of the agents' types.")
+    position_distribution: tuple[float, ...] | None = documented(
+        None, "Weights of the start sections (None: uniform).")
+    graph: Any = documented(
+        None, "Interaction graph: a networkx.Graph or an edge list (None: complete).")
+    gamma: float | tuple[float, ...] = documented(
+        1.0, "Discount: a scalar or one per objective.")
+
+
 class MOBeach(NetworkedEnv):
     """MOMAland's beach problem as a networked environment: ``momaland:mobeach_v0``.
 
@@ -138,24 +166,19 @@ class MOBeach(NetworkedEnv):
 
     env_id = "momaland:mobeach_v0"
 
-    def __init__(
-        self,
-        num_agents: int = 10,
-        sections: int = 6,
-        capacity: int = 7,
-        num_timesteps: int = 1,
-        reward_mode: str = "individual",
-        type_distribution: Sequence[float] = (0.3, 0.7),
-        position_distribution: Sequence[float] | None = None,
-        graph: Any = None,
-        gamma: float | Sequence[float] = 1.0,
-    ) -> None:
+    Arguments = MOBeachArguments
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Build the environment from keyword arguments (:class:`MOBeachArguments`)."""
+        args = arguments.check(MOBeachArguments, kwargs, self.env_id)
+        num_agents, sections, capacity = args.num_agents, args.sections, args.capacity
+        num_timesteps, reward_mode = args.num_timesteps, args.reward_mode
+        type_distribution, graph = args.type_distribution, args.graph
+        position_distribution, gamma = args.position_distribution, args.gamma
         n = _positive_int("num_agents", num_agents)
         sections = _positive_int("sections", sections)
         capacity = _positive_int("capacity", capacity)
         horizon = _positive_int("num_timesteps", num_timesteps)
-        if reward_mode not in ("individual", "team"):
-            raise ValueError(f"reward_mode must be 'individual' or 'team', got {reward_mode!r}")
         types = _distribution("type_distribution", type_distribution, None)
         positions = _distribution(
             "position_distribution",
@@ -320,6 +343,28 @@ def gem_mining_instance(
     return workers, base, connectivity
 
 
+@dataclass(frozen=True)
+class MOGemMiningArguments:
+    """The arguments of ``momaland:mogem_mining_v0`` (MOMAland's names)."""
+
+    num_agents: int = documented(5, "Villages (MOMAland's default is 20).")
+    num_objectives: int = documented(2, "M, gem types (at most 4).")
+    min_connectivity: int = documented(2, "Fewest mines a village reaches (>= 2).")
+    max_connectivity: int = documented(4, "Most mines a village reaches.")
+    min_workers: int = documented(1, "Fewest workers of a village.")
+    max_workers: int = documented(5, "Most workers of a village.")
+    min_prob: float = documented(0.01, "Smallest base probability of a gem.")
+    max_prob: float = documented(0.5, "Largest base probability of a gem.")
+    trunc_probability: float = documented(0.9, "Cap on a mine's probability of a gem.")
+    w_bonus: float = documented(1.03, "Factor per worker on a mine's probability (> 0).")
+    correlated_objectives: bool = documented(
+        True, "A mine's gem types share one budget of probability (else drawn apart).")
+    seed: int = documented(42, "Seed of the instance (workers, reach, probabilities).")
+    horizon: int = documented(1, "Steps per episode (1: MOMAland's one-step bandit).")
+    gamma: float | tuple[float, ...] = documented(
+        1.0, "Discount: a scalar or one per objective.")
+
+
 class MOGemMining(NetworkedEnv):
     """MOMAland's gem mining as a networked environment: ``momaland:mogem_mining_v0``.
 
@@ -328,23 +373,18 @@ class MOGemMining(NetworkedEnv):
 
     env_id = "momaland:mogem_mining_v0"
 
-    def __init__(
-        self,
-        num_agents: int = 5,
-        num_objectives: int = 2,
-        min_connectivity: int = 2,
-        max_connectivity: int = 4,
-        min_workers: int = 1,
-        max_workers: int = 5,
-        min_prob: float = 0.01,
-        max_prob: float = 0.5,
-        trunc_probability: float = 0.9,
-        w_bonus: float = 1.03,
-        correlated_objectives: bool = True,
-        seed: int = 42,
-        horizon: int = 1,
-        gamma: float | Sequence[float] = 1.0,
-    ) -> None:
+    Arguments = MOGemMiningArguments
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Build the environment from keyword arguments (:class:`MOGemMiningArguments`)."""
+        args = arguments.check(MOGemMiningArguments, kwargs, self.env_id)
+        num_agents, num_objectives = args.num_agents, args.num_objectives
+        min_connectivity, max_connectivity = args.min_connectivity, args.max_connectivity
+        min_workers, max_workers = args.min_workers, args.max_workers
+        min_prob, max_prob = args.min_prob, args.max_prob
+        trunc_probability, w_bonus = args.trunc_probability, args.w_bonus
+        correlated_objectives, seed = args.correlated_objectives, args.seed
+        horizon, gamma = args.horizon, args.gamma
         n = _positive_int("num_agents", num_agents)
         m = _positive_int("num_objectives", num_objectives)
         if m > 4:

@@ -45,15 +45,18 @@ objective, default 0.9).
 from __future__ import annotations
 
 import re
+import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from netmorl import graphs
+from netmorl.config import documented
+from netmorl.envs import arguments
 from netmorl.envs.base import (
     EnvSpec,
     EnvState,
@@ -62,9 +65,18 @@ from netmorl.envs.base import (
     broadcast_gamma,
 )
 
-__all__ = ["OBJECTIVES", "RoadNetwork", "RobotPaths", "RobotPathsObjective", "parse_layers"]
+__all__ = [
+    "OBJECTIVES",
+    "RoadNetwork",
+    "RobotPaths",
+    "RobotPathsArguments",
+    "RobotPathsObjective",
+    "parse_layers",
+]
 
-OBJECTIVES: tuple[str, ...] = ("time", "congestion", "energy")
+#: An objective's name; :data:`OBJECTIVES` in the documented order.
+Objective = Literal["time", "congestion", "energy"]
+OBJECTIVES: tuple[str, ...] = typing.get_args(Objective)
 
 #: Largest robot-index window for which congestion is counted by shifted comparisons; wider
 #: windows (narrow, converging networks) use one scatter-add over the nodes instead.
@@ -183,38 +195,49 @@ class RoadNetwork:
         return np.asarray(sorted(seen), dtype=np.int64)
 
 
+@dataclass(frozen=True)
+class RobotPathsArguments:
+    """The arguments of ``robot-paths-v0``."""
+
+    network: str = documented("3-3-2", "Layer sizes joined by dashes ('3-3-2', '5-5-5-3').")
+    robots_per_start: int = documented(2, "Robots on every first-layer node.")
+    objectives: Objective | tuple[Objective, ...] | None = documented(
+        None, "The objectives kept, in the documented order (None: all three).")
+    hover_cost: float = documented(0.5, "Energy cost of staying (>= 0).")
+    horizon: int | None = documented(None, "Steps per episode (None: 5·(K−1)).")
+    gamma: float | tuple[float, ...] = documented(
+        0.9, "Discount: a scalar or one per objective.")
+
+
 class RobotPaths(NetworkedEnv):
     __doc__ = __doc__
 
     env_id = "robot-paths-v0"
 
-    def __init__(
-        self,
-        network: str = "3-3-2",
-        robots_per_start: int = 2,
-        objectives: Sequence[str] | None = None,
-        hover_cost: float = 0.5,
-        horizon: int | None = None,
-        gamma: float | Sequence[float] = 0.9,
-    ) -> None:
+    Arguments = RobotPathsArguments
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Build the environment from keyword arguments (:class:`RobotPathsArguments`)."""
+        args = arguments.check(RobotPathsArguments, kwargs, self.env_id)
+        network, robots_per_start, hover_cost = args.network, args.robots_per_start, args.hover_cost
+        horizon, gamma = args.horizon, args.gamma
         layers = parse_layers(network)
         if not _is_integer(robots_per_start) or robots_per_start < 1:
             raise ValueError(
                 f"robots_per_start must be a positive integer, got {robots_per_start!r}"
             )
-        if isinstance(objectives, str):  # one objective by name, not its letters
-            objectives = [objectives]
-        objectives = tuple(OBJECTIVES if objectives is None else objectives)
-        unknown = [o for o in objectives if o not in OBJECTIVES]
-        if unknown or not objectives:
-            raise ValueError(
-                f"unknown objectives {unknown or list(objectives)!r}; choose a non-empty subset "
-                f"of {list(OBJECTIVES)}"
-            )
-        if len(set(objectives)) != len(objectives):
-            raise ValueError(f"objectives {list(objectives)!r} name one objective twice")
+        chosen: tuple[str, ...] = (
+            OBJECTIVES if args.objectives is None
+            else (args.objectives,) if isinstance(args.objectives, str)  # a name, not letters
+            else tuple(args.objectives)
+        )
+        if not chosen:
+            raise ValueError(f"objectives [] is empty; choose a non-empty subset of "
+                             f"{list(OBJECTIVES)}")
+        if len(set(chosen)) != len(chosen):
+            raise ValueError(f"objectives {list(chosen)!r} name one objective twice")
         # Keep the documented order whatever order the user gave.
-        objectives = tuple(o for o in OBJECTIVES if o in objectives)
+        objectives = tuple(o for o in OBJECTIVES if o in chosen)
         if (
             isinstance(hover_cost, bool)
             or not isinstance(hover_cost, (int, float, np.integer, np.floating))

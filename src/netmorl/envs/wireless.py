@@ -59,7 +59,7 @@ most ``2^22``: two users with ``deadline ≤ 3``, three with ``deadline = 1``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import jax
@@ -67,9 +67,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from netmorl import graphs
+from netmorl.config import documented
+from netmorl.envs import arguments
 from netmorl.envs.base import EnvSpec, EnvState, NetworkedEnv, broadcast_gamma
 
-__all__ = ["OBJECTIVES", "WirelessAccess"]
+__all__ = ["OBJECTIVES", "WirelessAccess", "WirelessAccessArguments"]
 
 OBJECTIVES: tuple[str, ...] = ("throughput", "energy", "latency")
 #: idle plus one action per corner of the user's cell.
@@ -92,23 +94,36 @@ def _probability(name: str, value: Any) -> float:
     return p
 
 
+@dataclass(frozen=True)
+class WirelessAccessArguments:
+    """The arguments of ``wireless-access-v0``."""
+
+    height: int = documented(2, "Rows of cells.")
+    width: int = documented(2, "Columns of cells.")
+    users_per_cell: int = documented(1, "Users in every cell.")
+    deadline: int = documented(2, "d, steps a new packet has before it is dropped (at most 12).")
+    arrival_prob: float = documented(0.5, "Probability that a packet arrives in a slot.")
+    ap_seed: int = documented(0, "Seed of the access points' success probabilities.")
+    ap_success: tuple[float, ...] | None = documented(
+        None, "(height+1)·(width+1) success probabilities (None: drawn with ap_seed).")
+    horizon: int = documented(10, "Steps per episode.")
+    gamma: float | tuple[float, ...] = documented(
+        0.9, "Discount: a scalar or one per objective.")
+
+
 class WirelessAccess(NetworkedEnv):
     __doc__ = __doc__
 
     env_id = "wireless-access-v0"
 
-    def __init__(
-        self,
-        height: int = 2,
-        width: int = 2,
-        users_per_cell: int = 1,
-        deadline: int = 2,
-        arrival_prob: float = 0.5,
-        ap_seed: int = 0,
-        ap_success: Sequence[float] | None = None,
-        horizon: int = 10,
-        gamma: float | Sequence[float] = 0.9,
-    ) -> None:
+    Arguments = WirelessAccessArguments
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Build the environment from keyword arguments (:class:`WirelessAccessArguments`)."""
+        args = arguments.check(WirelessAccessArguments, kwargs, self.env_id)
+        height, width, users_per_cell = args.height, args.width, args.users_per_cell
+        deadline, arrival_prob, ap_seed = args.deadline, args.arrival_prob, args.ap_seed
+        ap_success, horizon, gamma = args.ap_success, args.horizon, args.gamma
         height = _positive_int("height", height)
         width = _positive_int("width", width)
         users_per_cell = _positive_int("users_per_cell", users_per_cell)
@@ -117,8 +132,6 @@ class WirelessAccess(NetworkedEnv):
             raise ValueError(f"deadline must be at most 12 (S = 2^(deadline+1)), got {deadline}")
         arrival_prob = _probability("arrival_prob", arrival_prob)
         horizon = _positive_int("horizon", horizon)
-        if not isinstance(ap_seed, int | np.integer) or isinstance(ap_seed, bool):
-            raise ValueError(f"ap_seed must be an integer, got {ap_seed!r}")
         num_aps = (height + 1) * (width + 1)
         if ap_success is None:
             probs = np.random.default_rng(int(ap_seed)).uniform(0.0, 1.0, num_aps)

@@ -28,9 +28,9 @@ from netmorl.config import (
     ConfigField,
     check_choices,
     config_fields,
-    json_or_text,
     parse_field_value,
 )
+from netmorl.envs.arguments import untyped_value as parse_env_value
 
 __all__ = [
     "ConfigField",
@@ -74,17 +74,6 @@ def algorithm_configs() -> dict[str, tuple[type, tuple[str, ...]] | None]:
 
 
 # ---- parsing values ----------------------------------------------------------------------
-def parse_env_value(text: str) -> Any:
-    """The value of an environment argument given as text: JSON where it parses (``3``,
-    ``0.5``, ``true``, ``[1, 2]``), a list for comma-separated items (``time,energy``), else
-    the text itself (``3-3-2``, ``ring``)."""
-    text = text.strip()
-    value = json_or_text(text)
-    if isinstance(value, str) and "," in value:
-        return [json_or_text(item.strip()) for item in value.split(",") if item.strip()]
-    return value
-
-
 def parse_assignment(text: str, what: str = "option") -> tuple[str, str]:
     """``"key=value"`` → ``("key", "value")``; a clear error naming ``text`` otherwise."""
     key, sep, value = text.partition("=")

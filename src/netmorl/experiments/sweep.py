@@ -155,14 +155,15 @@ def grid_specs(
     Args:
         base: the spec every run starts from.
         grid: key → values; a key is ``preset``, ``env.<argument>`` or a config field
-            (values as text are parsed with the field's type, or as JSON for environment
-            arguments).
+            (values as text are parsed with the field's type, the environment's
+            declared one for ``env.<argument>``).
         seeds: the seeds of each grid point.
 
     Raises:
         ValueError: an unknown key or a bad value (naming it).
     """
-    from netmorl.experiments.spec import parse_env_value
+    from netmorl.envs import registry
+    from netmorl.envs.arguments import parse_value
 
     if not seeds:
         raise ValueError("a sweep needs at least one seed")
@@ -177,7 +178,8 @@ def grid_specs(
                 preset = str(value)
             elif key.startswith("env."):
                 name = key[len("env.") :]
-                env_kwargs[name] = parse_env_value(value) if isinstance(value, str) else value
+                env_kwargs[name] = (parse_value(registry().get(base.env_id), name, value)
+                                    if isinstance(value, str) else value)
             elif key in ("seed", "iterations", "eval_every", "algo"):
                 raise ValueError(
                     f"grid key {key!r} is not a config field; use the sweep's own option for it"
