@@ -291,3 +291,26 @@ def test_check_env_catches_rewards_outside_the_stated_bounds():
                    reward=lambda nbr, mask, a, nxt: jnp.atleast_1d(nxt == 1).astype(jnp.float32))
     with pytest.raises(AssertionError, match="reward 1.0 of objective 'pay' lies outside"):
         check_env(env, parallel=False)
+
+
+def test_view_stores_nothing_on_the_env_and_views_share_one_compiled_core():
+    env = netmorl.make("robot-paths-v0")
+    jax.tree_util.tree_leaves(env)  # the env's own pytree split, derived once by the env
+    before = dict(vars(env))
+    view = env.parallel_env()
+    view.reset(seed=3)
+    steps = []
+    while view.agents:
+        steps.append(view.step({agent: 0 for agent in view.agents})[1])
+    assert vars(env).keys() == before.keys()
+    assert all(vars(env)[k] is v for k, v in before.items())
+    # A second environment equal in value runs the same episode on the same compiled code.
+    from netmorl.envs.pettingzoo import _core_step
+
+    compiled = _core_step._cache_size()
+    other = netmorl.make("robot-paths-v0").parallel_env()
+    other.reset(seed=3)
+    for rewards in steps:
+        again = other.step({agent: 0 for agent in other.agents})[1]
+        assert all(np.array_equal(again[a], rewards[a]) for a in rewards)
+    assert _core_step._cache_size() == compiled

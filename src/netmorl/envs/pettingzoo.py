@@ -43,14 +43,14 @@ style code makes a view by id: :func:`all_environments` maps ``netmorl_<id>`` (d
 underscores, e.g. ``netmorl_robot_paths_v0``) to an object with ``parallel_env(**kwargs)``
 and ``env(**kwargs)``; :func:`register_with_momaland` adds them to MOMAland's own registry.
 
-The step runs the environment's own jitted functional core on a batch of one, so the view and
-the vectorized code cannot drift apart. For MOMAland's AEC form use
-``momaland.utils.conversions.mo_parallel_to_aec(env.parallel_env())``.
+The step runs the environment's own functional core on a batch of one, so the view and the
+vectorized code cannot drift apart; it is compiled once per static structure of the
+environment (the environment is a jitted argument) and nothing is stored on the environment.
+For MOMAland's AEC form use ``momaland.utils.conversions.mo_parallel_to_aec(env.parallel_env())``.
 """
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping
 from typing import Any
 
@@ -83,35 +83,24 @@ def agent_name(i: int) -> str:
     return f"agent_{i}"
 
 
+# The view's compiled core: the environment is an argument (a pytree: its tables are traced
+# leaves, its static attributes the compilation key), so every view of every environment with
+# the same static attributes and table shapes shares one compiled reset and step, held by
+# jax.jit's own cache; nothing is stored on the environment.
+@jax.jit
 def _core_reset(env: NetworkedEnv, key: jax.Array) -> tuple[EnvState, jax.Array]:
     """Reset a batch of one: ``key → (state [1, n], observations [n])``."""
     state = env.reset(key, 1)
     return state, env.observation(state.states)[0]
 
 
+@jax.jit
 def _core_step(
     env: NetworkedEnv, key: jax.Array, state: EnvState, actions: jax.Array
 ) -> tuple[EnvState, jax.Array, jax.Array, jax.Array]:
     """Step a batch of one: ``actions [n] → (state, obs [n], rewards [n, M], done [n])``."""
     nxt, rewards, done = env.step(key, state, actions[None, :])
     return nxt, env.observation(nxt.states)[0], rewards[0], done[0]
-
-
-_CORE_ATTRIBUTE = "_netmorl_parallel_core"
-
-
-def _jitted_core(env: NetworkedEnv) -> tuple[Any, Any]:
-    """``(reset, step)`` of a batch of one, jitted once per environment instance and kept on
-    it, so every view of the same env shares the compiled code. (A module-level weak map would
-    never free an env: the jitted functions hold it.)"""
-    core = getattr(env, _CORE_ATTRIBUTE, None)
-    if core is None:
-        core = (
-            jax.jit(functools.partial(_core_reset, env)),
-            jax.jit(functools.partial(_core_step, env)),
-        )
-        setattr(env, _CORE_ATTRIBUTE, core)
-    return core  # type: ignore[no-any-return]
 
 
 class NetworkedParallelEnv(ParallelEnv):  # type: ignore[misc]
@@ -176,7 +165,6 @@ class NetworkedParallelEnv(ParallelEnv):  # type: ignore[misc]
             for a in self.possible_agents
         }
         self.state_space = self._state_space()
-        self._reset_fn, self._step_fn = _jitted_core(env)
         self._key: jax.Array | None = None
         self._state: EnvState | None = None
         self._obs = np.zeros(spec.n, dtype=np.int64)
@@ -237,7 +225,7 @@ class NetworkedParallelEnv(ParallelEnv):  # type: ignore[misc]
         elif self._key is None:
             fresh = np.random.SeedSequence().generate_state(1)[0]  # OS entropy, as Gymnasium
             self._key = jax.random.key(int(fresh))
-        self._state, obs = self._reset_fn(self._next_key())
+        self._state, obs = _core_reset(self.env, self._next_key())
         self._obs = np.asarray(obs, dtype=np.int64)
         self._finished = np.zeros(self.env.spec.n, dtype=bool)
         self._t = 0
@@ -267,8 +255,8 @@ class NetworkedParallelEnv(ParallelEnv):  # type: ignore[misc]
         if not self.agents:
             raise RuntimeError("the episode is over (every agent is done); call reset()")
         joint = self._joint_action(actions)
-        self._state, obs, rewards, done = self._step_fn(
-            self._next_key(), self._state, jnp.asarray(joint)
+        self._state, obs, rewards, done = _core_step(
+            self.env, self._next_key(), self._state, jnp.asarray(joint)
         )
         obs, rewards, done = jax.device_get((obs, rewards, done))
         self._obs = np.asarray(obs, dtype=np.int64)
