@@ -255,18 +255,34 @@ def test_pareto_stationarity_is_the_min_norm(make):
 # ---- caching and API ---------------------------------------------------------------------------
 
 
-def test_evaluator_is_cached_and_results_read_only():
+def test_evaluator_is_held_by_the_caller_and_results_read_only():
     env = _robots("3-2")
-    assert exact.evaluator(env) is exact.evaluator(env)
+    before = dict(vars(env))
+    ev = exact.evaluator(env)
+    assert exact.evaluator(env) is not ev  # built per call: nothing is kept per environment
+    assert vars(env).keys() == before.keys()  # and nothing is stored on the environment
     theta = _random_theta(env, seed=0)
-    first = exact.gradients(env, theta)
+    first = ev.gradients(theta)
     with pytest.raises(ValueError):
-        first[0, 0, 0, 0] = 1.0  # read-only: the cached result is shared
-    again = exact.gradients(env, theta.copy())
-    np.testing.assert_array_equal(first, again)
+        first[0, 0, 0, 0] = 1.0  # read-only: the remembered result is shared
+    assert ev.gradients(theta.copy()) is first  # the same θ: no second evaluation
+    np.testing.assert_array_equal(first, exact.gradients(env, theta))
+    result = ev.evaluate(theta)
+    assert ev.pareto_stationarity(theta) == result.pareto_stationarity
+    np.testing.assert_array_equal(ev.objectives(theta), exact.objectives(env, theta))
     moved = theta.copy()
     moved[1, 0, 0] += 0.5  # robot 1 at its start: changes J (a constant shift would not)
-    assert not np.allclose(exact.objectives(env, moved), exact.objectives(env, theta))
+    assert not np.allclose(ev.objectives(moved), ev.objectives(theta))
+    with pytest.raises(ValueError, match=r"theta must have shape"):
+        ev.objectives(np.zeros((3, 3, 2)))
+
+
+def test_optional_evaluator_is_none_without_an_exact_one():
+    assert exact.optional_evaluator(object()) is None
+    assert exact.optional_evaluator(_robots("3-2")).method == "factorised"
+    small = netmorl.make("epidemic-v0", n=3)
+    assert exact.optional_evaluator(small).method == "enumeration"
+    assert exact.optional_evaluator(netmorl.make("epidemic-v0", n=12)) is None
 
 
 def test_large_robot_network_runs():
@@ -362,7 +378,7 @@ class _Independent(netmorl.envs.LocalEnv):
 
 
 def test_user_env_plugs_in_its_own_factorised_evaluator():
-    """exact uses a subclass's own evaluator (auto picks it, once per instance) and it agrees
+    """exact uses a subclass's own evaluator (auto picks it, once per evaluator) and it agrees
     with enumeration of the same model; an env without one enumerates."""
     env = _Independent(netmorl.graphs.ring(3), 2, 2, ("visits", "effort"), 4, _move, _earn,
                        initial=[0.5, 0.5], gamma=[0.9, 0.8])
@@ -375,8 +391,13 @@ def test_user_env_plugs_in_its_own_factorised_evaluator():
     np.testing.assert_allclose(own.objectives, enumerated.objectives, rtol=1e-12)
     np.testing.assert_allclose(own.gradients, enumerated.gradients, rtol=1e-10, atol=1e-14)
     assert np.abs(own.gradients).max() > 1e-3
+    # The held evaluator called the hook once, whatever it evaluates; each module-level call
+    # builds its own evaluator (a caller holds one to avoid that).
+    calls = _Independent.calls
+    ev.objectives(theta + 1), ev.gradients(theta + 2)
+    assert _Independent.calls == calls
     exact.objectives(env, theta + 1)
-    assert _Independent.calls == 1 and exact.supports(env)
+    assert _Independent.calls == calls + 1 and exact.supports(env)
     plain = netmorl.envs.LocalEnv(netmorl.graphs.ring(3), 2, 2, ("visits", "effort"), 4, _move,
                                   _earn, initial=[0.5, 0.5], gamma=[0.9, 0.8])
     assert exact.evaluator(plain).method == "enumeration"

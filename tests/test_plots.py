@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from netmorl.experiments import plots  # noqa: E402
+from netmorl.experiments import curves, figures, plots  # noqa: E402
 from netmorl.experiments.spec import RunSpec  # noqa: E402
 from netmorl.experiments.sweep import sweep  # noqa: E402
 
@@ -84,9 +84,9 @@ def test_band_statistics_match_numpy_on_misaligned_runs() -> None:
     # Run a is evaluated at updates 0, 2, 4; run b at 0, 4 only: the band at update 2 is a's.
     a = plots.curves_from_rows(_rows({-1: (0, 0), 1: (1, 2), 3: (3, 4)}, {}), OBJ)
     b = plots.curves_from_rows(_rows({-1: (0, 0), 3: (5, 8)}, {}), OBJ)
-    updates, values = plots._aligned([a, b], "J")
+    updates, values = curves._aligned([a, b], "J")
     np.testing.assert_array_equal(updates, [0, 2, 4])
-    mean, std, present = plots._nan_stats(values[:, :, 1])
+    mean, std, present = curves._nan_stats(values[:, :, 1])
     expected = np.array([[0.0, 2.0, 4.0], [0.0, np.nan, 8.0]])
     np.testing.assert_allclose(mean, np.nanmean(expected, axis=0))
     np.testing.assert_allclose(std, np.nanstd(expected, axis=0))
@@ -129,7 +129,7 @@ def test_method_and_front_figures_are_pngs(tmp_path: Path) -> None:
 def test_missing_matplotlib_is_one_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     with pytest.raises(ImportError, match=r"pip install 'netmorl\[plot\]'"):
-        plots._pyplot()
+        figures._pyplot()
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from netmorl.experiments import sweep as sweeps
+from netmorl.experiments import sweep_tasks
 from netmorl.experiments.run import CHECKPOINT_FILE, SUMMARY_FILE
 from netmorl.experiments.run import run as real_run
 from netmorl.experiments.spec import RunSpec
@@ -82,7 +82,7 @@ def test_sweep_writes_one_run_per_spec_and_results_csv(serial_sweep):
 def test_a_rerun_skips_finished_runs_and_completes_missing_ones(serial_sweep, monkeypatch):
     out, rows = serial_sweep
     counting = CountingRun()
-    monkeypatch.setattr(sweeps, "run", counting)
+    monkeypatch.setattr(sweep_tasks, "run", counting)
     again = sweep(central_specs(), out, progress=False)
     assert counting.calls == []
     assert comparable(again) == comparable(rows)
@@ -114,7 +114,7 @@ def test_a_run_killed_midway_resumes_from_its_checkpoint(serial_sweep, tmp_path,
         except KeyboardInterrupt:
             raise RuntimeError("killed") from None
 
-    monkeypatch.setattr(sweeps, "run", killed)
+    monkeypatch.setattr(sweep_tasks, "run", killed)
     first = sweep([spec], tmp_path, progress=False, checkpoint_every=1, retries=0)
     assert first[0]["status"] == "failed" and first[0]["attempts"] == 1
     run_dir = tmp_path / "runs" / spec.run_name()
@@ -125,7 +125,7 @@ def test_a_run_killed_midway_resumes_from_its_checkpoint(serial_sweep, tmp_path,
     def watched(spec, path, **kwargs):
         return real_run(spec, path, **{**kwargs, "progress": lambda it, row: seen.append(it)})
 
-    monkeypatch.setattr(sweeps, "run", watched)
+    monkeypatch.setattr(sweep_tasks, "run", watched)
     second = sweep([spec], tmp_path, progress=False, checkpoint_every=1)
     assert seen == [1, 2]  # iteration 0 came from the checkpoint
     assert comparable(second) == comparable(reference[:1])
@@ -134,7 +134,7 @@ def test_a_run_killed_midway_resumes_from_its_checkpoint(serial_sweep, tmp_path,
 def test_a_failing_run_is_retried_once_then_recorded(tmp_path, monkeypatch):
     specs = central_specs()[:3]
     broken, flaky = specs[0].run_name(), specs[1].run_name()
-    monkeypatch.setattr(sweeps, "run", CountingRun(fail=[broken]))
+    monkeypatch.setattr(sweep_tasks, "run", CountingRun(fail=[broken]))
     first = sweep(specs, tmp_path, progress=False)
     assert [r["status"] for r in first] == ["failed", "ok", "ok"]
     assert first[0]["attempts"] == 2
@@ -145,7 +145,7 @@ def test_a_failing_run_is_retried_once_then_recorded(tmp_path, monkeypatch):
 
     # A failure that does not repeat: the retry succeeds (resuming what it had written).
     flaky_run = CountingRun(fail=[flaky], fail_times=1)
-    monkeypatch.setattr(sweeps, "run", flaky_run)
+    monkeypatch.setattr(sweep_tasks, "run", flaky_run)
     result = sweep([specs[1]], tmp_path / "flaky", progress=False)
     assert flaky_run.calls == [flaky, flaky]
     assert result[0]["status"] == "ok" and result[0]["attempts"] == 2
@@ -153,7 +153,7 @@ def test_a_failing_run_is_retried_once_then_recorded(tmp_path, monkeypatch):
 
     # The re-run runs the failed one only.
     counting = CountingRun()
-    monkeypatch.setattr(sweeps, "run", counting)
+    monkeypatch.setattr(sweep_tasks, "run", counting)
     second = sweep(specs, tmp_path, progress=False)
     assert counting.calls == [broken]
     assert [r["status"] for r in second] == ["ok", "ok", "ok"]
@@ -252,13 +252,13 @@ def test_the_serial_backend_compiles_each_configuration_once_for_all_its_seeds(
     """The seeds of a grid point share one compiled algorithm (the sweep creates it and
     hands it to each run); the results are those of runs that compile their own."""
     built = []
-    real = sweeps.compile_spec
+    real = sweep_tasks.compile_spec
 
     def counting(spec):
         built.append(spec.run_name())
         return real(spec)
 
-    monkeypatch.setattr(sweeps, "compile_spec", counting)
+    monkeypatch.setattr(sweep_tasks, "compile_spec", counting)
     specs = central_specs()  # 2 grid points × 2 seeds, seeds fastest
     rows = sweep(specs, tmp_path / "shared", progress=False)
     assert built == [specs[0].run_name(), specs[2].run_name()]

@@ -27,18 +27,18 @@ library's global default alone. Rewards are taken at the precision the environme
 (``float32``, the :meth:`~netmorl.envs.NetworkedEnv.reward` contract) and then promoted, so that
 both evaluators compute the J of the same implemented model, to ~1e-15.
 
-One cache, one rule: an environment instance's evaluators (their θ-independent tables) are
-built on first use and kept while that instance lives, in a map with weak keys (identity: an
-environment equal in value but built again builds its tables again); nothing else here is
-cached per environment. The compiled code is shared by every environment of the same shapes
-and settings (``jax.jit``'s own cache), and each evaluator remembers the last θ it evaluated,
-so asking for J, ∇J and PS at one θ costs one evaluation.
+The caller owns the evaluators: :func:`evaluator` builds one for an environment (its
+θ-independent tables) and whoever evaluates many θ holds it, as a run holds its compiled
+programs; nothing here is cached per environment. The module-level functions
+(:func:`objectives`, :func:`gradients`, ...) build an evaluator for the one call. The compiled
+code is shared by every evaluator of the same shapes and settings (``jax.jit``'s own cache),
+and each evaluator remembers the last θ it evaluated, so asking it for J, ∇J and PS at one θ
+costs one evaluation.
 """
 
 from __future__ import annotations
 
 import math
-import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -62,6 +62,7 @@ __all__ = [
     "global_states_and_actions",
     "gradients",
     "objectives",
+    "optional_evaluator",
     "pareto_stationarity",
     "supports",
 ]
@@ -126,9 +127,13 @@ class Evaluator:
         # exact central MGDA evaluates the θ that the runner has just evaluated.
         self._last: tuple[bytes, ExactResult] | None = None
 
-    def evaluate(self, theta: np.ndarray) -> ExactResult:
-        """J, ∇J, PS and λ at θ (``[n, S, A]``, already checked), all float64."""
-        theta = np.ascontiguousarray(theta, dtype=np.float64)
+    def evaluate(self, theta: Any) -> ExactResult:
+        """J, ∇J, PS and λ at θ ``[n, S, A]`` in one pass, all float64.
+
+        Raises:
+            ValueError: θ of the wrong shape or not finite.
+        """
+        theta = np.ascontiguousarray(_check_theta(theta, self.shape))
         fingerprint = theta.tobytes()
         if self._last is not None and self._last[0] == fingerprint:
             return self._last[1]
@@ -148,6 +153,18 @@ class Evaluator:
         )
         self._last = (fingerprint, result)
         return result
+
+    def objectives(self, theta: Any) -> np.ndarray:
+        """Exact ``J^m(θ)`` (eq. (M.4)): θ ``[n, S, A]`` → ``[M]`` float64."""
+        return self.evaluate(theta).objectives
+
+    def gradients(self, theta: Any) -> np.ndarray:
+        """Exact ``∇_θ J^m(θ)`` (eq. (E.1)): θ ``[n, S, A]`` → ``[M, n, S, A]`` float64."""
+        return self.evaluate(theta).gradients
+
+    def pareto_stationarity(self, theta: Any) -> float:
+        """Exact ``PS(θ)`` (eq. (M.7)); its min-norm λ is ``evaluate(θ).weights``."""
+        return self.evaluate(theta).pareto_stationarity
 
     def __repr__(self) -> str:
         return f"Evaluator(method={self.method!r}, shape={self.shape})"
@@ -193,15 +210,25 @@ def enumeration_size(env: NetworkedEnv) -> int:
 
 def supports(env: Any) -> bool:
     """Whether ``env`` has an exact evaluator (its own factorised one, or small enough to
-    enumerate). May build the factorised evaluator (kept for :func:`evaluator`)."""
+    enumerate). May call the env's ``exact_evaluator()``; to evaluate too, hold
+    :func:`optional_evaluator` instead."""
     if not isinstance(env, NetworkedEnv):
         return False
-    return enumeration_size(env) <= MAX_ENUMERATION_SIZE or _factorised(env) is not None
+    return enumeration_size(env) <= MAX_ENUMERATION_SIZE or _own_evaluator(env) is not None
+
+
+def optional_evaluator(env: Any) -> Evaluator | None:
+    """:func:`evaluator` ``(env)`` where ``env`` has an exact evaluator, else None."""
+    if not isinstance(env, NetworkedEnv):
+        return None
+    own = _own_evaluator(env)
+    if own is None and enumeration_size(env) > MAX_ENUMERATION_SIZE:
+        return None
+    return _factorised_evaluator(env, own) if own is not None else _enumeration_evaluator(env)
 
 
 def evaluator(env: NetworkedEnv, method: Method = "auto") -> Evaluator:
-    """The exact evaluator of ``env`` (kept per environment instance and method: the module
-    docstring's cache rule).
+    """A new exact evaluator of ``env``, its tables built now: hold it to evaluate many θ.
 
     Args:
         env: a :class:`~netmorl.envs.NetworkedEnv`.
@@ -217,46 +244,32 @@ def evaluator(env: NetworkedEnv, method: Method = "auto") -> Evaluator:
         raise ValueError(f"exact evaluation needs a NetworkedEnv, got {type(env).__name__}")
     if method not in METHODS:
         raise ValueError(f"unknown exact method {method!r}; choose one of {list(METHODS)}")
-    if method == "auto":
-        if _factorised(env) is not None:
-            method = "factorised"
-        elif enumeration_size(env) <= MAX_ENUMERATION_SIZE:
-            method = "enumeration"
-        else:
-            raise ValueError(
-                f"{env!r} has no exact evaluator: it is too large to enumerate "
-                f"(|S|·|A|·|S| = {_size_text(env)} > {MAX_ENUMERATION_SIZE}) and offers no "
-                "factorised one (NetworkedEnv.exact_evaluator returns None)"
-            )
-    cache = _CACHE.setdefault(env, {})
-    if method not in cache:
-        if method == "factorised":
-            own = _factorised(env)
-            if own is None:
-                raise ValueError(
-                    f"{env.env_id or type(env).__name__} offers no factorised evaluator "
-                    "(its exact_evaluator() returns None); use method='enumeration' or 'auto'"
-                )
-            spec = env.spec
-            cache[method] = Evaluator(
-                method="factorised",
-                objective_fn=own.objective_fn,
-                tables=own.tables,
-                shape=(spec.n, spec.num_states, spec.num_actions),
-                num_objectives=spec.num_objectives,
-            )
-        else:
-            cache[method] = _enumeration_evaluator(env)
-    return cache[method]  # type: ignore[no-any-return]
+    own = _own_evaluator(env) if method != "enumeration" else None
+    if own is not None:
+        return _factorised_evaluator(env, own)
+    if method == "factorised":
+        raise ValueError(
+            f"{env.env_id or type(env).__name__} offers no factorised evaluator "
+            "(its exact_evaluator() returns None); use method='enumeration' or 'auto'"
+        )
+    if method == "auto" and enumeration_size(env) > MAX_ENUMERATION_SIZE:
+        raise ValueError(
+            f"{env!r} has no exact evaluator: it is too large to enumerate "
+            f"(|S|·|A|·|S| = {_size_text(env)} > {MAX_ENUMERATION_SIZE}) and offers no "
+            "factorised one (NetworkedEnv.exact_evaluator returns None)"
+        )
+    return _enumeration_evaluator(env)
 
 
 def objectives(env: NetworkedEnv, theta: Any, *, method: Method = "auto") -> np.ndarray:
-    """Exact ``J^m(θ)`` (eq. (M.4)): θ ``[n, S, A]`` logits → ``[M]`` float64."""
+    """Exact ``J^m(θ)`` (eq. (M.4)): θ ``[n, S, A]`` logits → ``[M]`` float64 (builds the
+    evaluator for this call: hold :func:`evaluator` for many θ)."""
     return evaluate(env, theta, method=method).objectives
 
 
 def gradients(env: NetworkedEnv, theta: Any, *, method: Method = "auto") -> np.ndarray:
-    """Exact ``∇_θ J^m(θ)`` (eq. (E.1)): θ ``[n, S, A]`` → ``[M, n, S, A]`` float64."""
+    """Exact ``∇_θ J^m(θ)`` (eq. (E.1)): θ ``[n, S, A]`` → ``[M, n, S, A]`` float64 (builds
+    the evaluator for this call)."""
     return evaluate(env, theta, method=method).gradients
 
 
@@ -275,7 +288,8 @@ def pareto_stationarity(
 def pareto_stationarity(
     env: NetworkedEnv, theta: Any, return_weights: bool = False, *, method: Method = "auto"
 ) -> float | tuple[float, np.ndarray]:
-    """Exact ``PS(θ) = min_{λ∈Δ_M} ||Σ_m λ_m ∇J^m(θ)||²`` (eq. (M.7)).
+    """Exact ``PS(θ) = min_{λ∈Δ_M} ||Σ_m λ_m ∇J^m(θ)||²`` (eq. (M.7)), building the
+    evaluator for this call.
 
     Returns the float PS, or ``(PS, λ [M])`` with the min-norm weights when
     ``return_weights`` is true.
@@ -287,32 +301,34 @@ def pareto_stationarity(
 
 
 def evaluate(env: NetworkedEnv, theta: Any, *, method: Method = "auto") -> ExactResult:
-    """J, ∇J, PS and the min-norm λ at θ ``[n, S, A]`` in one pass (:class:`ExactResult`)."""
-    ev = evaluator(env, method)
-    return ev.evaluate(_check_theta(theta, ev.shape))
+    """J, ∇J, PS and the min-norm λ at θ ``[n, S, A]`` in one pass (:class:`ExactResult`),
+    building the evaluator for this call."""
+    return evaluator(env, method).evaluate(theta)
 
 
 # ---- helpers ---------------------------------------------------------------------------------
 
-# The one cache (module docstring): env -> {method: Evaluator, "hook": what the env's
-# exact_evaluator() returned}. Weak keys: an env that goes away takes its tables with it (the
-# evaluators never refer back to the env, so they do not keep it alive).
-_CACHE: weakref.WeakKeyDictionary[NetworkedEnv, dict[str, Any]] = weakref.WeakKeyDictionary()
+def _own_evaluator(env: NetworkedEnv) -> FactorisedEvaluator | None:
+    """``env.exact_evaluator()``, called under x64 (its tables float64) and checked."""
+    with jax.enable_x64(True):
+        own = env.exact_evaluator()
+    if own is not None and not isinstance(own, FactorisedEvaluator):
+        raise ValueError(
+            f"{type(env).__name__}.exact_evaluator() must return a FactorisedEvaluator or "
+            f"None, got {type(own).__name__}"
+        )
+    return own
 
 
-def _factorised(env: NetworkedEnv) -> FactorisedEvaluator | None:
-    """``env.exact_evaluator()``, called once per instance under x64 (its tables float64)."""
-    cache = _CACHE.setdefault(env, {})
-    if "hook" not in cache:
-        with jax.enable_x64(True):
-            own = env.exact_evaluator()
-        if own is not None and not isinstance(own, FactorisedEvaluator):
-            raise ValueError(
-                f"{type(env).__name__}.exact_evaluator() must return a FactorisedEvaluator or "
-                f"None, got {type(own).__name__}"
-            )
-        cache["hook"] = own
-    return cache["hook"]  # type: ignore[no-any-return]
+def _factorised_evaluator(env: NetworkedEnv, own: FactorisedEvaluator) -> Evaluator:
+    spec = env.spec
+    return Evaluator(
+        method="factorised",
+        objective_fn=own.objective_fn,
+        tables=own.tables,
+        shape=(spec.n, spec.num_states, spec.num_actions),
+        num_objectives=spec.num_objectives,
+    )
 
 
 def _check_theta(theta: Any, shape: tuple[int, int, int]) -> np.ndarray:

@@ -53,8 +53,11 @@ __all__ = [
 def _per_agent_fn(env: NetworkedEnv, model: EnumeratedModel | None = None) -> tuple[Any, Any]:
     """``(fn(theta, tables) -> [n, M], tables)``: every agent's own discounted return (the
     factorised evaluator's, else by enumeration of ``model``, built if not given)."""
-    ev = exact.evaluator(env)
-    if ev.method == "factorised" and hasattr(ev.objective_fn, "per_agent"):
+    try:
+        ev: exact.Evaluator | None = exact.evaluator(env, "factorised")
+    except ValueError:  # no factorised evaluator: enumerate
+        ev = None
+    if ev is not None and hasattr(ev.objective_fn, "per_agent"):
         return ev.objective_fn.per_agent, ev.tables  # type: ignore[attr-defined]
     model = enumerate_model(env) if model is None else model
     with jax.enable_x64(True):

@@ -86,13 +86,13 @@ class State(NamedTuple):
     step: np.ndarray
 
 
-def _check(env: NetworkedEnv, cfg: Config) -> exact.Evaluator:
+def _check(env: NetworkedEnv, cfg: Config) -> None:
     if not isinstance(cfg, Config):
         raise ValueError(f"cfg must be a central.Config, got {type(cfg).__name__}")
     if not isinstance(env, NetworkedEnv):
         raise ValueError(f"env must be a NetworkedEnv, got {type(env).__name__}")
-    # Raises the evaluator's error (too large to enumerate, ...) when there is none.
-    return exact.evaluator(env)
+    if not exact.supports(env):
+        exact.evaluator(env)  # raises the evaluator's error (too large to enumerate, ...)
 
 
 def init(key: jax.Array, env: NetworkedEnv, cfg: Config) -> State:
@@ -123,7 +123,8 @@ def bind(env: NetworkedEnv, cfg: Config) -> Update:
     ``lambda_disagreement`` and ``lambda_consensus_error`` 0 (one learner); ``td_error`` NaN
     (no critic); ``agent_steps`` 0 (no samples are drawn).
     """
-    evaluator = _check(env, cfg)
+    _check(env, cfg)
+    evaluator = exact.evaluator(env)  # held by the update for every iteration
     actor_step = cfg.actor_lr * env.spec.n
     momentum = cfg.lambda_momentum
 

@@ -620,7 +620,7 @@ def train_loop(
     returns = _Returns(float(env.spec.gamma[0]))
     view = _observed_view(env, returns)
     rows: list[dict[str, Any]] = [
-        {"iteration": -1, "wall_time_s": 0.0, **runner.exact_metrics(env, state.theta)}
+        {"iteration": -1, "wall_time_s": 0.0, **runner.exact_metrics(compiled.exact, state.theta)}
     ]
     value_calls = 0
     started = time.perf_counter()
@@ -641,7 +641,7 @@ def train_loop(
         if ended:
             row["J_sample"] = np.mean(ended, axis=0).tolist()
         if it == iterations - 1 or (eval_every > 0 and (it + 1) % eval_every == 0):
-            row.update(runner.exact_metrics(env, current.theta))
+            row.update(runner.exact_metrics(compiled.exact, current.theta))
         row["wall_time_s"] = time.perf_counter() - started
         rows.append(row)
         if callback is not None:

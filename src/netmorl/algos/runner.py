@@ -142,6 +142,8 @@ class Compiled:
         algorithm, env, cfg: what it was built for.
         update: ``algorithm.bind(env, cfg)``.
         constants: ``update.constants`` as plain Python numbers, added to every metrics row.
+        exact: the exact evaluator of ``env`` (None where it has none), built on first use
+            and kept for every run of this object.
     """
 
     def __init__(self, algorithm: Algorithm, env: NetworkedEnv, cfg: Any) -> None:
@@ -151,6 +153,16 @@ class Compiled:
         self.update = algorithm.bind(env, cfg)
         self.constants = to_row(dict(self.update.constants))
         self._programs: dict[tuple[str, int], Callable[..., Any]] = {}
+        self._exact: tuple[Any] | None = None
+
+    @property
+    def exact(self) -> Any:
+        """The exact evaluator of ``env`` (``netmorl.exact.Evaluator``), or None."""
+        if self._exact is None:
+            from netmorl import exact
+
+            self._exact = (exact.optional_evaluator(self.env),)
+        return self._exact[0]
 
     def init(self, key: jax.Array) -> Any:
         """The algorithm's initial state, ``init(key, env, cfg)``."""
@@ -220,18 +232,16 @@ def to_row(metrics: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def exact_metrics(env: NetworkedEnv, theta: Any) -> dict[str, Any]:
-    """Exact J and Pareto-stationarity at θ, or ``{}`` when ``env`` has no exact evaluator."""
-    from netmorl import exact
-
-    if not exact.supports(env):
+def exact_metrics(evaluator: Any, theta: Any) -> dict[str, Any]:
+    """Exact J and Pareto-stationarity at θ from ``evaluator`` (a ``netmorl.exact.Evaluator``,
+    e.g. :attr:`Compiled.exact`), or ``{}`` when it is None (no exact evaluator)."""
+    if evaluator is None:
         return {}
-    theta_np = np.asarray(theta, dtype=np.float64)
-    ps, lam = exact.pareto_stationarity(env, theta_np, return_weights=True)
+    result = evaluator.evaluate(np.asarray(theta, dtype=np.float64))
     return {
-        "J_exact": exact.objectives(env, theta_np).tolist(),
-        "ps_exact": float(ps),
-        "lambda_exact": np.asarray(lam).tolist(),
+        "J_exact": result.objectives.tolist(),
+        "ps_exact": float(result.pareto_stationarity),
+        "lambda_exact": np.asarray(result.weights).tolist(),
     }
 
 
@@ -253,6 +263,7 @@ def train_loop(
     iterations: int,
     *,
     evaluate_on: NetworkedEnv | None = None,
+    evaluator: Any = None,
     start_iteration: int = 0,
     eval_every: int = 0,
     stop_every: int = 0,
@@ -269,6 +280,8 @@ def train_loop(
         loop_key: the run's loop key; iteration t uses ``fold_in(loop_key, t)``.
         iterations: total iterations of the run (the loop stops at this index).
         evaluate_on: the environment of the exact evaluations (default: ``compiled.env``).
+        evaluator: the exact evaluator of ``evaluate_on`` where the caller holds one (else
+            :attr:`Compiled.exact`, or one built for this call for another environment).
         start_iteration: first iteration to run (a resumed run starts past 0).
         eval_every: compute exact J and PS every this many iterations (and at the first and
             the last); 0 evaluates only at the end.
@@ -284,11 +297,19 @@ def train_loop(
         begins with the θ_0 row (``iteration`` −1, exact values only).
     """
     check_int("iterations", iterations, minimum=0)
-    env = compiled.env if evaluate_on is None else evaluate_on
+    if evaluator is not None:
+        pass
+    elif evaluate_on is None or evaluate_on is compiled.env:
+        evaluator = compiled.exact
+    else:
+        from netmorl import exact
+
+        evaluator = exact.optional_evaluator(evaluate_on)
     added: list[dict[str, Any]] = []
     if start_iteration == 0 and iterations > 0:
         # The θ_0 evaluation that every plot of "improvement from the start" needs.
-        added.append({"iteration": -1, "wall_time_s": 0.0, **exact_metrics(env, state.theta)})
+        added.append({"iteration": -1, "wall_time_s": 0.0,
+                      **exact_metrics(evaluator, state.theta)})
     ends = chunk_ends(start_iteration, iterations, (eval_every, stop_every))
     length = max((b - a for a, b in zip([start_iteration, *ends], ends, strict=False)),
                  default=0)
@@ -306,7 +327,7 @@ def train_loop(
         share = (time.perf_counter() - started) / len(chunk)
         evaluated = time.perf_counter()
         if end == iterations or (eval_every > 0 and end % eval_every == 0):
-            chunk[-1].update(exact_metrics(env, state.theta))
+            chunk[-1].update(exact_metrics(evaluator, state.theta))
         for row in chunk:
             row["wall_time_s"] = share
         chunk[-1]["wall_time_s"] += time.perf_counter() - evaluated

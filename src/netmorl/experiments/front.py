@@ -140,16 +140,18 @@ class ScaledRewards(NetworkedEnv):
 
 
 # ---- preferences and the reference point -----------------------------------------------------
-def zero_reference(env: NetworkedEnv) -> tuple[np.ndarray, str]:
+def zero_reference(env: NetworkedEnv, evaluator: Any = None) -> tuple[np.ndarray, str]:
     """``(J(θ = 0) [M], how it was computed)``: the fixed hypervolume reference point
-    (module docstring)."""
+    (module docstring); exact with ``evaluator`` (the env's ``netmorl.exact.Evaluator``,
+    built here when None and the env has one)."""
     from netmorl import exact
     from netmorl.testing import sampled_objectives
 
     spec = env.spec
     zero = np.zeros((spec.n, spec.num_states, spec.num_actions))
-    if exact.supports(env):
-        return np.asarray(exact.objectives(env, zero), dtype=np.float64), "J(θ = 0), exact"
+    evaluator = exact.optional_evaluator(env) if evaluator is None else evaluator
+    if evaluator is not None:
+        return np.asarray(evaluator.objectives(zero), dtype=np.float64), "J(θ = 0), exact"
     mean, _ = sampled_objectives(env, zero, jax.random.key(0), ZERO_EPISODES)
     return mean, f"J(θ = 0), sampled from {ZERO_EPISODES} episodes with key 0"
 
@@ -208,14 +210,12 @@ class FrontResult:
 
 
 # ---- tracing ---------------------------------------------------------------------------------
-def _evaluate(env: NetworkedEnv, theta: np.ndarray) -> tuple[np.ndarray, float] | None:
+def _evaluate(evaluator: Any, theta: np.ndarray) -> tuple[np.ndarray, float] | None:
     """Exact ``(J [M], PS)`` at θ, or None without an exact evaluator."""
-    from netmorl import exact
-
-    if not exact.supports(env):
+    if evaluator is None:
         return None
-    theta64 = np.asarray(theta, dtype=np.float64)
-    return exact.objectives(env, theta64), float(exact.pareto_stationarity(env, theta64))
+    result = evaluator.evaluate(np.asarray(theta, dtype=np.float64))
+    return result.objectives, float(result.pareto_stationarity)
 
 
 def trace_front(
@@ -259,6 +259,7 @@ def trace_front(
     Raises:
         ValueError: a bad environment, preference, mode, count or config value.
     """
+    from netmorl import exact
     from netmorl.algos import gtmoac
     from netmorl.algos.runner import Compiled, train_loop
     from netmorl.envs import make
@@ -290,7 +291,8 @@ def trace_front(
         )
 
     thetas = _random_starts(env, int(starts), int(seed), float(init_scale))
-    start_eval = [_evaluate(env, th) for th in thetas]
+    evaluator = exact.optional_evaluator(env)  # every exact evaluation below is of env
+    start_eval = [_evaluate(evaluator, th) for th in thetas]
     exact_available = all(e is not None for e in start_eval)
 
     # One (config, environment) per (mode, preference); all starts share its compiled update.
@@ -319,7 +321,7 @@ def trace_front(
                 # Evaluate on the unscaled environment: train_loop's exact metrics are of env.
                 state, rows = train_loop(
                     compiled, state, jax.random.fold_in(run_key, 2 * k + 1), iterations,
-                    evaluate_on=env,
+                    evaluate_on=env, evaluator=evaluator,
                 )
                 last = rows[-1]  # train_loop evaluates the last iteration exactly where it can
                 if "J_exact" in last:
@@ -338,7 +340,7 @@ def trace_front(
     else:
         start_points = np.zeros((0, num_obj))
     mask = non_dominated(points)
-    ref, rule = zero_reference(env)
+    ref, rule = zero_reference(env, evaluator)
     known = find_reference(env_id, env.kwargs)
     gaps = None if known is None else np.asarray([front_gap(p, known.points) for p in points])
     result = FrontResult(

@@ -63,11 +63,15 @@ def front_gap(J: ArrayLike, front: np.ndarray) -> float:
     return 0.0 - epsilon_additive(front, point)  # 0.0 - x: no "-0.000" in tables
 
 
-def run_measures(env: Any, env_id: str, J: ArrayLike | None) -> dict[str, Any]:
+def run_measures(
+    env: Any, env_id: str, J: ArrayLike | None, *, evaluator: Any = None
+) -> dict[str, Any]:
     """The measures of a final ``J`` (module docstring) for a run summary.
 
     Args:
         env: the run's environment (its exact evaluator gives ``J(θ = 0)``).
+        evaluator: its exact evaluator (``netmorl.exact.Evaluator``) where the caller holds
+            one; else one is built for this call.
         env_id: its id (with ``env.kwargs``, the key of its reference front).
         J: the run's final exact objectives ``[M]``; None (no exact J) gives ``{}``.
 
@@ -78,13 +82,12 @@ def run_measures(env: Any, env_id: str, J: ArrayLike | None) -> dict[str, Any]:
     from netmorl import exact
     from netmorl.experiments.reference import find_reference, reference_filename
 
-    if J is None or not exact.supports(env):
+    if J is None:
         return {}
-    spec = env.spec
-    zero = np.asarray(
-        exact.objectives(env, np.zeros((spec.n, spec.num_states, spec.num_actions))),
-        dtype=np.float64,
-    )
+    evaluator = exact.optional_evaluator(env) if evaluator is None else evaluator
+    if evaluator is None:
+        return {}
+    zero = np.asarray(evaluator.objectives(np.zeros(evaluator.shape)), dtype=np.float64)
     out: dict[str, Any] = {
         "J_zero": zero.tolist(),
         "better_than_zero": better_than(J, zero),

@@ -192,26 +192,25 @@ def _direction(
 
 
 def _ascend(
-    env: NetworkedEnv,
+    evaluator: Any,
     theta0: np.ndarray,
     solver: str,
     weights: np.ndarray | None,
     settings: ReferenceSettings,
 ) -> list[np.ndarray]:
-    """The exact ``J [M]`` recorded along one ascent from ``theta0`` (the last is the end)."""
-    from netmorl import exact
-
-    step = settings.actor_lr * env.spec.n
+    """The exact ``J [M]`` recorded along one ascent from ``theta0`` (the last is the end),
+    with the environment's exact evaluator (``netmorl.exact.Evaluator``)."""
+    step = settings.actor_lr * evaluator.shape[0]
     theta = np.array(theta0, dtype=np.float64)
     recorded: list[np.ndarray] = []
     for it in range(settings.iterations):
-        result = exact.evaluate(env, theta)
+        result = evaluator.evaluate(theta)
         if it % settings.record_every == 0:
             recorded.append(np.asarray(result.objectives))
         theta = theta + step * _direction(
             np.asarray(result.gradients), np.asarray(result.weights), solver, weights
         )
-    recorded.append(np.asarray(exact.objectives(env, theta)))
+    recorded.append(np.asarray(evaluator.objectives(theta)))
     return recorded
 
 
@@ -249,7 +248,8 @@ def build_reference(
 
     settings = settings or ReferenceSettings()
     env = netmorl.make(env_id, **dict(env_kwargs or {}))
-    if not exact.supports(env):
+    evaluator = exact.optional_evaluator(env)
+    if evaluator is None:
         raise ValueError(f"{env_id} with {dict(env_kwargs or {})} has no exact evaluator; a "
                          "reference front needs one")
     spec = env.spec
@@ -270,7 +270,7 @@ def build_reference(
     mgda_point = None
     for s, theta0 in enumerate(starts):
         for solver, weights in jobs:
-            recorded = _ascend(env, theta0, solver, weights, settings)
+            recorded = _ascend(evaluator, theta0, solver, weights, settings)
             if s == 0 and solver == "mgda":
                 mgda_point = recorded[-1]
             points += recorded
@@ -288,7 +288,7 @@ def build_reference(
         points=candidates[keep],
         solvers=tuple(solver for solver, k in zip(solvers, keep, strict=True) if k),
         mgda_point=mgda_point,
-        zero_point=np.asarray(exact.objectives(env, zero)),
+        zero_point=np.asarray(evaluator.objectives(zero)),
         candidates=len(candidates),
         settings=settings,
         netmorl_version=netmorl.__version__,

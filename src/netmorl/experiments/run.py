@@ -352,7 +352,7 @@ def _run_claimed(
     loop_s = time.perf_counter() - loop_started
     _save_checkpoint(path, spec, state, loop_key, spec.iterations, rows)
     _write_metrics(path, rows, objectives)
-    summary = summarize(spec, env, rows)
+    summary = summarize(spec, env, rows, compiled.exact)
     summary.update(
         timing_fields(loop_started - entered, sum(compile_seconds), loop_s, process_seconds())
     )
@@ -420,8 +420,11 @@ def _config_record(spec: RunSpec, env: Any, cfg: Any, checkpoint_every: int) -> 
     }
 
 
-def summarize(spec: RunSpec, env: Any, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The summary of a finished run's rows.
+def summarize(
+    spec: RunSpec, env: Any, rows: Sequence[dict[str, Any]], evaluator: Any = None
+) -> dict[str, Any]:
+    """The summary of a finished run's rows (``evaluator``: the env's exact evaluator where
+    the caller holds one, :attr:`~netmorl.algos.runner.Compiled.exact`).
 
     ``J`` and ``pareto_stationarity`` are exact where the last row has exact values (the
     environment has an exact evaluator), else the sampled estimates; ``J_exact`` and
@@ -450,7 +453,8 @@ def summarize(spec: RunSpec, env: Any, rows: Sequence[dict[str, Any]]) -> dict[s
         "lambda": results["lambda"],
         "J_initial": first.get("J_exact"),
         "pareto_stationarity_initial": first.get("ps_exact"),
-        **measures.run_measures(env, spec.env_id, results["J"] if results["J_exact"] else None),
+        **measures.run_measures(env, spec.env_id, results["J"] if results["J_exact"] else None,
+                                evaluator=evaluator),
         "wall_time_s": float(sum(r.get("wall_time_s", 0.0) for r in steps)),
         # Iteration 0 includes compiling the update and the exact evaluator.
         "wall_time_first_s": float(steps[0].get("wall_time_s", 0.0)) if steps else 0.0,

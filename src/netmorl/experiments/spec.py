@@ -281,9 +281,10 @@ class RunSpec:
 def cached_env(env_id: str, env_kwargs_json: str) -> Any:
     """One shared environment per ``(env_id, kwargs)`` in this process.
 
-    Environments are immutable once built, and what is compiled for one (the exact
-    evaluator, an algorithm's jitted update) is cached per instance, so the runs of a sweep
-    that share an environment share that work instead of compiling it again.
+    Environments are immutable once built, so the runs of a sweep that share an environment
+    share one instance (its tables built once); what is compiled for it (an algorithm's
+    programs and its exact evaluator) is held by the run's
+    :class:`~netmorl.algos.runner.Compiled`.
     """
     from netmorl.envs import make
 

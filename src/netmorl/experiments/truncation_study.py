@@ -133,10 +133,10 @@ def _fits(env: NetworkedEnv, kappa: int, name: str) -> bool:
 def _gradient_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
                    log: Callable[[str], None]) -> list[dict[str, Any]]:
     diameter = env.spec.graph.diameter()
-    enumerable = exact.evaluator(env).method == "enumeration"
-    model = tr.enumerate_model(env) if enumerable else None
+    evaluator = exact.evaluator(env)
+    model = tr.enumerate_model(env) if evaluator.method == "enumeration" else None
     thetas = _thetas(env, budget.random_thetas)
-    references = {label: exact.gradients(env, theta) for label, theta in thetas}
+    references = {label: evaluator.gradients(theta) for label, theta in thetas}
     jacobians = {label: tr.agent_jacobian(env, theta, model) for label, theta in thetas}
     central_q = ({label: tr.action_averaged_q(env, theta, model=model) for label, theta in thetas}
                  if model is not None else {})
@@ -185,8 +185,8 @@ def _training_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
     _, ref_rows = central.train(jax.random.key(0), env, central.PRESETS["default"],
                                 budget.iterations)
     reference = np.asarray(ref_rows[-1]["J_exact"], np.float64)
-    start_j = exact.objectives(env, np.zeros((env.spec.n, env.spec.num_states,
-                                              env.spec.num_actions)))
+    evaluator = exact.evaluator(env)
+    start_j = evaluator.objectives(np.zeros(evaluator.shape))
     front = find_reference(env.env_id, env.kwargs)  # None for instances without one
     rows = []
     variants = [("local", 16), (budget.train_map, 16), (budget.train_map, budget.train_batch)]
@@ -198,7 +198,7 @@ def _training_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
             cfg = gtmoac.preset("default", kappa=kappa, features=name, batch_size=batch)
             keys = jax.random.split(jax.random.key(0), budget.seeds)
             states, _ = gtmoac.make_train_seeds(env, cfg, budget.iterations, budget.seeds)(keys)
-            finals = [exact.objectives(env, np.asarray(states.theta[k], np.float64))
+            finals = [evaluator.objectives(np.asarray(states.theta[k], np.float64))
                       for k in range(budget.seeds)]
             distances = [float(np.linalg.norm(j - reference)) for j in finals]
             rows.append({
