@@ -217,7 +217,7 @@ def test_front_in_three_objectives_rings_the_projection_front(tmp_path: Path) ->
                       [t.get_text() for t in fig.legends[0].get_texts()]))
         return original(fig, path, **kw)
 
-    import netmorl.experiments.plots as module
+    import netmorl.experiments.figures as module  # where plot_front looks save_figure up
 
     module.save_figure = keep
     try:
