@@ -123,3 +123,22 @@ def test_env_arg_text_that_does_not_fit_is_refused_naming_it():
 )
 def test_fits_against_the_obvious_answer(value, tp, fits):
     assert arguments.fits(value, tp) is fits
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [(["--env-arg", "hover_cost=cheap"],
+      "bad hover_cost 'cheap' for robot-paths-v0: expected float"),
+     (["--env-arg", "objectives=time,speed"], "bad objectives 'time,speed' for robot-paths-v0"),
+     (["--env-arg", "speedd=1"], "unknown argument 'speedd' for robot-paths-v0; it takes ")],
+)
+def test_train_refuses_a_bad_env_arg_with_exit_2_and_one_line(args, message, tmp_path):
+    from typer.testing import CliRunner
+
+    from netmorl.cli import app
+
+    out = tmp_path / "run"
+    result = CliRunner().invoke(app, ["train", "--iterations", "1", "--out", str(out), *args])
+    assert result.exit_code == 2
+    assert message in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not out.exists()
