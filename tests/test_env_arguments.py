@@ -142,3 +142,19 @@ def test_train_refuses_a_bad_env_arg_with_exit_2_and_one_line(args, message, tmp
     assert result.exit_code == 2
     assert message in result.stderr and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_run_spec_checks_and_serialises_env_arguments():
+    from netmorl.experiments.spec import RunSpec
+
+    spec = RunSpec(env_id="robot-paths-v0", env_kwargs={"network": "3-3-2",
+                                                        "objectives": ("time", "energy")},
+                   algo="gtmoac", iterations=1)
+    assert spec.env_kwargs == {"network": "3-3-2", "objectives": ["time", "energy"]}
+    again = RunSpec.from_dict(spec.to_dict())
+    assert again == spec and again.digest() == spec.digest()
+    assert spec.make_env().kwargs["objectives"] == ["time", "energy"]
+    with pytest.raises(ValueError, match="^unknown argument 'speedd' for robot-paths-v0"):
+        RunSpec(env_id="robot-paths-v0", env_kwargs={"speedd": 1}, algo="gtmoac")
+    with pytest.raises(ValueError, match="^bad horizon 'ten' for robot-paths-v0"):
+        RunSpec(env_id="robot-paths-v0", env_kwargs={"horizon": "ten"}, algo="gtmoac")

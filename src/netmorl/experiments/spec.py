@@ -100,7 +100,8 @@ class RunSpec:
 
     Attributes:
         env_id: a registered environment id (``robot-paths-v0``).
-        env_kwargs: its arguments, JSON-able (``{"network": "3-3-2"}``).
+        env_kwargs: its arguments, JSON-able (``{"network": "3-3-2"}``), checked against the
+            environment's declared ``Arguments`` (keys and types).
         algo: ``gtmoac``, ``moac``, ``central`` or ``momappo``.
         preset: a key of the algorithm's ``PRESETS``.
         overrides: ``Config`` field → value, applied on top of the preset. Text values are
@@ -139,8 +140,18 @@ class RunSpec:
         if not isinstance(self.overrides, dict):
             raise ValueError(f"overrides must be a dict, got {self.overrides!r}")
         object.__setattr__(self, "env_kwargs", _json_normal(self.env_kwargs, "env_kwargs"))
+        self._check_env_kwargs()
         object.__setattr__(self, "overrides", self._typed_overrides())
         self.config()  # every value is checked by the Config itself, now, not mid-run
+
+    def _check_env_kwargs(self) -> None:
+        """Every key and value type of ``env_kwargs`` against the environment's declared
+        ``Arguments`` (where the id is registered and declares them), now, not mid-run."""
+        from netmorl.envs import arguments, registry
+
+        declared = arguments.arguments_class(registry().get(self.env_id))
+        if declared is not None:
+            arguments.check(declared, self.env_kwargs, self.env_id)
 
     def _typed_overrides(self) -> dict[str, Any]:
         fields = config_fields(config_class(self.algo))
