@@ -28,7 +28,7 @@ from typer.testing import CliRunner
 import netmorl
 from netmorl.cli import app
 from netmorl.experiments import run as runs
-from netmorl.experiments import store
+from netmorl.experiments import store, sweep_tasks
 from netmorl.experiments import sweep as sweeps
 from netmorl.experiments.run import (
     CHECKPOINT_FILE,
@@ -428,7 +428,7 @@ def test_a_users_own_step_gets_the_same_checks():
 BAD = [
     (["--network", "3_3-2"], "'3_3-2'"),
     (["--network", "+3-2"], "'+3-2'"),
-    (["--env", "robot-paths-v0", "--env-arg", "robots_per_start=true"], "True"),
+    (["--env", "robot-paths-v0", "--env-arg", "robots_per_start=true"], "'true'"),
     (["--env", "robot-paths-v0", "--env-arg", "hover_cost=abc"], "hover_cost"),
     (["--env", "robot-paths-v0", "--env-arg", "gamma=abc"], "gamma"),
     (["--env", "robot-paths-v0", "--env-arg", "horizon=true"], "horizon"),
@@ -576,7 +576,7 @@ def test_ray_retries_a_failing_run_once_and_records_it_while_the_others_finish(
     home.mkdir()
     monkeypatch.setenv("HOME", str(home))  # Ray's token must not land in the home directory
     monkeypatch.delenv("RAY_AUTH_TOKEN_PATH", raising=False)
-    sweeps._local_ray_token()  # the token this process's local clusters all share
+    sweep_tasks._local_ray_token()  # the token this process's local clusters all share
     good = [RunSpec(**{**MOAC, "seed": s}) for s in (1, 2)]
     doomed = RunSpec(**{**MOAC, "seed": 5})
     doomed_dir = tmp_path / "runs" / doomed.run_name()
