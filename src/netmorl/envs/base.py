@@ -361,7 +361,7 @@ class NetworkedEnv(ABC):
         """This environment's own exact evaluator of ``J(θ)``, or ``None`` (the default).
 
         :func:`netmorl.exact.evaluator` calls it (under ``jax.enable_x64(True)``, once per
-        environment instance) and uses the result as its ``"factorised"`` method; with
+        evaluator it builds) and uses the result as its ``"factorised"`` method; with
         ``None`` it enumerates the global MDP, which only small environments allow. Override
         it when the model factorises, as robot paths do (docs/method.md eq. (E.3)).
         """
