@@ -33,11 +33,8 @@ order (a subset may be chosen with ``objectives``):
    when that node is not in the last layer;
 3. ``energy``: −(length of the edge taken), or −``hover_cost`` when the robot stays.
 
-**Arguments.** ``network`` (layer string of digits and dashes, default ``"3-3-2"``),
-``robots_per_start`` (an integer, default 2), ``objectives`` (subset of
-``("time", "congestion", "energy")``, or one of those names, default all three),
-``hover_cost`` (default 0.5), ``horizon`` (default ``5·(K−1)``), ``gamma`` (scalar or one per
-objective, default 0.9).
+**Arguments.** Declared once in :class:`RobotPathsArguments` (type, default and meaning of each;
+``netmorl envs robot-paths-v0`` lists them).
 
 **Version.** ``v0``: first release.
 """

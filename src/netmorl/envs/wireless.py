@@ -46,10 +46,8 @@ The AP success probabilities ``p_k`` are drawn uniformly from ``[0, 1]`` by
 
 **Termination.** None: episodes run for the horizon.
 
-**Arguments.** ``height`` and ``width`` (cells, default 2 and 2), ``users_per_cell``
-(default 1), ``deadline`` (default 2), ``arrival_prob`` (default 0.5), ``ap_seed`` (default 0),
-``ap_success`` (``(height+1)·(width+1)`` probabilities, overrides ``ap_seed``), ``horizon``
-(default 10), ``gamma`` (scalar or one per objective, default 0.9).
+**Arguments.** Declared once in :class:`WirelessAccessArguments` (type, default and meaning of each;
+``netmorl envs wireless-access-v0`` lists them).
 
 **Exact evaluation.** ``netmorl.exact`` enumerates the global MDP when ``S^{2n}·5^n`` is at
 most ``2^22``: two users with ``deadline ≤ 3``, three with ``deadline = 1``.
