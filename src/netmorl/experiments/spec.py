@@ -28,9 +28,9 @@ from netmorl.config import (
     ConfigField,
     check_choices,
     config_fields,
-    json_or_text,
     parse_field_value,
 )
+from netmorl.envs.arguments import untyped_value as parse_env_value
 
 __all__ = [
     "ConfigField",
@@ -74,17 +74,6 @@ def algorithm_configs() -> dict[str, tuple[type, tuple[str, ...]] | None]:
 
 
 # ---- parsing values ----------------------------------------------------------------------
-def parse_env_value(text: str) -> Any:
-    """The value of an environment argument given as text: JSON where it parses (``3``,
-    ``0.5``, ``true``, ``[1, 2]``), a list for comma-separated items (``time,energy``), else
-    the text itself (``3-3-2``, ``ring``)."""
-    text = text.strip()
-    value = json_or_text(text)
-    if isinstance(value, str) and "," in value:
-        return [json_or_text(item.strip()) for item in value.split(",") if item.strip()]
-    return value
-
-
 def parse_assignment(text: str, what: str = "option") -> tuple[str, str]:
     """``"key=value"`` → ``("key", "value")``; a clear error naming ``text`` otherwise."""
     key, sep, value = text.partition("=")
@@ -111,7 +100,8 @@ class RunSpec:
 
     Attributes:
         env_id: a registered environment id (``robot-paths-v0``).
-        env_kwargs: its arguments, JSON-able (``{"network": "3-3-2"}``).
+        env_kwargs: its arguments, JSON-able (``{"network": "3-3-2"}``), checked against the
+            environment's declared ``Arguments`` (keys and types).
         algo: ``gtmoac``, ``moac``, ``central`` or ``momappo``.
         preset: a key of the algorithm's ``PRESETS``.
         overrides: ``Config`` field → value, applied on top of the preset. Text values are
@@ -150,8 +140,18 @@ class RunSpec:
         if not isinstance(self.overrides, dict):
             raise ValueError(f"overrides must be a dict, got {self.overrides!r}")
         object.__setattr__(self, "env_kwargs", _json_normal(self.env_kwargs, "env_kwargs"))
+        self._check_env_kwargs()
         object.__setattr__(self, "overrides", self._typed_overrides())
         self.config()  # every value is checked by the Config itself, now, not mid-run
+
+    def _check_env_kwargs(self) -> None:
+        """Every key and value type of ``env_kwargs`` against the environment's declared
+        ``Arguments`` (where the id is registered and declares them), now, not mid-run."""
+        from netmorl.envs import arguments, registry
+
+        declared = arguments.arguments_class(registry().get(self.env_id))
+        if declared is not None:
+            arguments.check(declared, self.env_kwargs, self.env_id)
 
     def _typed_overrides(self) -> dict[str, Any]:
         fields = config_fields(config_class(self.algo))
@@ -292,9 +292,10 @@ class RunSpec:
 def cached_env(env_id: str, env_kwargs_json: str) -> Any:
     """One shared environment per ``(env_id, kwargs)`` in this process.
 
-    Environments are immutable once built, and what is compiled for one (the exact
-    evaluator, an algorithm's jitted update) is cached per instance, so the runs of a sweep
-    that share an environment share that work instead of compiling it again.
+    Environments are immutable once built, so the runs of a sweep that share an environment
+    share one instance (its tables built once); what is compiled for it (an algorithm's
+    programs and its exact evaluator) is held by the run's
+    :class:`~netmorl.algos.runner.Compiled`.
     """
     from netmorl.envs import make
 
