@@ -503,6 +503,10 @@ def train(
             "(where installed; offline unless WANDB_MODE is set).",
         ),
     ] = None,
+    devices: Annotated[
+        int, typer.Option("--devices", help="Split GT-MOAC's agents over this many devices "
+                          "(at most those JAX sees; docs: devices).")
+    ] = 1,
 ) -> None:
     """Train one algorithm on one environment into a run directory.
 
@@ -553,20 +557,28 @@ def train(
     else:
         spec = spec_from_options(None)
     target = out if out is not None else Path("runs") / spec.run_name()
+    compiled = None
+    if devices != 1:
+        from netmorl.algos.sharding import compile_spec_sharded
+
+        compiled = compile_spec_sharded(spec, devices)
     try:
         if track is None:
             summary = run(
-                spec, target, resume=resume, progress=progress, checkpoint_every=checkpoint_every
+                spec, target, resume=resume, progress=progress, checkpoint_every=checkpoint_every,
+                compiled=compiled,
             )
         else:
-            summary = _tracked_run(spec, target, track, resume, progress, checkpoint_every)
+            summary = _tracked_run(spec, target, track, resume, progress, checkpoint_every,
+                                   compiled)
     except RunDirectoryError as err:
         raise ValueError(f"--out: {err}") from None
     _print_summary(summary, target)
 
 
 def _tracked_run(
-    spec: Any, target: Path, track: str, resume: bool, progress: bool, checkpoint_every: int
+    spec: Any, target: Path, track: str, resume: bool, progress: bool, checkpoint_every: int,
+    compiled: Any = None,
 ) -> dict[str, Any]:
     """:func:`~netmorl.experiments.run.run` with each iteration also given to the tracker
     (and to the progress display, opened at the first iteration this process runs)."""
@@ -590,7 +602,8 @@ def _tracked_run(
 
     try:
         summary = run(
-            spec, target, resume=resume, progress=on_iteration, checkpoint_every=checkpoint_every
+            spec, target, resume=resume, progress=on_iteration, checkpoint_every=checkpoint_every,
+            compiled=compiled,
         )
     finally:
         for bar in bars:

@@ -1,0 +1,236 @@
+"""One GT-MOAC run across many devices: the agents sharded over a one-axis device mesh.
+
+The mesh has one axis, ``"agents"``, over ``N`` devices (:func:`agent_mesh`). The training
+state's agent axis is split over it with ``NamedSharding(mesh, P("agents"))``: θ ``[n, S, A]``
+and λ ``[n, M]`` on their first axis, the critic ``[D, n, M]`` on its second
+(:func:`state_shardings`). Every table whose first axis is the agent axis is split the same
+way, the rest is held whole by every device (:func:`table_shardings`). The iteration itself is
+the one-device code, unchanged: ``jax.jit`` partitions it (GSPMD) from the shardings of its
+inputs and of the state it returns, and XLA inserts the communication the code implies, the
+gathers of κ-hop neighbours' states and the sums over agents (the Gram matrix, λ, the team
+objectives) as collectives. Sharding never changes what is computed, only where: a run on N
+devices gives the one-device numbers up to the order of float sums (docs/devices.md has the
+collectives found in the compiled program and the measured tolerance).
+
+JAX places an array only where the device count divides the sharded axis. When N does not
+divide n the state and tables cross the program boundary whole on every device and only the
+work inside is split (XLA pads the last shard); choose n divisible by N for the memory saving.
+
+The same code runs on one device, on N host devices of a CPU
+(``XLA_FLAGS=--xla_force_host_platform_device_count=N``, set before JAX starts), on GPUs, and
+over several processes after ``jax.distributed.initialize`` (the mesh then holds every
+process's devices; :func:`gather` brings a state back to each process).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from netmorl.algos import runner
+from netmorl.algos.registry import Algorithm, Update, check_int
+from netmorl.envs.base import NetworkedEnv
+
+__all__ = [
+    "AXIS",
+    "ShardedCompiled",
+    "agent_mesh",
+    "check_devices",
+    "compile_sharded",
+    "compile_spec_sharded",
+    "gather",
+    "make_train",
+    "place",
+    "state_shardings",
+    "table_shardings",
+]
+
+#: The name of the mesh axis the agents are split over.
+AXIS = "agents"
+
+Metrics = dict[str, Any]
+
+
+def check_devices(devices: Any) -> int:
+    """``devices`` as an int between 1 and the number of devices JAX sees (every process's,
+    after ``jax.distributed.initialize``); otherwise a one-line ``ValueError`` naming both."""
+    check_int("--devices", devices, minimum=1)
+    available = jax.device_count()
+    if devices > available:
+        raise ValueError(
+            f"--devices {devices} asks for more devices than JAX sees ({available} "
+            f"{jax.default_backend()} device{'s' if available != 1 else ''}; on a CPU set "
+            f"XLA_FLAGS=--xla_force_host_platform_device_count={devices} before starting)"
+        )
+    return int(devices)
+
+
+def agent_mesh(devices: int) -> Mesh:
+    """A one-axis mesh ``("agents",)`` over the first ``devices`` of ``jax.devices()``."""
+    count = check_devices(devices)
+    return Mesh(np.array(jax.devices()[:count]), (AXIS,))
+
+
+def _split(mesh: Mesh, shape: tuple[int, ...], axis: int) -> NamedSharding:
+    """``axis`` of an array of ``shape`` split over the mesh when the device count divides
+    it, else the array held whole by every device."""
+    if len(shape) > axis and shape[axis] % mesh.size == 0:
+        return NamedSharding(mesh, P(*([None] * axis), AXIS))
+    return NamedSharding(mesh, P())
+
+
+def state_shardings(state: Any, mesh: Mesh) -> Any:
+    """The shardings of a GT-MOAC :class:`~netmorl.algos.gtmoac.State` (arrays or shapes):
+    θ ``[n, S, A]`` and λ ``[n, M]`` split on axis 0, the critic ``[D, n, M]`` on axis 1,
+    the step count whole."""
+    return type(state)(
+        theta=_split(mesh, state.theta.shape, 0),
+        critic=_split(mesh, state.critic.shape, 1),
+        lam=_split(mesh, state.lam.shape, 0),
+        step=NamedSharding(mesh, P()),
+    )
+
+
+def table_shardings(tables: Any, n: int, mesh: Mesh) -> Any:
+    """Shardings of an update's tables: each leaf whose first axis has length ``n`` (the
+    per-agent tables) split on it, every other leaf whole."""
+
+    def one(leaf: Any) -> NamedSharding:
+        shape = np.shape(leaf)
+        if shape and shape[0] == n:
+            return _split(mesh, shape, 0)
+        return NamedSharding(mesh, P())
+
+    return jax.tree_util.tree_map(one, tables)
+
+
+def place(tree: Any, shardings: Any) -> Any:
+    """A copy of ``tree`` laid out by ``shardings`` (a matching pytree of shardings). Host
+    arrays and arrays of one process are sliced into the shards this process holds (every
+    process must pass the same values); arrays already spread over the mesh are copied."""
+
+    def one(leaf: Any, sharding: NamedSharding) -> jax.Array:
+        if isinstance(leaf, jax.Array) and not leaf.is_fully_addressable:
+            return jax.jit(jnp.copy, out_shardings=sharding)(leaf)  # type: ignore[no-any-return]
+        host = np.asarray(leaf)
+        return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+    return jax.tree_util.tree_map(one, tree, shardings)
+
+
+def gather(tree: Any) -> Any:
+    """``tree`` as NumPy arrays, whole, in every process (an all-gather across processes
+    where the arrays span several)."""
+    from jax.experimental import multihost_utils
+
+    def one(leaf: Any) -> np.ndarray:
+        if isinstance(leaf, jax.Array) and not leaf.is_fully_addressable:
+            return np.asarray(multihost_utils.process_allgather(leaf, tiled=True))
+        return np.asarray(leaf)
+
+    return jax.tree_util.tree_map(one, tree)
+
+
+def _layout(algorithm: Algorithm, env: NetworkedEnv, cfg: Any, mesh: Mesh) -> tuple[Any, Any]:
+    """``(boundary, inside)``: the state's shardings at the program boundary
+    (:func:`state_shardings`) and inside the iteration (the agent axis split even where N
+    does not divide n: XLA then pads the last shard)."""
+    if algorithm.name != "gtmoac":
+        raise ValueError(f"--devices splits GT-MOAC's agents; {algorithm.title} runs on one "
+                         "device (--devices 1)")
+    shapes = jax.eval_shape(lambda: algorithm.init(jax.random.PRNGKey(0), env, cfg))
+    inside = type(shapes)(
+        theta=NamedSharding(mesh, P(AXIS)),
+        critic=NamedSharding(mesh, P(None, AXIS)),
+        lam=NamedSharding(mesh, P(AXIS)),
+        step=NamedSharding(mesh, P()),
+    )
+    return state_shardings(shapes, mesh), inside
+
+
+def _sharded_update(update: Update, inside: Any, tables: Any) -> Update:
+    """``update`` whose iteration holds its state to ``inside`` on entry and exit (so a loop
+    of iterations keeps the agents split), reading ``tables`` (already placed)."""
+
+    def apply(tabs: Any, state: Any, key: jax.Array) -> tuple[Any, Metrics]:
+        state = jax.lax.with_sharding_constraint(state, inside)
+        state, metrics = update.apply(tabs, state, key)
+        return jax.lax.with_sharding_constraint(state, inside), metrics
+
+    return Update(apply=apply, tables=tables, constants=update.constants)
+
+
+class ShardedCompiled(runner.Compiled):
+    """:class:`~netmorl.algos.runner.Compiled` with the agents split over ``mesh``: the
+    tables are placed once, :meth:`own` places the state, and every compiled program
+    (``jax.jit`` of the unchanged iteration) is partitioned from those placements, so
+    :func:`~netmorl.algos.runner.train_loop` (and ``netmorl train --devices N``) runs it as
+    it runs one device.
+
+    Attributes:
+        mesh: the one-axis ``("agents",)`` mesh.
+        state_sharding: the state's shardings (:func:`state_shardings`).
+    """
+
+    def __init__(self, algorithm: Algorithm, env: NetworkedEnv, cfg: Any, mesh: Mesh) -> None:
+        super().__init__(algorithm, env, cfg)
+        self.mesh = mesh
+        self.state_sharding, inside = _layout(algorithm, env, cfg, mesh)
+        tables = place(self.update.tables,
+                       table_shardings(self.update.tables, env.spec.n, mesh))
+        self.update = _sharded_update(self.update, inside, tables)
+
+    def own(self, state: Any) -> Any:
+        """A copy of ``state`` laid out over the mesh, for the programs to consume."""
+        return place(state, self.state_sharding)
+
+
+def compile_sharded(algorithm: Algorithm, env: NetworkedEnv, cfg: Any,
+                    devices: int) -> runner.Compiled:
+    """``algorithm`` on ``env`` under ``cfg`` for ``devices`` devices: the plain
+    :class:`~netmorl.algos.runner.Compiled` on one (its numbers untouched), else a
+    :class:`ShardedCompiled` over :func:`agent_mesh`."""
+    if check_devices(devices) == 1:
+        return runner.Compiled(algorithm, env, cfg)
+    return ShardedCompiled(algorithm, env, cfg, agent_mesh(devices))
+
+
+def make_train(algorithm: Algorithm, env: NetworkedEnv, cfg: Any, iterations: int,
+               mesh: Mesh) -> Any:
+    """:func:`netmorl.algos.runner.make_train` with the agents split over ``mesh``: a
+    compiled ``train(key) -> (state, metrics)`` with the keys of a one-device run, the state
+    left spread over the mesh (:func:`gather` brings it back) and the metrics
+    ``[iterations, ...]`` whole on every device. Runs in every process of a multi-process
+    mesh alike (each calls it with the same key)."""
+    check_int("iterations", iterations, minimum=0)
+    boundary, inside = _layout(algorithm, env, cfg, mesh)
+    update = algorithm.bind(env, cfg)
+    tables = place(update.tables, table_shardings(update.tables, env.spec.n, mesh))
+    sharded = _sharded_update(update, inside, tables)
+    whole = NamedSharding(mesh, P())
+
+    def run(tabs: Any, key: jax.Array) -> tuple[Any, Metrics]:
+        init_key, loop_key = jax.random.split(key)
+        state = jax.lax.with_sharding_constraint(algorithm.init(init_key, env, cfg), inside)
+        return runner.iterate(sharded, tabs, state, loop_key, 0, iterations, iterations)
+
+    program = jax.jit(run, out_shardings=(boundary, whole))
+
+    def train(key: jax.Array) -> tuple[Any, Metrics]:
+        return program(tables, place(key, whole))  # type: ignore[no-any-return]
+
+    return train
+
+
+def compile_spec_sharded(spec: Any, devices: int) -> runner.Compiled:
+    """:func:`compile_sharded` for a run spec (``netmorl train --devices N``)."""
+    from netmorl import algos
+
+    check_devices(devices)
+    env, cfg = spec.validate()
+    return compile_sharded(algos.get(spec.algo), env, cfg, devices)
