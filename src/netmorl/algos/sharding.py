@@ -24,6 +24,7 @@ process's devices; :func:`gather` brings a state back to each process).
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import jax
@@ -38,9 +39,12 @@ from netmorl.envs.base import NetworkedEnv
 
 __all__ = [
     "AXIS",
+    "COLLECTIVES",
     "ShardedCompiled",
+    "SplitTrain",
     "agent_mesh",
     "check_devices",
+    "collectives",
     "compile_sharded",
     "compile_spec_sharded",
     "gather",
@@ -200,31 +204,52 @@ def compile_sharded(algorithm: Algorithm, env: NetworkedEnv, cfg: Any,
     return ShardedCompiled(algorithm, env, cfg, agent_mesh(devices))
 
 
+class SplitTrain:
+    """:func:`netmorl.algos.runner.make_train` with the agents split over a mesh: call it
+    as ``train(key) -> (state, metrics)``, with the keys of a one-device run; the state is
+    left spread over the mesh (:func:`gather` brings it back), the metrics
+    ``[iterations, ...]`` are whole on every device. In a multi-process mesh every process
+    calls it alike, with the same key.
+
+    Attributes:
+        mesh: the one-axis ``("agents",)`` mesh.
+    """
+
+    def __init__(self, algorithm: Algorithm, env: NetworkedEnv, cfg: Any, iterations: int,
+                 mesh: Mesh) -> None:
+        check_int("iterations", iterations, minimum=0)
+        boundary, inside = _layout(algorithm, env, cfg, mesh)
+        update = algorithm.bind(env, cfg)
+        self.mesh = mesh
+        self._tables = place(update.tables, table_shardings(update.tables, env.spec.n, mesh))
+        sharded = _sharded_update(update, inside, self._tables)
+        self._whole = NamedSharding(mesh, P())
+
+        def run(tables: Any, key: jax.Array) -> tuple[Any, Metrics]:
+            init_key, loop_key = jax.random.split(key)
+            state = jax.lax.with_sharding_constraint(algorithm.init(init_key, env, cfg), inside)
+            return runner.iterate(sharded, tables, state, loop_key, 0, iterations, iterations)
+
+        self._program = jax.jit(run, out_shardings=(boundary, self._whole))
+        self._compiled: Any = None
+
+    def compile(self) -> Any:
+        """The compiled program (``jax.stages.Compiled``: ``as_text()`` is its partitioned
+        HLO, ``memory_analysis()`` its memory per device), compiled on the first call."""
+        if self._compiled is None:
+            key = place(jax.random.PRNGKey(0), self._whole)
+            self._compiled = self._program.lower(self._tables, key).compile()
+        return self._compiled
+
+    def __call__(self, key: jax.Array) -> tuple[Any, Metrics]:
+        return self.compile()(self._tables, place(key, self._whole))  # type: ignore[no-any-return]
+
+
 def make_train(algorithm: Algorithm, env: NetworkedEnv, cfg: Any, iterations: int,
-               mesh: Mesh) -> Any:
-    """:func:`netmorl.algos.runner.make_train` with the agents split over ``mesh``: a
-    compiled ``train(key) -> (state, metrics)`` with the keys of a one-device run, the state
-    left spread over the mesh (:func:`gather` brings it back) and the metrics
-    ``[iterations, ...]`` whole on every device. Runs in every process of a multi-process
-    mesh alike (each calls it with the same key)."""
-    check_int("iterations", iterations, minimum=0)
-    boundary, inside = _layout(algorithm, env, cfg, mesh)
-    update = algorithm.bind(env, cfg)
-    tables = place(update.tables, table_shardings(update.tables, env.spec.n, mesh))
-    sharded = _sharded_update(update, inside, tables)
-    whole = NamedSharding(mesh, P())
-
-    def run(tabs: Any, key: jax.Array) -> tuple[Any, Metrics]:
-        init_key, loop_key = jax.random.split(key)
-        state = jax.lax.with_sharding_constraint(algorithm.init(init_key, env, cfg), inside)
-        return runner.iterate(sharded, tabs, state, loop_key, 0, iterations, iterations)
-
-    program = jax.jit(run, out_shardings=(boundary, whole))
-
-    def train(key: jax.Array) -> tuple[Any, Metrics]:
-        return program(tables, place(key, whole))  # type: ignore[no-any-return]
-
-    return train
+               mesh: Mesh) -> SplitTrain:
+    """``train(key) -> (state, metrics)`` of ``iterations`` iterations with the agents split
+    over ``mesh`` (:class:`SplitTrain`)."""
+    return SplitTrain(algorithm, env, cfg, iterations, mesh)
 
 
 def compile_spec_sharded(spec: Any, devices: int) -> runner.Compiled:
@@ -234,3 +259,18 @@ def compile_spec_sharded(spec: Any, devices: int) -> runner.Compiled:
     check_devices(devices)
     env, cfg = spec.validate()
     return compile_sharded(algos.get(spec.algo), env, cfg, devices)
+
+
+#: The HLO operations that move data between devices.
+COLLECTIVES: tuple[str, ...] = ("all-reduce", "all-gather", "reduce-scatter",
+                                "collective-permute", "all-to-all")
+_COLLECTIVE = re.compile(r"=\s*\S+\s+(" + "|".join(COLLECTIVES) + r")(?:-start)?\(")
+
+
+def collectives(hlo_text: str) -> dict[str, int]:
+    """How many of each collective operation a compiled program's HLO text holds (an
+    asynchronous pair ``…-start`` / ``…-done`` counts once), e.g. ``{"all-reduce": 9}``."""
+    counts: dict[str, int] = {}
+    for name in _COLLECTIVE.findall(hlo_text):
+        counts[name] = counts.get(name, 0) + 1
+    return counts
