@@ -1,0 +1,169 @@
+"""One GT-MOAC run split over N devices against the same run on one: agreement, collectives
+and memory per agent.
+
+Uses every device JAX sees (N = ``jax.device_count()``); on a CPU give it host devices
+before it starts, e.g. ``XLA_FLAGS=--xla_force_host_platform_device_count=4``. Three parts:
+
+* **check**: ``--iterations`` iterations of the ``default`` preset on ``--network``, on one
+  device and on N (:func:`netmorl.algos.sharding.make_train`, the same keys): the largest
+  differences of the per-iteration sampled objectives and of the final θ;
+* **collectives**: the collective operations XLA put in the compiled N-device run
+  (:func:`netmorl.algos.sharding.collectives`);
+* **memory**: at each n of ``--agents`` (the benchmark's robot network of n robots, the
+  ``default`` preset with B = 8 as ``netmorl bench`` runs it), XLA's ``memory_analysis`` of
+  one compiled iteration (as ``netmorl train --devices`` runs it, state donated) on 1 and on
+  N devices: bytes per device of arguments (state and tables), outputs and temporaries, the
+  bytes per agent held by one device, and the collectives with their shapes.
+
+    XLA_FLAGS=--xla_force_host_platform_device_count=4 python -m benchmarks.devices
+    python -m benchmarks.devices --agents 1000,10000,100000 --json out.json   # on GPUs
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["check", "collective_shapes", "main", "memory"]
+
+
+def check(network: str, iterations: int, devices: int) -> dict[str, Any]:
+    """1 device against ``devices`` on robot paths ``network``: the largest absolute
+    differences ``max_abs_dJ`` (sampled objectives, every iteration) and ``max_abs_dtheta``,
+    the size of θ (``max_abs_theta``), and the collectives of the split program."""
+    import jax
+    import numpy as np
+
+    from netmorl.algos import gtmoac, sharding
+    from netmorl.envs import RobotPaths
+
+    env, cfg = RobotPaths(network=network), gtmoac.preset("default")
+    key = jax.random.PRNGKey(0)
+    runs = {}
+    for count in sorted({1, devices}):
+        train = sharding.make_train(gtmoac.ALGORITHM, env, cfg, iterations,
+                                    sharding.agent_mesh(count))
+        started = time.perf_counter()
+        state, metrics = train(key)
+        runs[count] = (sharding.gather(state.theta), np.asarray(metrics["J_sample"]),
+                       time.perf_counter() - started, train)
+    (theta1, j1, s1, _), (theta_n, j_n, s_n, split) = runs[1], runs[devices]
+    return {
+        "network": network, "n": env.spec.n, "iterations": iterations, "devices": devices,
+        "max_abs_dJ": float(np.abs(j_n - j1).max()),
+        "max_abs_dtheta": float(np.abs(theta_n - theta1).max()),
+        "max_abs_theta": float(np.abs(theta1).max()),
+        "seconds": {"1": s1, str(devices): s_n},
+        "collectives": sharding.collectives(split.compile().as_text()),
+    }
+
+
+def _step_program(n: int, devices: int) -> Any:
+    """One compiled training iteration at ``n`` agents on ``devices`` devices, as ``netmorl
+    train --devices`` runs it (state donated): a ``jax.stages.Compiled``."""
+    import jax
+
+    from benchmarks.throughput import gtmoac_config, robot_network
+    from netmorl.algos import gtmoac, sharding
+    from netmorl.envs import RobotPaths
+
+    env, cfg = RobotPaths(network=robot_network(n)), gtmoac_config()
+    compiled = sharding.compile_sharded(gtmoac.ALGORITHM, env, cfg, devices)
+    state = compiled.own(compiled.init(jax.random.PRNGKey(0)))
+    return jax.jit(compiled.update.apply, donate_argnums=(1,)).lower(
+        compiled.update.tables, state, jax.random.PRNGKey(1)).compile()
+
+
+def memory(n: int, devices: int) -> list[dict[str, Any]]:
+    """XLA's memory analysis of one compiled iteration at ``n`` agents on 1 and on
+    ``devices`` devices (per device): ``argument_bytes``, ``output_bytes``, ``temp_bytes``,
+    ``alias_bytes`` and ``bytes_per_agent = (argument + output − alias + temp) / (n / N)``
+    (the bytes one device holds per agent it trains); ``gathered`` lists the distinct
+    collectives of the split program with their result shapes."""
+    rows = []
+    for count in sorted({1, devices}):
+        started = time.perf_counter()
+        program = _step_program(n, count)
+        stats = program.memory_analysis()
+        held = (stats.argument_size_in_bytes + stats.output_size_in_bytes
+                - stats.alias_size_in_bytes + stats.temp_size_in_bytes)
+        rows.append({
+            "n": n, "devices": count, "argument_bytes": stats.argument_size_in_bytes,
+            "output_bytes": stats.output_size_in_bytes, "alias_bytes": stats.alias_size_in_bytes,
+            "temp_bytes": stats.temp_size_in_bytes, "bytes_per_device": held,
+            "bytes_per_agent": held / (n / count),
+            "gathered": collective_shapes(program.as_text()) if count > 1 else {},
+            "compile_s": time.perf_counter() - started,
+        })
+    return rows
+
+
+def collective_shapes(hlo_text: str) -> dict[str, int]:
+    """``{"all-gather f32[159,1000,3]": 3, ...}``: each collective of the HLO text with its
+    result type, and how often it appears."""
+    import re
+
+    from netmorl.algos.sharding import COLLECTIVES
+
+    pattern = re.compile(r"=\s*(\S+)\s+(" + "|".join(COLLECTIVES) + r")(?:-start)?\(")
+    counts: dict[str, int] = {}
+    for shape, name in pattern.findall(hlo_text):
+        label = f"{name} {re.sub(r'[{][^}]*[}]', '', shape)}"
+        counts[label] = counts.get(label, 0) + 1
+    return counts
+
+
+def _table(rows: Sequence[dict[str, Any]]) -> str:
+    lines = ["| n | devices | arguments (MB) | temporaries (MB) | per device (MB) | "
+             "bytes per agent |", "|---:|---:|---:|---:|---:|---:|"]
+    for row in rows:
+        lines.append(f"| {row['n']:,} | {row['devices']} | {row['argument_bytes'] / 1e6:.2f} "
+                     f"| {row['temp_bytes'] / 1e6:.2f} | {row['bytes_per_device'] / 1e6:.2f} "
+                     f"| {row['bytes_per_agent']:,.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.devices",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--network", default="4-3-1", help="robot network of the check")
+    parser.add_argument("--iterations", type=int, default=10, help="iterations of the check")
+    parser.add_argument("--agents", default="1000,10000",
+                        help="comma-separated n of the memory analysis (even, >= 4)")
+    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    args = parser.parse_args(argv)
+    import jax
+
+    from benchmarks.throughput import parse_agents
+
+    try:
+        agents = parse_agents(args.agents)
+    except ValueError as exc:
+        parser.error(str(exc))
+    devices = jax.device_count()
+    print(f"devices: {devices} × {jax.devices()[0].device_kind} ({jax.default_backend()})")
+    result = check(args.network, args.iterations, devices)
+    print(f"check {args.network} (n = {result['n']}), {args.iterations} iterations, 1 vs "
+          f"{devices} devices: max |ΔJ| = {result['max_abs_dJ']:.3g}, max |Δθ| = "
+          f"{result['max_abs_dtheta']:.3g} (max |θ| = {result['max_abs_theta']:.3g})")
+    print(f"collectives of the {devices}-device run: {result['collectives']}")
+    rows = [row for n in agents for row in memory(n, devices)]
+    print(_table(rows))
+    for row in rows:
+        if row["gathered"]:
+            print(f"collectives at n = {row['n']:,} on {row['devices']} devices: "
+                  + ", ".join(f"{k} ×{v}" for k, v in sorted(row["gathered"].items())))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"check": result, "memory": rows}, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
