@@ -25,6 +25,10 @@ For each number of agents n, in a fresh subprocess (so that peak memory is per n
   ``cached_first_iteration_s``, ``whole_command_s`` (cold and warm) and
   ``small_n_train_agent_steps_per_s`` at the top level of the JSON, from the CLI run as
   whole processes in a temporary cache folder.
+* **devices** (``--devices N`` above 1, after the sizes): the largest n trained with its
+  agents split over 1, 2, 4, … up to N devices (:mod:`netmorl.algos.sharding`), each in a
+  fresh process; the JSON's ``devices`` lists ``{devices, agents,
+  train_agent_steps_per_s, iteration_s}`` per count (null without ``--devices``).
 
 The workers run without the persistent compilation cache (``compile_s`` is a compilation,
 never a load from the cache).
@@ -109,10 +113,15 @@ class Settings:
     stages: bool = True
     #: Measure the start-up of the CLI as whole processes (:mod:`benchmarks.startup`).
     startup: bool = True
+    #: Also train the largest n with its agents split over 1, 2, 4, … up to this many
+    #: devices (:mod:`netmorl.algos.sharding`); 1 measures no split.
+    devices: int = 1
 
     def __post_init__(self) -> None:
         if self.repeats < 1:
             raise ValueError(f"repeats must be >= 1, got {self.repeats}")
+        if self.devices < 1:
+            raise ValueError(f"devices must be >= 1, got {self.devices}")
 
 
 QUICK = Settings(
@@ -466,6 +475,54 @@ def seeds_across_cores(n: int, settings: Settings) -> dict[str, Any]:
     return vmap_seeds(env, settings, None)
 
 
+def device_counts(devices: int) -> list[int]:
+    """The device counts measured up to ``devices``: 1, 2, 4, … below it, and itself."""
+    counts = [1]
+    while counts[-1] * 2 < devices:
+        counts.append(counts[-1] * 2)
+    return sorted({*counts, devices})
+
+
+def split_throughput(n: int, devices: int, settings: Settings, seed: int = 0) -> dict[str, Any]:
+    """Whole GT-MOAC iterations at n with the agents split over ``devices`` devices, as
+    ``netmorl train --devices`` runs them (:func:`netmorl.algos.sharding.compile_sharded`,
+    one compiled iteration with buffer donation; on 1 device the plain runner)."""
+    import jax
+
+    from netmorl.algos import gtmoac, sharding
+    from netmorl.envs import RobotPaths
+
+    env, cfg = RobotPaths(network=robot_network(n)), gtmoac_config()
+    compiled = sharding.compile_sharded(gtmoac.ALGORITHM, env, cfg, devices)
+    key = jax.random.key(seed)
+    state = compiled.own(compiled.init(key))
+    iteration = 0
+
+    def one_iteration() -> None:
+        nonlocal state, iteration
+        state, _ = compiled.step(state, jax.random.fold_in(key, iteration), donate=True)
+        jax.block_until_ready(state)
+        iteration += 1
+
+    started = time.perf_counter()
+    one_iteration()
+    first_s = time.perf_counter() - started
+    out = _summary(time_calls(one_iteration, settings), BATCH_SIZE * env.spec.horizon * n)
+    return {"devices": devices, "agents": n, "train_agent_steps_per_s": out["per_s"],
+            "iteration_s": out["seconds"], "first_call_s": first_s,
+            "device_kind": jax.devices()[0].device_kind}
+
+
+def device_scaling(n: int, settings: Settings, note: Callable[[str], None]) -> list[dict[str, Any]]:
+    """:func:`split_throughput` at n for every count of :func:`device_counts`, each in a
+    fresh process (which inherits ``XLA_FLAGS``: on a CPU the host devices the parent has)."""
+    rows = []
+    for count in device_counts(settings.devices):
+        note(f"  n={n}: GT-MOAC split over {count} device{'s' if count > 1 else ''}")
+        rows.append(_run_worker(n, settings, note=note, devices=count))
+    return rows
+
+
 def _device_peak_mb() -> float | None:
     """Peak accelerator memory in MiB where the backend reports it (GPUs), else None."""
     import jax
@@ -663,14 +720,16 @@ def _parse_agents(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def settings_for(quick: bool, repeats: int | None = None, ring: bool = True) -> Settings:
-    """:data:`QUICK` or the full :class:`Settings`, with ``repeats`` and ``ring`` applied."""
+def settings_for(quick: bool, repeats: int | None = None, ring: bool = True,
+                 devices: int = 1) -> Settings:
+    """:data:`QUICK` or the full :class:`Settings`, with ``repeats``, ``ring`` and
+    ``devices`` applied."""
     if repeats is not None and (isinstance(repeats, bool) or repeats < 1):
         raise ValueError(f"--repeats must be >= 1, got {repeats}")
     base = QUICK if quick else Settings()
     if repeats is not None:
         base = dataclasses.replace(base, repeats=repeats)
-    return dataclasses.replace(base, ring=ring)
+    return dataclasses.replace(base, ring=ring, devices=devices)
 
 
 #: First and last lines of a slow-operation alarm of XLA's C++ log.
@@ -698,10 +757,10 @@ def drop_xla_alarms(lines: Iterable[str]) -> Iterator[str]:
 
 
 def _run_worker(n: int, settings: Settings, cores: bool = False,
-                note: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run :func:`run_size` (or, with ``cores``, :func:`seeds_across_cores`) in a fresh
-    Python process and read its result; its stage lines go to ``note`` (XLA's noise
-    dropped)."""
+                note: Callable[[str], None] = print, devices: int = 0) -> dict[str, Any]:
+    """Run :func:`run_size` (or, with ``cores``, :func:`seeds_across_cores`; with
+    ``devices``, :func:`split_throughput` on that many) in a fresh Python process and read
+    its result; its stage lines go to ``note`` (XLA's noise dropped)."""
     import tempfile
 
     env = dict(os.environ)
@@ -713,8 +772,12 @@ def _run_worker(n: int, settings: Settings, cores: bool = False,
         count = os.cpu_count() or 1
         env["XLA_FLAGS"] = " ".join(filter(None, [
             env.get("XLA_FLAGS"), f"--xla_force_host_platform_device_count={count}"]))
+    if devices:
+        flag = "--devices-worker"
     cmd = [sys.executable, "-m", "benchmarks.throughput", flag, str(n),
            "--settings", json.dumps(dataclasses.asdict(settings))]
+    if devices:
+        cmd += ["--count", str(devices)]
     with tempfile.TemporaryFile("w+") as stdout:
         proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=stdout,
                                 stderr=subprocess.PIPE, text=True)
@@ -753,10 +816,13 @@ def _measure(n: int, settings: Settings, note: Callable[[str], None]) -> dict[st
 
 def build_report(results: list[dict[str, Any]], settings: Settings, agents: Sequence[int],
                  command: str, checked: int, wall_time_s: float,
-                 startup: dict[str, Any] | None = None) -> dict[str, Any]:
+                 startup: dict[str, Any] | None = None,
+                 devices: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """The JSON of the sizes measured so far: ``complete`` says whether every size of
     ``agents`` is in ``results``; the start-up fields of :mod:`benchmarks.startup` come from
-    ``startup`` (null where it is None: not measured yet, or ``--quick``)."""
+    ``startup`` (null where it is None: not measured yet, or ``--quick``); ``devices`` is the
+    list of :func:`split_throughput` rows, one per device count (null unless ``--devices``
+    is above 1)."""
     from benchmarks.startup import empty_fields
 
     ns = [row["n"] for row in results]
@@ -779,6 +845,7 @@ def build_report(results: list[dict[str, Any]], settings: Settings, agents: Sequ
         "wall_time_s": wall_time_s,
         **empty_fields(),
         **(startup or {}),
+        "devices": devices,
         "results": results,
     }
     report["targets"] = evaluate_targets(results, exponent)
@@ -843,6 +910,12 @@ def run_benchmark(agents: Sequence[int], settings: Settings, *, json_path: Path 
             if json_path is not None:
                 _write_json(json_path, report)
             bar.advance(describe_size(row) + (f"; wrote {json_path}" if json_path else ""))
+    if settings.devices > 1 and agents:
+        split = device_scaling(max(agents), settings, _log if progress else (lambda text: None))
+        report = build_report(results, settings, agents, command, checked,
+                              time.perf_counter() - started, startup, split)
+        if json_path is not None:
+            _write_json(json_path, report)
     return report
 
 
@@ -869,9 +942,21 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_devices(rows: Sequence[dict[str, Any]]) -> str:
+    """The :func:`device_scaling` rows as a Markdown table."""
+    lines = ["| n | devices | device | GT-MOAC agent-steps/s | iteration (s) |",
+             "|---:|---:|---|---:|---:|"]
+    for row in rows:
+        lines.append(f"| {row['agents']:,} | {row['devices']} | {row['device_kind']} "
+                     f"| {row['train_agent_steps_per_s']:.3g} | {row['iteration_s']:.3g} |")
+    return "\n".join(lines)
+
+
 def print_report(report: dict[str, Any]) -> None:
     """The table and each target with its measured value, on stdout."""
     print(format_table(report))
+    if report.get("devices"):
+        print(format_devices(report["devices"]))
     for name, target in report["targets"].items():
         value = target["value"]
         shown = "not measured" if value is None else f"{value:.4g}"
@@ -893,9 +978,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="repeats per measurement, the median is reported (default 5, 3 "
                         "with --quick)")
     parser.add_argument("--no-ring", action="store_true", help="skip the ring-graph environment")
+    parser.add_argument("--devices", type=int, default=1,
+                        help="also train the largest n split over 1, 2, 4, ... up to this many "
+                        "devices (at most those JAX sees)")
     parser.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--seeds-worker", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--settings", type=str, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--devices-worker", type=int, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--count", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
     if args.worker is not None:  # inside the fresh process of one n
@@ -908,8 +998,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(RESULT_MARK + json.dumps(seeds_across_cores(args.seeds_worker, settings)),
               flush=True)
         return 0
+    if args.devices_worker is not None:  # the agents split over --count devices
+        settings = Settings(**json.loads(args.settings)) if args.settings else Settings()
+        print(RESULT_MARK + json.dumps(split_throughput(args.devices_worker, args.count,
+                                                        settings)), flush=True)
+        return 0
     try:
-        settings = settings_for(args.quick, args.repeats, ring=not args.no_ring)
+        from netmorl.algos.sharding import check_devices
+
+        check_devices(args.devices)
+        settings = settings_for(args.quick, args.repeats, ring=not args.no_ring,
+                                devices=args.devices)
     except ValueError as exc:
         parser.error(str(exc))
     agents = args.agents or list(QUICK_AGENTS if args.quick else DEFAULT_AGENTS)

@@ -1026,6 +1026,10 @@ def bench(
         bool, typer.Option("--ring/--no-ring", help="Also measure the ring-graph environment.")
     ] = True,
     progress: ProgressOption = True,
+    devices: Annotated[
+        int, typer.Option("--devices", help="Also train the largest n with its agents split over "
+                          "1, 2, 4, ... up to N devices (at most those JAX sees).")
+    ] = 1,
 ) -> None:
     """Throughput and scaling of environment steps and GT-MOAC training against n.
 
@@ -1039,7 +1043,9 @@ def bench(
     sizes = throughput.parse_agents(agents) if agents is not None else list(
         throughput.QUICK_AGENTS if quick else throughput.DEFAULT_AGENTS
     )
-    settings = throughput.settings_for(quick, repeats, ring=ring)
+    from netmorl.algos.sharding import check_devices
+
+    settings = throughput.settings_for(quick, repeats, ring=ring, devices=check_devices(devices))
     if json_file is not None and json_file.is_dir():
         raise ValueError(f"--json {str(json_file)!r} is a directory")
     command = "netmorl bench " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["bench"] else [])
