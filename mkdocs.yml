@@ -26,6 +26,7 @@ nav:
   - Truncation, measured: truncation.md
   - Success measures: measures.md
   - GT-MOAC implementation: gtmoac.md
+  - Many devices: devices.md
   - "Peer learners: MOMAPPO": peers.md
   - Environments:
       - robot-paths-v0: envs/robot-paths.md

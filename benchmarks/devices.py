@@ -110,7 +110,7 @@ def collective_shapes(hlo_text: str) -> dict[str, int]:
 
     from netmorl.algos.sharding import COLLECTIVES
 
-    pattern = re.compile(r"=\s*(\([^=]*?\)|\S+)\s+(" + "|".join(COLLECTIVES) + r")(?:-start)?\(")
+    pattern = re.compile(r"=\s*(\([^()]*\)|\S+)\s+(" + "|".join(COLLECTIVES) + r")(?:-start)?\(")
     counts: dict[str, int] = {}
     for shape, name in pattern.findall(hlo_text):
         shape = "tuple" if shape.startswith("(") else re.sub(r"[{][^}]*[}]", "", shape)
