@@ -510,7 +510,7 @@ def split_throughput(n: int, devices: int, settings: Settings, seed: int = 0) ->
     out = _summary(time_calls(one_iteration, settings), BATCH_SIZE * env.spec.horizon * n)
     return {"devices": devices, "agents": n, "train_agent_steps_per_s": out["per_s"],
             "iteration_s": out["seconds"], "first_call_s": first_s,
-            "device_kind": jax.devices()[0].device_kind}
+            "device_kind": jax.devices()[0].device_kind, "load_average": os.getloadavg()[0]}
 
 
 def device_scaling(n: int, settings: Settings, note: Callable[[str], None]) -> list[dict[str, Any]]:

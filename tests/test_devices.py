@@ -66,6 +66,9 @@ SPLIT_RUN = """
     out["make_train"] = {"J": np.asarray(metrics["J_sample"]).tolist(),
                          "theta": sharding.gather(state.theta).tolist()}
     out["collectives"] = sharding.collectives(train.compile().as_text())
+    uneven = RobotPaths(network="3-3-2")  # n = 6: not divisible by 4, held whole at the boundary
+    shapes = jax.eval_shape(lambda: gtmoac.init(init_key, uneven, cfg))
+    out["uneven"] = [str(s.spec) for s in sharding.state_shardings(shapes, mesh)]
     print(json.dumps(out))
 """.replace("ITERATIONS", str(ITERATIONS))
 
@@ -76,6 +79,7 @@ def test_four_devices_give_the_one_device_numbers():
     one, four = out["1"], out["4"]
     # θ [n, S, A], critic [D, n, M], λ [n, M]: each split on its agent axis
     assert four["split"] == ["P('agents',)", "P(None, 'agents')", "P('agents',)"]
+    assert out["uneven"] == ["P()"] * 4
     assert len(one["J"]) == len(four["J"]) == ITERATIONS
     np.testing.assert_allclose(four["J"], one["J"], rtol=0, atol=TOL)
     np.testing.assert_allclose(four["J_exact"], one["J_exact"], rtol=0, atol=TOL)
