@@ -232,3 +232,64 @@ def test_two_processes_over_jax_distributed_give_the_one_device_numbers():
         assert (result["devices"], result["local"]) == (4, 2)
         np.testing.assert_allclose(result["J"], np.asarray(metrics["J_sample"]), rtol=0, atol=TOL)
         np.testing.assert_allclose(result["theta"], np.asarray(state.theta), rtol=0, atol=TOL)
+
+
+# ---- netmorl bench --devices -----------------------------------------------------------------
+def _throughput():
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    from benchmarks import throughput
+
+    return throughput
+
+
+def test_device_counts_double_up_to_the_count():
+    throughput = _throughput()
+    assert throughput.device_counts(1) == [1]
+    assert throughput.device_counts(2) == [1, 2]
+    assert throughput.device_counts(6) == [1, 2, 4, 6]
+    assert throughput.device_counts(8) == [1, 2, 4, 8]
+
+
+def test_bench_lists_the_throughput_per_device_count(tmp_path, monkeypatch):
+    from benchmarks import reference_loop
+
+    throughput = _throughput()
+    monkeypatch.setattr(reference_loop, "check_against_jax", lambda env: 1)
+    monkeypatch.setattr(throughput, "_measure", lambda n, settings, note: {
+        "n": n, "horizon": 15, "iteration_s": 1e-5 * n, "errors": {}})
+    workers = []
+
+    def worker(n, settings, cores=False, note=print, devices=0):  # a stand-in: no processes
+        workers.append((n, devices))
+        return {"devices": devices, "agents": n, "train_agent_steps_per_s": 1e6 * devices,
+                "iteration_s": 1.0 / devices, "device_kind": "cpu"}
+
+    monkeypatch.setattr(throughput, "_run_worker", worker)
+    out = tmp_path / "bench.json"
+    settings = throughput.dataclasses.replace(throughput.QUICK, devices=4)
+    report = throughput.run_benchmark([100, 1000], settings, json_path=out, progress=False)
+    assert workers == [(1000, 1), (1000, 2), (1000, 4)]  # the largest n, 1, 2, 4 devices
+    assert [r["devices"] for r in report["devices"]] == [1, 2, 4]
+    assert json.loads(out.read_text())["devices"] == report["devices"]
+    assert "| 1,000 | 4 | cpu | 4e+06 | 0.25 |" in throughput.format_devices(report["devices"])
+    plain = throughput.run_benchmark([100], throughput.QUICK, progress=False)
+    assert plain["devices"] is None and workers[3:] == []
+
+
+def test_bench_devices_option(monkeypatch):
+    from typer.testing import CliRunner
+
+    from netmorl.cli import app
+
+    throughput = _throughput()
+    calls = []
+    monkeypatch.setattr(throughput, "run_benchmark", lambda agents, settings, **kw: (
+        calls.append(settings) or throughput.build_report([], settings, agents, "x", 1, 0.0)))
+    runner = CliRunner()
+    assert runner.invoke(app, ["bench", "--quick", "--devices", "1"]).exit_code == 0
+    assert calls[0].devices == 1
+    result = runner.invoke(app, ["bench", "--quick", "--devices", "2"])  # one device here
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and "--devices 2" in lines[0], result.stderr
+    assert len(calls) == 1
