@@ -50,6 +50,7 @@ __all__ = [
     "gather",
     "make_train",
     "place",
+    "split_update",
     "state_shardings",
     "table_shardings",
 ]
@@ -157,6 +158,14 @@ def _layout(algorithm: Algorithm, env: NetworkedEnv, cfg: Any, mesh: Mesh) -> tu
     return state_shardings(shapes, mesh), inside
 
 
+def _iteration(algorithm: Algorithm, env: NetworkedEnv, cfg: Any, mesh: Mesh) -> Update:
+    """The iteration to partition: :func:`split_update` (the critic and the actor per
+    shard) where N divides n, else the one-device iteration, left to GSPMD whole."""
+    if mesh.size > 1 and env.spec.n % mesh.size == 0:
+        return split_update(env, cfg, mesh)
+    return algorithm.bind(env, cfg)
+
+
 def _sharded_update(update: Update, inside: Any, tables: Any) -> Update:
     """``update`` whose iteration holds its state to ``inside`` on entry and exit (so a loop
     of iterations keeps the agents split), reading ``tables`` (already placed)."""
@@ -185,9 +194,9 @@ class ShardedCompiled(runner.Compiled):
         super().__init__(algorithm, env, cfg)
         self.mesh = mesh
         self.state_sharding, inside = _layout(algorithm, env, cfg, mesh)
-        tables = place(self.update.tables,
-                       table_shardings(self.update.tables, env.spec.n, mesh))
-        self.update = _sharded_update(self.update, inside, tables)
+        update = _iteration(algorithm, env, cfg, mesh)
+        tables = place(update.tables, table_shardings(update.tables, env.spec.n, mesh))
+        self.update = _sharded_update(update, inside, tables)
 
     def own(self, state: Any) -> Any:
         """A copy of ``state`` laid out over the mesh, for the programs to consume."""
@@ -219,7 +228,7 @@ class SplitTrain:
                  mesh: Mesh) -> None:
         check_int("iterations", iterations, minimum=0)
         boundary, inside = _layout(algorithm, env, cfg, mesh)
-        update = algorithm.bind(env, cfg)
+        update = _iteration(algorithm, env, cfg, mesh)
         self.mesh = mesh
         self._tables = place(update.tables, table_shardings(update.tables, env.spec.n, mesh))
         sharded = _sharded_update(update, inside, self._tables)
@@ -274,3 +283,102 @@ def collectives(hlo_text: str) -> dict[str, int]:
     for name in _COLLECTIVE.findall(hlo_text):
         counts[name] = counts.get(name, 0) + 1
     return counts
+
+
+# ---- the critic and the actor per shard ------------------------------------------------------
+def _local_learning(env: NetworkedEnv, cfg: Any, mesh: Mesh) -> Any:
+    """GT-MOAC's critic fit and actor gradients with each device working on its own agents
+    (``shard_map`` over ``"agents"``; n divisible by N).
+
+    Agent i's TD fit and gradient read only its own weights, θ_i, rewards, actions and
+    states, and its κ-hop neighbours' states (through the feature indices). So each device
+    gets its agents' rows of everything and the whole ``[H, B, n]`` states (the only
+    all-gather), and the critic weights never leave their device; GSPMD, left to itself,
+    gathers the whole critic onto every device (docs/devices.md).
+
+    Returns ``learn(fmap, critic, theta, states, actions, rewards_bar) -> (critic, td_rms,
+    grads)`` with the shapes of :func:`netmorl.algos.gtmoac.fit_critic` and
+    :func:`~netmorl.algos.gtmoac.actor_gradients`.
+    """
+    from netmorl.algos import features, gtmoac
+
+    gamma = jnp.asarray(env.spec.gamma, jnp.float32)
+    own_action = cfg.baseline and cfg.features in gtmoac.OWN_ACTION_MAPS
+    agents = P(AXIS)
+
+    def learn_shard(fmap: Any, critic: jax.Array, theta: jax.Array, states: jax.Array,
+                    own_states: jax.Array, actions: jax.Array, rewards_bar: jax.Array
+                    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        # fmap: this device's rows (its ``source`` holds global ids into ``states``).
+        idx = None if own_action else features.batch_indices(fmap, states, actions)
+        critic, td_rms = gtmoac.fit_critic(critic, fmap, states, actions, rewards_bar, gamma,
+                                           cfg, idx)
+        # every device holds as many agent-steps: the mean of the squares is the whole's
+        td_rms = jnp.sqrt(jax.lax.pmean(td_rms**2, AXIS))
+        grads = gtmoac.actor_gradients(theta, critic, fmap, own_states, actions, gamma,
+                                       cfg.baseline, idx)
+        return critic, td_rms, grads
+
+    def learn(fmap: Any, critic: jax.Array, theta: jax.Array, states: jax.Array,
+              actions: jax.Array, rewards_bar: jax.Array) -> tuple[Any, ...]:
+        rows = jax.tree_util.tree_map(lambda _: agents, fmap)
+        step_agents = P(None, None, AXIS)
+        split = jax.shard_map(
+            learn_shard, mesh=mesh,
+            in_specs=(rows, P(None, AXIS), agents, P(), step_agents, step_agents,
+                      P(None, None, AXIS, None)),
+            out_specs=(P(None, AXIS), P(), P(None, AXIS)),
+            check_vma=False,  # the kernels' loops start from unsharded zeros
+        )
+        return split(fmap, critic, theta, states, states, actions, rewards_bar)  # type: ignore[no-any-return]
+
+    return learn
+
+
+def split_update(env: NetworkedEnv, cfg: Any, mesh: Mesh) -> Update:
+    """GT-MOAC's iteration (:func:`netmorl.algos.gtmoac.bind`) with its critic fit and actor
+    gradients per shard (:func:`_local_learning`); sampling, the truncated rewards and the
+    Pareto weights are the one-device code, partitioned by GSPMD. It must give the numbers of
+    ``gtmoac.bind(env, cfg)`` up to float rounding (``tests/test_devices.py`` checks it):
+    it composes the same functions in the same order."""
+    from netmorl.algos import gtmoac
+    from netmorl.algos.policy import discounted_returns, rollout
+
+    if env.spec.n % mesh.size:
+        raise ValueError(f"the critic per shard needs n divisible by the device count; "
+                         f"n = {env.spec.n}, {mesh.size} devices")
+    base = gtmoac.bind(env, cfg)
+    spec = env.spec
+    gamma = jnp.asarray(spec.gamma, jnp.float32)
+    actor_step = cfg.actor_lr * spec.n
+    agent_steps = cfg.batch_size * spec.horizon * spec.n
+    learn = _local_learning(env, cfg, mesh)
+
+    def apply(tables: Any, state: Any, key: jax.Array) -> tuple[Any, Metrics]:
+        live_env = env.with_arrays(tables.env_arrays)
+
+        def reward_map(rewards: jax.Array) -> tuple[jax.Array, jax.Array]:
+            bar = gtmoac.truncated_rewards(rewards, tables.reward_index, tables.reward_mask)
+            return bar, rewards.mean(axis=-2)
+
+        traj = rollout(live_env, state.theta, key, cfg.batch_size, reward_map, compact=True)
+        rewards_bar, team_rewards = traj.rewards
+        states, actions = traj.states[:-1], traj.actions
+        critic, td_rms, grads = learn(tables.fmap, state.critic, state.theta, states, actions,
+                                      rewards_bar)
+        lam, ps, lam_central = gtmoac.pareto_weights(
+            grads, state.lam, cfg, (tables.neighbours, tables.weights), tables.preference)
+        theta = state.theta + actor_step * jnp.einsum("nm,mnsa->nsa", lam, grads)
+        lam_mean = lam.mean(axis=0)
+        metrics = {
+            "J_sample": discounted_returns(team_rewards, gamma).mean(axis=0),
+            "ps_sample": ps,
+            "lambda": lam_mean,
+            "lambda_disagreement": jnp.max(jnp.abs(lam - lam_mean)),
+            "lambda_consensus_error": gtmoac.consensus_error(lam, state.lam, lam_central, cfg),
+            "td_error": td_rms,
+            "agent_steps": jnp.asarray(agent_steps, jnp.int32),
+        }
+        return type(state)(theta, critic, lam, state.step + 1), metrics
+
+    return Update(apply=apply, tables=base.tables, constants=base.constants)
