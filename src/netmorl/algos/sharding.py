@@ -4,17 +4,21 @@ The mesh has one axis, ``"agents"``, over ``N`` devices (:func:`agent_mesh`). Th
 state's agent axis is split over it with ``NamedSharding(mesh, P("agents"))``: θ ``[n, S, A]``
 and λ ``[n, M]`` on their first axis, the critic ``[D, n, M]`` on its second
 (:func:`state_shardings`). Every table whose first axis is the agent axis is split the same
-way, the rest is held whole by every device (:func:`table_shardings`). The iteration itself is
-the one-device code, unchanged: ``jax.jit`` partitions it (GSPMD) from the shardings of its
-inputs and of the state it returns, and XLA inserts the communication the code implies, the
-gathers of κ-hop neighbours' states and the sums over agents (the Gram matrix, λ, the team
-objectives) as collectives. Sharding never changes what is computed, only where: a run on N
-devices gives the one-device numbers up to the order of float sums (docs/devices.md has the
-collectives found in the compiled program and the measured tolerance).
+way, the rest is held whole by every device (:func:`table_shardings`). ``jax.jit`` partitions
+the iteration (GSPMD) from the shardings of its inputs and of the state it returns, and XLA
+inserts the communication the code implies as collectives: the sums over agents (the Gram
+matrix, λ, the team objectives) become all-reduces. Where N divides n, the critic fit and the
+actor gradients run per shard under ``shard_map`` (:func:`split_update`): agent i's fit reads
+only its own weights and samples and its neighbours' states, and left to GSPMD the critic
+kernels' computed-index gathers would bring the whole critic onto every device. Sharding
+never changes what is computed, only where: a run on N devices gives the one-device numbers
+up to the order of float sums (docs/devices.md has the collectives found in the compiled
+program, the measured tolerance and the memory per device).
 
 JAX places an array only where the device count divides the sharded axis. When N does not
-divide n the state and tables cross the program boundary whole on every device and only the
-work inside is split (XLA pads the last shard); choose n divisible by N for the memory saving.
+divide n the state and tables cross the program boundary whole on every device, the
+one-device iteration is partitioned by GSPMD alone (XLA pads the last shard), and the memory
+saving is lost; choose n divisible by N.
 
 The same code runs on one device, on N host devices of a CPU
 (``XLA_FLAGS=--xla_force_host_platform_device_count=N``, set before JAX starts), on GPUs, and
