@@ -176,9 +176,10 @@ def test_collectives_are_counted_from_hlo_text():
       %ag = s32[16,8]{0,1} all-gather(%copy), channel_id=31
       %ag.2 = s32[16,8]{0,1} all-gather-start(%copy), channel_id=32
       %cp = s32[16,2]{1,0} collective-permute(%slice), channel_id=17
+      %ar = (s32[1,1]{1,0}, /*index=5*/s32[1,1]{1,0}) all-reduce(%p, %q), channel_id=18
       %x = f32[3] add(%all-reduce.8, %y)
     """
-    assert sharding.collectives(text) == {"all-reduce": 1, "all-gather": 2,
+    assert sharding.collectives(text) == {"all-reduce": 2, "all-gather": 2,
                                           "collective-permute": 1}
 
 

@@ -277,7 +277,9 @@ def compile_spec_sharded(spec: Any, devices: int) -> runner.Compiled:
 #: The HLO operations that move data between devices.
 COLLECTIVES: tuple[str, ...] = ("all-reduce", "all-gather", "reduce-scatter",
                                 "collective-permute", "all-to-all")
-_COLLECTIVE = re.compile(r"=\s*\S+\s+(" + "|".join(COLLECTIVES) + r")(?:-start)?\(")
+#: ``= TYPE op(`` with TYPE one shape or a tuple of shapes.
+_COLLECTIVE = re.compile(r"=\s*(?:\([^()]*\)|\S+)\s+(" + "|".join(COLLECTIVES)
+                         + r")(?:-start)?\(")
 
 
 def collectives(hlo_text: str) -> dict[str, int]:
@@ -296,9 +298,9 @@ def _local_learning(env: NetworkedEnv, cfg: Any, mesh: Mesh) -> Any:
 
     Agent i's TD fit and gradient read only its own weights, θ_i, rewards, actions and
     states, and its κ-hop neighbours' states (through the feature indices). So each device
-    gets its agents' rows of everything and the whole ``[H, B, n]`` states (the only
-    all-gather), and the critic weights never leave their device; GSPMD, left to itself,
-    gathers the whole critic onto every device (docs/devices.md).
+    gets its agents' rows of everything and the whole ``[H, B, n]`` states (the one
+    all-gather this step needs), and the critic weights never leave their device; GSPMD,
+    left to itself, gathers the whole critic onto every device (docs/devices.md).
 
     Returns ``learn(fmap, critic, theta, states, actions, rewards_bar) -> (critic, td_rms,
     grads)`` with the shapes of :func:`netmorl.algos.gtmoac.fit_critic` and
