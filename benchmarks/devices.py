@@ -16,6 +16,8 @@ before it starts, e.g. ``XLA_FLAGS=--xla_force_host_platform_device_count=4``. T
   bytes per agent held by one device, and the collectives with their shapes.
 
     XLA_FLAGS=--xla_force_host_platform_device_count=4 python -m benchmarks.devices
+    XLA_FLAGS=--xla_force_host_platform_device_count=4 \
+        python -m benchmarks.devices --variants --agents 8
     python -m benchmarks.devices --agents 1000,10000,100000 --json out.json   # on GPUs
 """
 
@@ -29,20 +31,39 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["check", "collective_shapes", "main", "memory"]
+__all__ = ["VARIANTS", "check", "collective_shapes", "main", "memory"]
+
+#: The configurations of ``--variants`` (overrides of the ``default`` preset; ``env`` picks
+#: the ring epidemic of 8 agents instead of the robot network).
+VARIANTS: tuple[dict[str, Any], ...] = (
+    {"features": "joint"},
+    {"features": "hashed", "kappa": 2},
+    {"features": "pairwise-t", "lambda_mode": "consensus"},
+    {"baseline": False},
+    {"env": "epidemic-v0"},
+)
 
 
-def check(network: str, iterations: int, devices: int) -> dict[str, Any]:
-    """1 device against ``devices`` on robot paths ``network``: the largest absolute
+def check(network: str, iterations: int, devices: int, kernels_too: bool = False,
+          **overrides: Any) -> dict[str, Any]:
+    """1 device against ``devices`` on robot paths ``network`` (or ``env="epidemic-v0"``: its
+    ring of 8 agents) under the ``default`` preset with ``overrides``: the largest absolute
     differences ``max_abs_dJ`` (sampled objectives, every iteration) and ``max_abs_dtheta``,
-    the size of θ (``max_abs_theta``), and the collectives of the split program."""
+    the size of θ (``max_abs_theta``), and the collectives of the split program. With
+    ``kernels_too``, also ``kernel_dtheta``: θ on one device with the ``reference`` kernels
+    against the ``fast`` ones (the same maths summed in another order), the float
+    sensitivity of the configuration to compare ``max_abs_dtheta`` with."""
     import jax
     import numpy as np
 
+    import netmorl
     from netmorl.algos import gtmoac, sharding
     from netmorl.envs import RobotPaths
 
-    env, cfg = RobotPaths(network=network), gtmoac.preset("default")
+    env_id = overrides.pop("env", None)
+    env = (RobotPaths(network=network) if env_id is None
+           else netmorl.make(env_id, n=8, topology="ring"))
+    cfg = gtmoac.preset("default", **overrides)
     key = jax.random.PRNGKey(0)
     runs = {}
     for count in sorted({1, devices}):
@@ -53,8 +74,18 @@ def check(network: str, iterations: int, devices: int) -> dict[str, Any]:
         runs[count] = (sharding.gather(state.theta), np.asarray(metrics["J_sample"]),
                        time.perf_counter() - started, train)
     (theta1, j1, s1, _), (theta_n, j_n, s_n, split) = runs[1], runs[devices]
+    kernel_dtheta = None
+    if kernels_too:
+        from netmorl import kernels
+
+        with kernels.using("reference"):
+            reference = sharding.make_train(gtmoac.ALGORITHM, env, cfg, iterations,
+                                            sharding.agent_mesh(1))
+        kernel_dtheta = float(np.abs(sharding.gather(reference(key)[0].theta) - theta1).max())
     return {
-        "network": network, "n": env.spec.n, "iterations": iterations, "devices": devices,
+        "kernel_dtheta": kernel_dtheta,
+        "network": network if env_id is None else f"{env_id} ring", "overrides": overrides,
+        "n": env.spec.n, "iterations": iterations, "devices": devices,
         "max_abs_dJ": float(np.abs(j_n - j1).max()),
         "max_abs_dtheta": float(np.abs(theta_n - theta1).max()),
         "max_abs_theta": float(np.abs(theta1).max()),
@@ -136,6 +167,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--iterations", type=int, default=10, help="iterations of the check")
     parser.add_argument("--agents", default="1000,10000",
                         help="comma-separated n of the memory analysis (even, >= 4)")
+    parser.add_argument("--variants", action="store_true",
+                        help="also check other feature maps, consensus λ, no baseline and the "
+                        "ring epidemic (VARIANTS)")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     args = parser.parse_args(argv)
     import jax
@@ -153,6 +187,14 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{devices} devices: max |ΔJ| = {result['max_abs_dJ']:.3g}, max |Δθ| = "
           f"{result['max_abs_dtheta']:.3g} (max |θ| = {result['max_abs_theta']:.3g})")
     print(f"collectives of the {devices}-device run: {result['collectives']}")
+    variants = []
+    for overrides in VARIANTS if args.variants else ():
+        row = check(args.network, args.iterations, devices, kernels_too=True, **overrides)
+        variants.append(row)
+        print(f"check {row['network']} {row['overrides'] or ''}: max |ΔJ| = "
+              f"{row['max_abs_dJ']:.3g}, max |Δθ| = {row['max_abs_dtheta']:.3g} (max |θ| = "
+              f"{row['max_abs_theta']:.3g}; reference against fast kernels on 1 device: "
+              f"max |Δθ| = {row['kernel_dtheta']:.3g})")
     rows = [row for n in agents for row in memory(n, devices)]
     print(_table(rows))
     for row in rows:
@@ -161,7 +203,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                   + ", ".join(f"{k} ×{v}" for k, v in sorted(row["gathered"].items())))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"check": result, "memory": rows}, indent=2) + "\n")
+        args.json.write_text(json.dumps({"check": result, "variants": variants, "memory": rows},
+                                        indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
 
