@@ -68,6 +68,7 @@ __all__ = [
     "estimate_gradients",
     "fit_critic",
     "init",
+    "learn_step",
     "local_grams",
     "make_gradient_estimator",
     "make_tables",
@@ -374,20 +375,71 @@ def make_tables(env: NetworkedEnv, cfg: Config) -> Tables:
     )
 
 
+#: Steps 3 and 4 of an iteration: ``learn(fmap, critic, theta, states, actions, rewards_bar)
+#: -> (critic, td_rms, grads)`` with the shapes of :func:`fit_critic` and
+#: :func:`actor_gradients` (:func:`learn_step` on one device; per device in
+#: :mod:`netmorl.algos.sharding`).
+Learn = Callable[..., tuple[jax.Array, jax.Array, jax.Array]]
+
+
+def learn_step(
+    fmap: features.FeatureMap,
+    critic: jax.Array,
+    theta: jax.Array,
+    states: jax.Array,
+    actions: jax.Array,
+    rewards_bar: jax.Array,
+    gamma: jax.Array,
+    cfg: Config,
+    own_states: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The critic fit (G.8) then the actor gradients (G.9) of one batch.
+
+    Args:
+        fmap, critic, theta, actions, rewards_bar, gamma: as in :func:`fit_critic` and
+            :func:`actor_gradients`; states: ``[H, B, n]`` every agent's states (the
+            features read the neighbours'); own_states: the same states of the agents whose
+            gradients are computed (default: ``states``; a device's own agents when split).
+
+    Returns:
+        ``(critic [D, n, M], td_rms [M], grads [M, n, S, A])``.
+    """
+    own_states = states if own_states is None else own_states
+    # The general actor reads the batch's feature indices too: computed once for both.
+    # The closed-form actor does not, and the critic then computes them block by block.
+    idx = None
+    if not (cfg.baseline and fmap.name in OWN_ACTION_MAPS):
+        idx = features.batch_indices(fmap, states, actions)
+    critic, td_rms = fit_critic(critic, fmap, states, actions, rewards_bar, gamma, cfg, idx)
+    # The actor's buffers need not coexist with the critic's: the barrier keeps XLA from
+    # scheduling the actor's batch work before the fit ends.
+    critic, own_states, actions, idx = jax.lax.optimization_barrier(
+        (critic, own_states, actions, idx))
+    grads = actor_gradients(theta, critic, fmap, own_states, actions, gamma, cfg.baseline, idx)
+    return critic, td_rms, grads
+
+
 def _update_fn(
-    env: NetworkedEnv, cfg: Config
+    env: NetworkedEnv, cfg: Config, learn: Learn | None = None
 ) -> Callable[[Tables, State, jax.Array], tuple[State, Metrics]]:
     """The pure (un-jitted) GT-MOAC iteration ``(tables, state, key) -> (state, metrics)``;
-    see :func:`bind`."""
+    see :func:`bind`. ``learn`` replaces :func:`learn_step` (steps 3 and 4)."""
     _check(env, cfg)
     spec = env.spec
     gamma = jnp.asarray(spec.gamma, jnp.float32)
     actor_step = cfg.actor_lr * spec.n
     agent_steps = cfg.batch_size * spec.horizon * spec.n
 
+    def one_device(fmap: Any, critic: jax.Array, theta: jax.Array, states: jax.Array,
+                   actions: jax.Array, rewards_bar: jax.Array
+                   ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        return learn_step(fmap, critic, theta, states, actions, rewards_bar, gamma, cfg)
+
+    steps_3_4: Learn = one_device if learn is None else learn
+
     def update(tables: Tables, state: State, key: jax.Array) -> tuple[State, Metrics]:
         live_env = env.with_arrays(tables.env_arrays)
-        fmap = tables.fmap
+
         def reward_map(rewards: jax.Array) -> tuple[jax.Array, jax.Array]:
             """Per step: r̄ (G.1) and the team reward (1/n) Σ_i r_i (for J_sample)."""
             bar = truncated_rewards(rewards, tables.reward_index, tables.reward_mask)
@@ -399,18 +451,8 @@ def _update_fn(
         rewards_bar, team_rewards = traj.rewards
         # s_H is never needed (φ(H) = 0); slicing it off lets XLA drop rollout's concatenation.
         states, actions = traj.states[:-1], traj.actions
-        # The general actor reads the batch's feature indices too: computed once for both.
-        # The closed-form actor does not, and the critic then computes them block by block.
-        idx = None
-        if not (cfg.baseline and fmap.name in OWN_ACTION_MAPS):
-            idx = features.batch_indices(fmap, states, actions)
-        critic, td_rms = fit_critic(state.critic, fmap, states, actions, rewards_bar, gamma, cfg,
-                                    idx)
-        # The actor's buffers need not coexist with the critic's: the barrier keeps XLA from
-        # scheduling the actor's batch work before the fit ends.
-        critic, states, actions, idx = jax.lax.optimization_barrier((critic, states, actions, idx))
-        grads = actor_gradients(state.theta, critic, fmap, states, actions, gamma, cfg.baseline,
-                                idx)
+        critic, td_rms, grads = steps_3_4(tables.fmap, state.critic, state.theta, states,
+                                          actions, rewards_bar)
         consensus = (tables.neighbours, tables.weights)
         lam, ps, lam_central = pareto_weights(grads, state.lam, cfg, consensus,
                                               tables.preference)

@@ -306,24 +306,19 @@ def _local_learning(env: NetworkedEnv, cfg: Any, mesh: Mesh) -> Any:
     grads)`` with the shapes of :func:`netmorl.algos.gtmoac.fit_critic` and
     :func:`~netmorl.algos.gtmoac.actor_gradients`.
     """
-    from netmorl.algos import features, gtmoac
+    from netmorl.algos import gtmoac
 
     gamma = jnp.asarray(env.spec.gamma, jnp.float32)
-    own_action = cfg.baseline and cfg.features in gtmoac.OWN_ACTION_MAPS
     agents = P(AXIS)
 
     def learn_shard(fmap: Any, critic: jax.Array, theta: jax.Array, states: jax.Array,
                     own_states: jax.Array, actions: jax.Array, rewards_bar: jax.Array
                     ) -> tuple[jax.Array, jax.Array, jax.Array]:
         # fmap: this device's rows (its ``source`` holds global ids into ``states``).
-        idx = None if own_action else features.batch_indices(fmap, states, actions)
-        critic, td_rms = gtmoac.fit_critic(critic, fmap, states, actions, rewards_bar, gamma,
-                                           cfg, idx)
+        critic, td_rms, grads = gtmoac.learn_step(fmap, critic, theta, states, actions,
+                                                  rewards_bar, gamma, cfg, own_states)
         # every device holds as many agent-steps: the mean of the squares is the whole's
-        td_rms = jnp.sqrt(jax.lax.pmean(td_rms**2, AXIS))
-        grads = gtmoac.actor_gradients(theta, critic, fmap, own_states, actions, gamma,
-                                       cfg.baseline, idx)
-        return critic, td_rms, grads
+        return critic, jnp.sqrt(jax.lax.pmean(td_rms**2, AXIS)), grads
 
     def learn(fmap: Any, critic: jax.Array, theta: jax.Array, states: jax.Array,
               actions: jax.Array, rewards_bar: jax.Array) -> tuple[Any, ...]:
@@ -343,48 +338,15 @@ def _local_learning(env: NetworkedEnv, cfg: Any, mesh: Mesh) -> Any:
 
 def split_update(env: NetworkedEnv, cfg: Any, mesh: Mesh) -> Update:
     """GT-MOAC's iteration (:func:`netmorl.algos.gtmoac.bind`) with its critic fit and actor
-    gradients per shard (:func:`_local_learning`); sampling, the truncated rewards and the
-    Pareto weights are the one-device code, partitioned by GSPMD. It must give the numbers of
-    ``gtmoac.bind(env, cfg)`` up to float rounding (``tests/test_devices.py`` checks it):
-    it composes the same functions in the same order."""
+    gradients per shard (:func:`_local_learning` in place of
+    :func:`~netmorl.algos.gtmoac.learn_step`); sampling, the truncated rewards and the Pareto
+    weights are the one-device code, partitioned by GSPMD. The same update function, so the
+    numbers are ``gtmoac.bind(env, cfg)``'s up to float rounding (``tests/test_devices.py``)."""
     from netmorl.algos import gtmoac
-    from netmorl.algos.policy import discounted_returns, rollout
 
     if env.spec.n % mesh.size:
         raise ValueError(f"the critic per shard needs n divisible by the device count; "
                          f"n = {env.spec.n}, {mesh.size} devices")
     base = gtmoac.bind(env, cfg)
-    spec = env.spec
-    gamma = jnp.asarray(spec.gamma, jnp.float32)
-    actor_step = cfg.actor_lr * spec.n
-    agent_steps = cfg.batch_size * spec.horizon * spec.n
-    learn = _local_learning(env, cfg, mesh)
-
-    def apply(tables: Any, state: Any, key: jax.Array) -> tuple[Any, Metrics]:
-        live_env = env.with_arrays(tables.env_arrays)
-
-        def reward_map(rewards: jax.Array) -> tuple[jax.Array, jax.Array]:
-            bar = gtmoac.truncated_rewards(rewards, tables.reward_index, tables.reward_mask)
-            return bar, rewards.mean(axis=-2)
-
-        traj = rollout(live_env, state.theta, key, cfg.batch_size, reward_map, compact=True)
-        rewards_bar, team_rewards = traj.rewards
-        states, actions = traj.states[:-1], traj.actions
-        critic, td_rms, grads = learn(tables.fmap, state.critic, state.theta, states, actions,
-                                      rewards_bar)
-        lam, ps, lam_central = gtmoac.pareto_weights(
-            grads, state.lam, cfg, (tables.neighbours, tables.weights), tables.preference)
-        theta = state.theta + actor_step * jnp.einsum("nm,mnsa->nsa", lam, grads)
-        lam_mean = lam.mean(axis=0)
-        metrics = {
-            "J_sample": discounted_returns(team_rewards, gamma).mean(axis=0),
-            "ps_sample": ps,
-            "lambda": lam_mean,
-            "lambda_disagreement": jnp.max(jnp.abs(lam - lam_mean)),
-            "lambda_consensus_error": gtmoac.consensus_error(lam, state.lam, lam_central, cfg),
-            "td_error": td_rms,
-            "agent_steps": jnp.asarray(agent_steps, jnp.int32),
-        }
-        return type(state)(theta, critic, lam, state.step + 1), metrics
-
+    apply = gtmoac._update_fn(env, cfg, learn=_local_learning(env, cfg, mesh))
     return Update(apply=apply, tables=base.tables, constants=base.constants)
