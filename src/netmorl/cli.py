@@ -779,7 +779,8 @@ def reproduce_envs(
     progress: ProgressOption = True,
 ) -> None:
     """Every environment, every learner: GT-MOAC, independent learners, fixed-weight
-    scalarization and MOAC on equal agent-step budgets, and a κ sweep: report.md and plots."""
+    scalarization and MOAC on equal agent-step budgets, MOMAland's MOMAPPO on a smaller one
+    where every learner is compared again, and a κ sweep: report.md and plots."""
     from netmorl.experiments import envs_study
 
     try:

@@ -4,7 +4,11 @@
 environment (:data:`CASES`: robot paths, wireless access, epidemic and the MOMAland beach and
 gem-mining problems), every method of :data:`METHODS` from θ = 0 with the same budget of
 **agent-steps** (one agent acting once; an iteration of batch B costs B·H·n), so that a
-method with larger batches runs fewer iterations. Then a κ sweep (κ = 0, 1, 2, GT-MOAC's
+method with larger batches runs fewer iterations. The peer learners of :data:`PEERS`
+(MOMAland's MOMAPPO, hundreds of times slower per agent-step) run a smaller budget X (the
+budget's ``peer_updates``); every learner's curve has an evaluation at exactly X, so all are
+also compared at X: equal agent-steps at the peers' budget, and the full budget for the
+fast learners. Then a κ sweep (κ = 0, 1, 2, GT-MOAC's
 ``default`` preset with κ_r = κ) on a larger instance of each environment.
 
 Objectives are **exact** (:mod:`netmorl.exact`) where the instance has an exact evaluator,
@@ -24,6 +28,7 @@ skips finished runs), then ``DIR/envs.json`` (every run's numbers), ``DIR/report
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -42,13 +47,16 @@ from netmorl.experiments.tables import run_times
 __all__ = [
     "CASES",
     "METHODS",
+    "PEERS",
     "Case",
     "EnvsBudget",
     "Planned",
     "agent_step_budget",
     "check_out_dir",
+    "curve_at",
     "envs_budget",
     "plan",
+    "steps_per_iteration",
     "reproduce_envs",
     "tiny_budget",
 ]
@@ -90,12 +98,17 @@ CASES: tuple[Case, ...] = (
          {"num_agents": 8}),
 )
 
-#: The compared learners, one line each (a MOMAland learner joins as one more line).
+#: The compared learners, one line each, run at the full budget.
 METHODS: tuple[Method, ...] = (
     Method("GT-MOAC κ=1", "gtmoac", "default", {"kappa": 1}),
     Method("independent (GT-MOAC κ=κ_r=0)", "gtmoac", "independent"),
     Method("scalarized (fixed uniform λ, κ=1)", "gtmoac", "scalarized", {"kappa": 1}),
     Method("MOAC (centralized critic)", "moac"),
+)
+#: The peer learners, far slower per agent-step: run at the budget's smaller ``peer_updates``
+#: and compared with every learner of :data:`METHODS` there, on their exact curves.
+PEERS: tuple[Method, ...] = (
+    Method("MOMAPPO (MOMAland's, uniform weights)", "momappo", "default"),
 )
 
 
@@ -109,6 +122,11 @@ class EnvsBudget:
         seeds: seeds per method (0 … seeds−1).
         points: evaluations along each run (the sample-efficiency curve).
         mc_episodes: episodes of each Monte Carlo evaluation.
+        peer_updates: the agent-step budget of the :data:`PEERS`, in the same reference
+            iterations (``peer_updates · 16 · H · n`` agent-steps); a whole number of the
+            curve's spacing ``updates // points``, so that every learner's curve has a point
+            there.
+        peer_seeds: seeds per peer learner.
         cases: names of the :data:`CASES` run.
         kappas: κ of the sweep (on each case's larger instance).
     """
@@ -117,14 +135,22 @@ class EnvsBudget:
     seeds: int
     points: int
     mc_episodes: int
+    peer_updates: int
+    peer_seeds: int
     cases: tuple[str, ...] = tuple(c.name for c in CASES)
     kappas: tuple[int, ...] = (0, 1, 2)
 
     def __post_init__(self) -> None:
-        for name in ("updates", "seeds", "points", "mc_episodes"):
+        for name in ("updates", "seeds", "points", "mc_episodes", "peer_updates",
+                     "peer_seeds"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"budget {name} must be a positive integer, got {value!r}")
+        spacing = max(1, self.updates // self.points)
+        if self.peer_updates > self.updates or self.peer_updates % spacing:
+            raise ValueError(f"budget peer_updates must be a multiple of updates // points = "
+                             f"{spacing} and at most updates {self.updates}, got "
+                             f"{self.peer_updates}")
         known = [c.name for c in CASES]
         unknown = [c for c in self.cases if c not in known]
         if unknown or not self.cases:
@@ -135,19 +161,21 @@ class EnvsBudget:
 
 
 def envs_budget(quick: bool) -> EnvsBudget:
-    """Full: 10 seeds, 1500 reference iterations. Quick: 5 seeds, 300 (minutes on 2 cores;
-    not converged)."""
+    """Full: 10 seeds of 1500 reference iterations, the peers 5 seeds of 200. Quick: 5 seeds
+    of 300, the peers 2 seeds of 40 (minutes on 2 cores; not converged)."""
     if quick:
-        return EnvsBudget(updates=300, seeds=5, points=15, mc_episodes=4096)
-    return EnvsBudget(updates=1500, seeds=10, points=30, mc_episodes=16384)
+        return EnvsBudget(updates=300, seeds=5, points=15, mc_episodes=4096, peer_updates=40,
+                          peer_seeds=2)
+    return EnvsBudget(updates=1500, seeds=10, points=30, mc_episodes=16384, peer_updates=200,
+                      peer_seeds=5)
 
 
 def tiny_budget() -> EnvsBudget:
     """Seconds: the epidemic only (exact on its small instance, Monte Carlo on the larger),
-    2 seeds of 8 reference iterations, κ = 1 alone (for tests: it checks the pipeline, not
-    the learners)."""
-    return EnvsBudget(updates=8, seeds=2, points=2, mc_episodes=256, cases=("epidemic",),
-                      kappas=(1,))
+    2 seeds of 8 reference iterations, one peer seed of 4, κ = 1 alone (for tests: it
+    checks the pipeline, not the learners)."""
+    return EnvsBudget(updates=8, seeds=2, points=2, mc_episodes=256, peer_updates=4,
+                      peer_seeds=1, cases=("epidemic",), kappas=(1,))
 
 
 # ---- the runs ----------------------------------------------------------------------------
@@ -157,7 +185,8 @@ class Planned:
 
     Attributes:
         case: the case name.
-        part: ``compare`` (the methods) or ``kappa`` (the κ sweep).
+        part: ``compare`` (the methods at the full budget), ``peer`` (the peers at theirs)
+            or ``kappa`` (the κ sweep).
         method: the method.
         kappa: κ of a sweep entry (None for the comparison).
         specs: the runs, one per seed (empty when skipped).
@@ -172,14 +201,23 @@ class Planned:
     skipped: str | None = None
 
 
-def _iterations(spec: RunSpec, agent_steps: int) -> int:
-    """Iterations of ``spec``'s algorithm that spend exactly ``agent_steps``."""
+def steps_per_iteration(spec: RunSpec) -> int:
+    """Agent-steps of one iteration of ``spec``'s algorithm: ``batch_size · H · n`` (whole
+    episodes), or ``steps_per_update · n`` (MOMAPPO's joint steps)."""
     env, cfg = spec.validate()
     batch = getattr(cfg, "batch_size", None)
-    if not isinstance(batch, int):
-        raise ValueError(f"algorithm {spec.algo!r} has no batch_size: its agent-steps per "
-                         "iteration are unknown")
-    per_iteration = batch * env.spec.horizon * env.spec.n
+    if isinstance(batch, int):
+        return batch * env.spec.horizon * env.spec.n
+    joint_steps = getattr(cfg, "steps_per_update", None)
+    if isinstance(joint_steps, int):
+        return joint_steps * env.spec.n
+    raise ValueError(f"algorithm {spec.algo!r} has neither batch_size nor steps_per_update: "
+                     "its agent-steps per iteration are unknown")
+
+
+def _iterations(spec: RunSpec, agent_steps: int) -> int:
+    """Iterations of ``spec``'s algorithm that spend exactly ``agent_steps``."""
+    per_iteration = steps_per_iteration(spec)
     if agent_steps % per_iteration:
         raise ValueError(f"{agent_steps} agent-steps are not a whole number of {spec.algo} "
                          f"iterations of {per_iteration}")
@@ -187,9 +225,11 @@ def _iterations(spec: RunSpec, agent_steps: int) -> int:
 
 
 def _method_specs(method: Method, env_id: str, kwargs: Mapping[str, Any], agent_steps: int,
-                  budget: EnvsBudget) -> tuple[tuple[RunSpec, ...], str | None]:
-    """The seeds' specs of ``method`` on one instance, with the same agent-steps, or ``((),
-    reason)`` when its spec is refused there."""
+                  budget: EnvsBudget, seeds: int | None = None
+                  ) -> tuple[tuple[RunSpec, ...], str | None]:
+    """The seeds' specs of ``method`` on one instance (``seeds``, else the budget's), with the
+    same agent-steps, or ``((), reason)`` when its spec is refused there (for MOMAPPO also
+    where its extra is missing or it cannot optimise the environment)."""
     def spec(seed: int, iterations: int) -> RunSpec:
         return RunSpec(env_id=env_id, env_kwargs=dict(kwargs), algo=method.algo,
                        preset=method.preset, overrides=dict(method.overrides or {}),
@@ -198,17 +238,35 @@ def _method_specs(method: Method, env_id: str, kwargs: Mapping[str, Any], agent_
 
     try:
         iterations = _iterations(spec(0, 1), agent_steps)
-        return tuple(spec(s, iterations) for s in range(budget.seeds)), None
+        if method.algo == "momappo":
+            from netmorl.algos import momappo
+
+            momappo.make_update(*spec(0, 1).validate())
+        count = budget.seeds if seeds is None else seeds
+        return tuple(spec(s, iterations) for s in range(count)), None
     except ValueError as err:
         return (), " ".join(str(err).split())
 
 
-def agent_step_budget(env_id: str, kwargs: Mapping[str, Any], budget: EnvsBudget) -> int:
-    """``updates · 16 · H · n`` agent-steps of every run on one instance."""
+def agent_step_budget(env_id: str, kwargs: Mapping[str, Any], budget: EnvsBudget, *,
+                      peer: bool = False) -> int:
+    """``updates · 16 · H · n`` agent-steps of every run on one instance (``peer_updates``
+    for the peers)."""
     from netmorl.experiments.spec import cached_env
 
     env = cached_env(env_id, json.dumps(dict(kwargs), sort_keys=True))
-    return budget.updates * REFERENCE_BATCH * env.spec.horizon * env.spec.n
+    updates = budget.peer_updates if peer else budget.updates
+    return updates * REFERENCE_BATCH * env.spec.horizon * env.spec.n
+
+
+def _check_curve_reaches(specs: Sequence[RunSpec], agent_steps: int) -> None:
+    """Every run's exact evaluations include the point ``agent_steps`` (the peers' budget),
+    so that each learner is compared with the peers at equal agent-steps."""
+    for spec in specs:
+        iterations = _iterations(spec, agent_steps)
+        if iterations % spec.eval_every:
+            raise ValueError(f"{spec.algo} evaluates every {spec.eval_every} iterations, not "
+                             f"at the peers' {iterations} ({agent_steps} agent-steps)")
 
 
 def _diameter(env_id: str, kwargs: Mapping[str, Any]) -> int:
@@ -218,16 +276,28 @@ def _diameter(env_id: str, kwargs: Mapping[str, Any]) -> int:
                .spec.graph.diameter())
 
 
-def plan(budget: EnvsBudget, methods: Sequence[Method] = METHODS) -> list[Planned]:
-    """Every (case, method) and (case, κ) of the study, validated, nothing written."""
+def plan(budget: EnvsBudget, methods: Sequence[Method] = METHODS,
+         peers: Sequence[Method] = PEERS) -> list[Planned]:
+    """Every (case, method), (case, peer) and (case, κ) of the study, validated, nothing
+    written.
+
+    Raises:
+        ValueError: a method's curve has no point at the peers' budget.
+    """
     out = []
     for case in CASES:
         if case.name not in budget.cases:
             continue
         steps = agent_step_budget(case.env_id, case.small, budget)
+        peer_steps = agent_step_budget(case.env_id, case.small, budget, peer=True)
         for method in methods:
             specs, why = _method_specs(method, case.env_id, case.small, steps, budget)
+            _check_curve_reaches(specs, peer_steps)
             out.append(Planned(case.name, "compare", method, None, specs, why))
+        for method in peers:
+            specs, why = _method_specs(method, case.env_id, case.small, peer_steps, budget,
+                                       seeds=budget.peer_seeds)
+            out.append(Planned(case.name, "peer", method, None, specs, why))
         steps = agent_step_budget(case.env_id, case.large, budget)
         diameter = _diameter(case.env_id, case.large)
         for kappa in budget.kappas:
@@ -279,15 +349,39 @@ def _block_means(x: np.ndarray, values: np.ndarray, block: int) -> tuple[np.ndar
             np.stack([values[s:s + block].mean(axis=0) for s in starts]))
 
 
-def _run_record(planned: Planned, spec: RunSpec, result: Any, budget: EnvsBudget
-                ) -> dict[str, Any]:
-    """The numbers of one finished run: final J (exact or Monte Carlo), curve, times."""
+@functools.lru_cache(maxsize=32)
+def _sampled_at_zero(env_id: str, kwargs_json: str, episodes: int) -> tuple[float, ...]:
+    """Monte Carlo J ``[M]`` of θ = 0 on one instance, with the study's fixed key: the same
+    for every run there, so computed once."""
     import jax
 
     from netmorl.experiments.spec import cached_env
     from netmorl.testing import sampled_objectives
 
-    env = cached_env(spec.env_id, json.dumps(spec.env_kwargs, sort_keys=True))
+    env = cached_env(env_id, kwargs_json)
+    zero = np.zeros((env.spec.n, env.spec.num_states, env.spec.num_actions))
+    return tuple(sampled_objectives(env, zero, jax.random.PRNGKey(MC_SEED),
+                                    episodes)[0].tolist())
+
+
+def curve_at(x: Any, values: Any, steps: int) -> list[float] | None:
+    """The curve's point ``values[k] [M]`` where ``x[k] == steps`` (``x [T]``, ``values
+    [T, M]``), or None without one."""
+    hits = np.flatnonzero(np.isclose(np.asarray(x, np.float64), steps, rtol=0, atol=0.5))
+    return None if not len(hits) else [float(v) for v in values[int(hits[0])]]
+
+
+def _run_record(planned: Planned, spec: RunSpec, result: Any, budget: EnvsBudget
+                ) -> dict[str, Any]:
+    """The numbers of one finished run: final J (exact or Monte Carlo), curve, its point at
+    the peers' budget, times."""
+    import jax
+
+    from netmorl.experiments.spec import cached_env
+    from netmorl.testing import sampled_objectives
+
+    kwargs_json = json.dumps(spec.env_kwargs, sort_keys=True)
+    env = cached_env(spec.env_id, kwargs_json)
     summary = result.summary
     steps_per_update = summary["agent_steps"] / spec.iterations
     curve = plots.curves_from_rows(result.rows, result.objectives, summary)
@@ -305,10 +399,13 @@ def _run_record(planned: Planned, spec: RunSpec, result: Any, budget: EnvsBudget
                                            budget.mc_episodes)
             final, stderr = mean.tolist(), err.tolist()
         kind = "monte carlo"
-        summary = {**summary, "J_initial": sampled_objectives(
-            env, np.zeros((env.spec.n, env.spec.num_states, env.spec.num_actions)),
-            jax.random.PRNGKey(MC_SEED), budget.mc_episodes)[0].tolist()}
+        summary = {**summary, "J_initial": list(_sampled_at_zero(spec.env_id, kwargs_json,
+                                                                 budget.mc_episodes))}
     total, compile_s, run_s = run_times(result)
+    at_peer = None
+    if planned.part in ("compare", "peer"):
+        at_peer = curve_at(x, values, agent_step_budget(spec.env_id, spec.env_kwargs, budget,
+                                                        peer=True))
     return {
         "case": planned.case, "part": planned.part, "method": planned.method.label,
         "kappa": planned.kappa, "env": spec.env_id, "env_kwargs": spec.env_kwargs,
@@ -316,7 +413,7 @@ def _run_record(planned: Planned, spec: RunSpec, result: Any, budget: EnvsBudget
         "agent_steps": int(summary["agent_steps"]), "J": final, "J_stderr": stderr,
         "J_kind": kind, "J_initial": summary.get("J_initial"),
         "curve_agent_steps": x.tolist(), "curve_J": values.tolist(),
-        "total_s": total, "compile_s": compile_s, "run_s": run_s,
+        "J_at_peer_budget": at_peer, "total_s": total, "compile_s": compile_s, "run_s": run_s,
     }
 
 
@@ -343,6 +440,7 @@ def reproduce_envs(
     quick: bool = False,
     budget: EnvsBudget | None = None,
     methods: Sequence[Method] = METHODS,
+    peers: Sequence[Method] = PEERS,
     backend: str = "serial",
     workers: int | None = None,
     progress: bool = True,
@@ -356,6 +454,7 @@ def reproduce_envs(
         quick: :func:`envs_budget` (quick) instead of the full study.
         budget: a custom budget (tests: :func:`tiny_budget`); ``quick`` is then ignored.
         methods: the compared methods (:data:`METHODS`).
+        peers: the peer learners, run at the budget's ``peer_updates`` (:data:`PEERS`).
         backend, workers, progress: as :func:`netmorl.experiments.sweep.sweep`.
         fmt: file format of the plots.
         log: where the tables are echoed when done (``print``).
@@ -376,7 +475,7 @@ def reproduce_envs(
     custom = budget is not None
     budget = budget or envs_budget(quick)
     mode = "custom-budget" if custom else ("quick" if quick else "full")
-    planned = plan(budget, methods)
+    planned = plan(budget, methods, peers)
     begin = time.perf_counter()
     root.mkdir(parents=True, exist_ok=True)
     store.atomic_write_json(root / STUDY_FILE, {"study": "envs", "budget": asdict(budget)})

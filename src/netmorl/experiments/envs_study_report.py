@@ -60,6 +60,8 @@ def _table(records: Sequence[dict[str, Any]], planned: Sequence[Planned],
         kind = runs[0]["J_kind"]
         label = p.method.label + ("" if kind == "exact" else
                                   f" (Monte Carlo J, {mc_episodes} episodes)")
+        if p.part == "peer":
+            label += " — at the peers' budget"
         per_seed = "; ".join("(" + ", ".join(f"{v:.3f}" for v in r["J"]) + ")" for r in runs)
         cells = [label, str(len(runs)), *(_mean_std(J[:, m], ".3f") for m in
                                           range(len(objectives))), per_seed,
@@ -111,6 +113,54 @@ def _findings(records: Sequence[dict[str, Any]], planned: Sequence[Planned],
     return out
 
 
+def _speed(runs: Sequence[dict[str, Any]]) -> float:
+    """Median agent-steps per second of the runs, compilation excluded."""
+    return float(np.median([r["agent_steps"] / r["run_s"] for r in runs if r["run_s"]]))
+
+
+def _at_peer_budget(records: Sequence[dict[str, Any]], planned: Sequence[Planned],
+                    objectives: Sequence[str]) -> tuple[str, list[str]]:
+    """Every learner at the peers' budget X: a table (J at X from each curve, mean ± sd and
+    per seed, agent-steps per second) and where each wins there (best mean per objective,
+    dominance of the means, speed)."""
+    ran = [p for p in planned if p.skipped is None]
+    head = ["method", "runs", *(f"J[{o}] at X" for o in objectives), "J at X per seed",
+            "agent-steps / s (median, without compiling)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    means, speeds = {}, {}
+    for p in ran:
+        runs = [r for r in records if r["method"] == p.method.label
+                and r["J_at_peer_budget"] is not None]
+        if not runs:
+            continue
+        J = np.asarray([r["J_at_peer_budget"] for r in runs], np.float64)
+        means[p.method.label], speeds[p.method.label] = J.mean(axis=0), _speed(runs)
+        per_seed = "; ".join("(" + ", ".join(f"{v:.3f}" for v in j) + ")" for j in J)
+        lines.append("| " + " | ".join([
+            p.method.label, str(len(runs)), *(_mean_std(J[:, m], ".3f")
+                                              for m in range(len(objectives))),
+            per_seed, f"{speeds[p.method.label]:.3g}"]) + " |")
+    for p in planned:
+        if p.skipped is not None:
+            lines.append(f"| {p.method.label} | 0 | " + " | ".join("—" for _ in objectives)
+                         + f" | skipped: {p.skipped} | — |")
+    labels = list(means)
+    out = [f"best mean J[{name}] at X: {max(labels, key=lambda m: means[m][k])} "
+           f"({max(means[m][k] for m in labels):.3f})" for k, name in enumerate(objectives)]
+    pairs = [f"{a} dominates {b}" for a in labels for b in labels
+             if a != b and dominates(means[a], means[b])]
+    out.append("; ".join(pairs) + " (mean J at X)" if pairs
+               else "no learner's mean J at X dominates another's")
+    peers = [p.method.label for p in ran if p.part == "peer" and p.method.label in means]
+    fast = [p.method.label for p in ran if p.part == "compare" and p.method.label in means]
+    if peers and fast:
+        slowest = min(fast, key=lambda m: speeds[m])
+        out += [f"{peer} runs {speeds[peer]:.3g} agent-steps/s, "
+                f"{speeds[slowest] / speeds[peer]:.0f}× fewer than the slowest other learner "
+                f"({slowest}, {speeds[slowest]:.3g})" for peer in peers]
+    return "\n".join(lines), out
+
+
 def _runs_minutes(records: Sequence[dict[str, Any]]) -> float:
     """The wall time of the study's distinct runs, summed, in minutes."""
     seen = {(r["env"], json.dumps(r["env_kwargs"], sort_keys=True), r["method"], r["seed"]):
@@ -124,35 +174,52 @@ def _slug(text: str) -> str:
 
 def plot_study(out: Path, records: Sequence[dict[str, Any]], planned: Sequence[Planned],
            fmt: str) -> list[Path]:
-    """Per case: J against agent-steps, wall time per method, final J against κ."""
+    """Per case: J against agent-steps (a second row zoomed to the peers' budget X, where a
+    peer ran), wall time per method, final J against κ."""
     try:
         plt = plots._pyplot()
     except ImportError:  # the plot extra is not installed: the report has the tables
         return []
     paths = []
     for case in dict.fromkeys(p.case for p in planned):
-        compare = [p for p in planned if p.case == case and p.part == "compare"
+        compare = [p for p in planned if p.case == case and p.part in ("compare", "peer")
                    and p.skipped is None]
         some = next(r for r in records if r["case"] == case and r["part"] == "compare")
         objectives = _objectives(some["env"], some["env_kwargs"])
-        fig, axes = plt.subplots(1, len(objectives), figsize=(4.2 * len(objectives), 3.6),
-                                 squeeze=False)
+        peer_steps = [r["agent_steps"] for r in records if r["case"] == case
+                      and r["part"] == "peer"]
+        rows = 2 if peer_steps else 1
+        fig, axes = plt.subplots(rows, len(objectives),
+                                 figsize=(4.2 * len(objectives), 3.6 * rows), squeeze=False)
+        zoom = np.full((2, len(objectives)), np.nan)  # y-range of the zoomed row: min, max
         for c, p in enumerate(compare):
-            runs = [r for r in records if r["case"] == case and r["part"] == "compare"
+            runs = [r for r in records if r["case"] == case and r["part"] == p.part
                     and r["method"] == p.method.label]
             x = np.asarray(runs[0]["curve_agent_steps"])
             J = np.asarray([r["curve_J"] for r in runs])  # [seeds, T, M]
-            for m in range(len(objectives)):
+            for row, m in ((row, m) for row in range(rows) for m in range(len(objectives))):
                 mu, sd = J[:, :, m].mean(axis=0), J[:, :, m].std(axis=0)
-                axes[0, m].plot(x, mu, color=f"C{c}", lw=1.6, label=p.method.label)
-                axes[0, m].fill_between(x, mu - sd, mu + sd, color=f"C{c}", alpha=0.2, lw=0)
+                axes[row, m].plot(x, mu, color=f"C{c}", lw=1.6, label=p.method.label,
+                                  marker="." if p.part == "peer" else None)
+                axes[row, m].fill_between(x, mu - sd, mu + sd, color=f"C{c}", alpha=0.2, lw=0)
+                if peer_steps and np.any(x <= peer_steps[0]):
+                    inside = x <= peer_steps[0]
+                    zoom[0, m] = np.nanmin([zoom[0, m], *(mu - sd)[inside]])
+                    zoom[1, m] = np.nanmax([zoom[1, m], *(mu + sd)[inside]])
         kind = ("exact J" if some["J_kind"] == "exact"
                 else "sampled J (training batches, block means)")
-        for m, name in enumerate(objectives):
-            axes[0, m].set_title(name)
-            axes[0, m].set_xlabel("agent-steps")
-            axes[0, m].set_ylabel(f"J[{name}]")
-            axes[0, m].grid(alpha=0.3)
+        for row, m in ((row, m) for row in range(rows) for m in range(len(objectives))):
+            name = objectives[m]
+            axes[row, m].set_title(name if row == 0 else f"{name}, up to the peers' budget X")
+            axes[row, m].set_xlabel("agent-steps")
+            axes[row, m].set_ylabel(f"J[{name}]")
+            axes[row, m].grid(alpha=0.3)
+            if peer_steps:
+                axes[row, m].axvline(peer_steps[0], color="0.4", ls=":", lw=1)
+            if row == 1:
+                pad = 0.05 * (zoom[1, m] - zoom[0, m]) or 0.05
+                axes[row, m].set_xlim(0, 1.03 * peer_steps[0])
+                axes[row, m].set_ylim(zoom[0, m] - pad, zoom[1, m] + pad)
         axes[0, 0].legend(fontsize=7, loc="best")
         fig.suptitle(f"{case}: {kind} against agent-steps (higher is better), mean ± std over "
                      "seeds")
@@ -160,7 +227,7 @@ def plot_study(out: Path, records: Sequence[dict[str, Any]], planned: Sequence[P
         paths.append(plots.save_figure(fig, out / PLOTS_DIR
                                        / f"{_slug(case)}_sample_efficiency.{fmt}"))
         groups = {p.method.label: [_as_curves(r, objectives) for r in records
-                                   if r["case"] == case and r["part"] == "compare"
+                                   if r["case"] == case and r["part"] == p.part
                                    and r["method"] == p.method.label] for p in compare}
         paths.append(plots.plot_wall_time(groups, out / PLOTS_DIR / f"{_slug(case)}_wall_time."
                                           f"{fmt}", title=case))
@@ -221,12 +288,23 @@ def report_text(payload: dict[str, Any], planned: Sequence[Planned],
         "(a persistent compilation cache lets a method's later seeds skip compiling). The "
         "κ sweep runs GT-MOAC's `default` preset with κ_r = κ on a larger instance.",
         "",
+        f"MOMAland's MOMAPPO is hundreds of times slower per agent-step (it steps one "
+        f"environment in Python), so it runs a smaller budget X = {budget['peer_updates']} "
+        f"reference iterations ({budget['peer_updates']} · {REFERENCE_BATCH} · H · n "
+        f"agent-steps, {budget['peer_seeds']} seeds, its own `default` preset: 128 joint "
+        "steps per update, so X / (128 · n) updates), with uniform weights (the same as the "
+        "scalarized learner's λ) and the environment's γ and horizon. Every other learner is "
+        "evaluated at exactly X along its run, so each instance has a second table: every "
+        "learner at X agent-steps. MOMAPPO's run starts from its own initial network, not "
+        "θ = 0 (its curve's first point shows it). Its policy is tabulated over local states, "
+        "so its J is exact where the instance has an exact evaluator.",
+        "",
         "The methods: GT-MOAC (`default` preset, κ = 1, min-norm λ); independent learners "
         "(GT-MOAC's `independent` preset: κ = κ_r = 0, each agent learns from its own state "
         "and reward alone); fixed-weight scalarization (the `scalarized` preset: λ fixed to "
         "uniform weights, κ = 1); MOAC (one learner on the global state, its critic linear in "
         "per-agent one-hots, n·S weights per objective, so it runs on every instance here). "
-        "**Where each wins** is read off the table: the best mean per objective, which "
+        "**Where each wins** is read off the tables: the best mean per objective, which "
         "method's mean objectives dominate another's, the fastest median run without "
         "compiling and the least wall time over all seeds, and the best mean J at a quarter "
         "of the budget (the early end of the sample-efficiency curve).",
@@ -237,18 +315,32 @@ def report_text(payload: dict[str, Any], planned: Sequence[Planned],
                   "curves; the learners have not converged.", ""]
     for case in dict.fromkeys(p.case for p in planned):
         compare = [p for p in planned if p.case == case and p.part == "compare"]
+        peers = [p for p in planned if p.case == case and p.part == "peer"]
         sweep = [p for p in planned if p.case == case and p.part == "kappa"]
         some = next(s for p in compare + sweep for s in p.specs)
         objectives = _objectives(some.env_id, some.env_kwargs)
         rec_c = [r for r in records if r["case"] == case and r["part"] == "compare"]
+        rec_p = [r for r in records if r["case"] == case and r["part"] == "peer"]
         rec_k = [r for r in records if r["case"] == case and r["part"] == "kappa"]
         parts += [f"## {case}", ""]
         if rec_c:
             first = rec_c[0]
             parts += [_instance_line(first["env"], first["env_kwargs"], first["agent_steps"]),
-                      "", _table(rec_c, compare, objectives, budget["mc_episodes"]), "",
-                      "**Where each wins.** "
+                      "", _table(rec_c + rec_p, compare + peers, objectives,
+                                 budget["mc_episodes"]), "",
+                      "**Where each wins, at the full budget** (the peers excluded: they ran "
+                      "fewer agent-steps). "
                       + "; ".join(_findings(rec_c, compare, objectives)) + ".", ""]
+            if peers:
+                steps_x = next(r["agent_steps"] for r in rec_p) if rec_p else None
+                table, wins = _at_peer_budget(rec_c + rec_p, compare + peers, objectives)
+                how = ("exact J" if first["J_kind"] == "exact" else
+                       "sampled J of the training batches (block means, as the curves)")
+                at = f"X = {steps_x:,} agent-steps" if steps_x else "the peers' budget"
+                parts += [f"**Every learner at the peers' budget, {at}** ({how}, read off "
+                          "each run's curve at X: the peers' final point, the others' "
+                          "evaluation at X).", "", table, "",
+                          "**Where each wins at X.** " + "; ".join(wins) + ".", ""]
         if sweep:
             spec = next((s for p in sweep for s in p.specs), None)
             if spec is not None:
