@@ -158,6 +158,12 @@ def _at_peer_budget(records: Sequence[dict[str, Any]], planned: Sequence[Planned
         out += [f"{peer} runs {speeds[peer]:.3g} agent-steps/s, "
                 f"{speeds[slowest] / speeds[peer]:.0f}× fewer than the slowest other learner "
                 f"({slowest}, {speeds[slowest]:.3g})" for peer in peers]
+        wall = {m: float(np.median([r["total_s"] for r in records if r["method"] == m]))
+                for m in (*peers, *fast)}
+        longest = max(fast, key=lambda m: wall[m])
+        out += [f"wall time per run, compilation included (median): {peer} {wall[peer]:.3g} s "
+                f"for X agent-steps, every other learner at most {wall[longest]:.3g} s "
+                f"({longest}) for its full budget" for peer in peers]
     return "\n".join(lines), out
 
 
