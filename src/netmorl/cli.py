@@ -771,7 +771,8 @@ def reproduce_truncation(
 def reproduce_envs(
     out: StudyOutOption,
     quick: Annotated[
-        bool, typer.Option("--quick", help="5 seeds and short runs: minutes, not hours.")
+        bool,
+        typer.Option("--quick", help="5 seeds (MOMAPPO 2) and short runs: minutes, not hours."),
     ] = False,
     backend: BackendOption = "serial",
     workers: WorkersOption = None,
