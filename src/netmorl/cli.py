@@ -799,7 +799,8 @@ def reproduce_truncation(
 def reproduce_envs(
     out: StudyOutOption,
     quick: Annotated[
-        bool, typer.Option("--quick", help="5 seeds and short runs: minutes, not hours.")
+        bool,
+        typer.Option("--quick", help="5 seeds (MOMAPPO 2) and short runs: minutes, not hours."),
     ] = False,
     backend: BackendOption = "serial",
     workers: WorkersOption = None,
@@ -807,7 +808,8 @@ def reproduce_envs(
     progress: ProgressOption = True,
 ) -> None:
     """Every environment, every learner: GT-MOAC, independent learners, fixed-weight
-    scalarization and MOAC on equal agent-step budgets, and a κ sweep: report.md and plots."""
+    scalarization and MOAC on equal agent-step budgets, MOMAland's MOMAPPO on a smaller one
+    where every learner is compared again, and a κ sweep: report.md and plots."""
     from netmorl.experiments import envs_study
 
     try:
