@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from netmorl.experiments import plots, store
+from netmorl.experiments.envs_study_plan import MC_SEED, REFERENCE_BATCH, Planned
 from netmorl.experiments.spec import RunSpec
 from netmorl.experiments.study import Method, enable_compilation_cache
 from netmorl.experiments.tables import run_times
@@ -64,11 +65,6 @@ __all__ = [
 STUDY_FILE = "study.json"
 RESULTS_FILE = "envs.json"
 REPORT_FILE = "report.md"
-PLOTS_DIR = "plots"
-#: The batch size that the agent-step budget is counted in (GT-MOAC's default).
-REFERENCE_BATCH = 16
-#: The key of every Monte Carlo evaluation (``PRNGKey(MC_SEED)``, the same for every run).
-MC_SEED = 12345
 
 
 @dataclass(frozen=True)
@@ -179,28 +175,6 @@ def tiny_budget() -> EnvsBudget:
 
 
 # ---- the runs ----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Planned:
-    """One method on one instance: its specs (one per seed), or why it does not run.
-
-    Attributes:
-        case: the case name.
-        part: ``compare`` (the methods at the full budget), ``peer`` (the peers at theirs)
-            or ``kappa`` (the κ sweep).
-        method: the method.
-        kappa: κ of a sweep entry (None for the comparison).
-        specs: the runs, one per seed (empty when skipped).
-        skipped: why the method does not run here (None when it runs).
-    """
-
-    case: str
-    part: str
-    method: Method
-    kappa: int | None
-    specs: tuple[RunSpec, ...]
-    skipped: str | None = None
-
-
 def steps_per_iteration(spec: RunSpec) -> int:
     """Agent-steps of one iteration of ``spec``'s algorithm: ``batch_size · H · n`` (whole
     episodes), or ``steps_per_update · n`` (MOMAPPO's joint steps)."""

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from netmorl.experiments import plots
-from netmorl.experiments.envs_study import MC_SEED, PLOTS_DIR, REFERENCE_BATCH, Planned
+from netmorl.experiments.envs_study_plan import MC_SEED, PLOTS_DIR, REFERENCE_BATCH, Planned
 from netmorl.experiments.study import _machine
 from netmorl.experiments.tables import _mean_std, _median_range
 from netmorl.mo import dominates

@@ -14,11 +14,21 @@ every that many units (and always the last).
 
 from __future__ import annotations
 
+import math
 import sys
 import time
-from typing import IO, Any
+from collections.abc import Callable
+from typing import IO, TYPE_CHECKING, Any
 
-__all__ = ["UnitProgress", "format_seconds"]
+import numpy as np
+
+if TYPE_CHECKING:
+    from netmorl.experiments.spec import RunSpec
+
+__all__ = ["Progress", "UnitProgress", "describe_row", "format_seconds", "run_progress"]
+
+#: A run's progress callback: ``progress(iteration, row)`` after each iteration.
+Progress = Callable[[int, dict[str, Any]], None]
 
 
 def format_seconds(seconds: float) -> str:
@@ -150,3 +160,69 @@ class UnitProgress:
             self._bar.console.print(text, markup=False, highlight=False)
         else:
             print(text, file=self.stream, flush=True)
+
+
+# ---- a run's progress -------------------------------------------------------------------
+class _NoProgress:
+    def __enter__(self) -> Progress:
+        return lambda it, row: None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+class _CallbackProgress(_NoProgress):
+    def __init__(self, callback: Progress) -> None:
+        self.callback = callback
+
+    def __enter__(self) -> Progress:
+        return self.callback
+
+
+class _RichProgress:
+    """Iterations done, with the objectives (exact where evaluated) and PS: a rich bar with
+    an ETA on a terminal, else a plain line every 5 % of the run
+    (:class:`UnitProgress`)."""
+
+    def __init__(self, spec: RunSpec, start: int) -> None:
+        self.bar = UnitProgress(
+            "iterations",
+            spec.iterations,
+            done=start,
+            title=f"{spec.algo}/{spec.preset} s{spec.seed}",
+            every=max(1, spec.iterations // 20),
+        )
+
+    def __enter__(self) -> Progress:
+        self.bar.__enter__()
+        return self.update
+
+    def __exit__(self, *exc: object) -> None:
+        self.bar.__exit__(*exc)
+
+    def update(self, iteration: int, row: dict[str, Any]) -> None:
+        self.bar.update(iteration + 1, describe_row(row))
+
+
+def describe_row(row: dict[str, Any]) -> str:
+    """``J=[-3.21 -1.02] PS=1.2e-03`` (exact), or ``J≈… PS≈…`` from the sampled estimates."""
+    parts = []
+    for name, exact in (("J_exact", True), ("J_sample", False)):
+        if row.get(name) is not None:
+            values = " ".join(f"{v:.3f}" for v in np.atleast_1d(row[name]))
+            parts.append(f"J{'=' if exact else '≈'}[{values}]")
+            break
+    for name, exact in (("ps_exact", True), ("ps_sample", False)):
+        value = row.get(name)
+        if value is not None and math.isfinite(value):
+            parts.append(f"PS{'=' if exact else '≈'}{value:.2e}")
+            break
+    return " ".join(parts)
+
+
+def run_progress(progress: bool | Progress, spec: RunSpec, start: int) -> Any:
+    if callable(progress):
+        return _CallbackProgress(progress)
+    if progress:
+        return _RichProgress(spec, start)
+    return _NoProgress()
