@@ -1,0 +1,5 @@
+"""``python -m netmorl.cli``: the ``netmorl`` command."""
+
+from netmorl.cli import main
+
+main()

@@ -1,0 +1,271 @@
+"""``netmorl reproduce paper|scale|truncation|envs`` (the studies, each into a report),
+``netmorl front`` (a Pareto front traced by GT-MOAC) and ``netmorl reference-front`` (the
+exact reference fronts of small networks)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from netmorl.cli.common import (
+    _OUT,
+    BackendOption,
+    EnvArgOption,
+    EnvOption,
+    FormatOption,
+    NetworkOption,
+    ProgressOption,
+    WorkersOption,
+    _env_kwargs,
+    _preference,
+)
+
+# ---- reproduce ---------------------------------------------------------------------------
+StudyOutOption = Annotated[
+    Path, typer.Option("--out", help="The study directory (report.md, plots, runs).")
+]
+
+
+def _reproduce(
+    which: str,
+    out: Path,
+    quick: bool,
+    backend: str,
+    workers: int | None,
+    progress: bool,
+    fmt: str = "png",
+) -> None:
+    """Run a study (it prints its tables) and say where the report is."""
+    from netmorl.experiments import study  # type: ignore[attr-defined]
+    from netmorl.experiments.plots import check_format
+
+    check_format(fmt)
+    function = study.reproduce_paper if which == "paper" else study.reproduce_scale
+    try:
+        report = function(
+            out, quick=quick, backend=backend, workers=workers, progress=progress, fmt=fmt
+        )
+    except RuntimeError as err:  # runs of the study failed; the errors are in results.csv
+        typer.echo(f"netmorl reproduce {which}: {' '.join(str(err).split())}", err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"wrote {report}")
+
+
+def reproduce_paper(
+    out: StudyOutOption,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="3 seeds and short runs: minutes, not hours.")
+    ] = False,
+    backend: BackendOption = "serial",
+    workers: WorkersOption = None,
+    fmt: FormatOption = "png",
+    progress: ProgressOption = True,
+) -> None:
+    """GT-MOAC against exact central MGDA (3-3-2) and MOAC (5-5-5-3): report.md and plots."""
+    _reproduce("paper", out, quick, backend, workers, progress, fmt)
+
+
+def reproduce_scale(
+    out: StudyOutOption,
+    quick: Annotated[bool, typer.Option("--quick", help="2 seeds and short runs.")] = False,
+    backend: BackendOption = "serial",
+    workers: WorkersOption = None,
+    fmt: FormatOption = "png",
+    progress: ProgressOption = True,
+) -> None:
+    """GT-MOAC against MOAC on wide networks (n = 20 … 400 robots): report.md and plots."""
+    _reproduce("scale", out, quick, backend, workers, progress, fmt)
+
+
+def reproduce_truncation(
+    out: StudyOutOption,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="θ = 0 and one random θ, 2048 episodes, the "
+                           "pairwise-t estimate only, training on 3-3-2 only: minutes.")
+    ] = False,
+    progress: ProgressOption = True,
+) -> None:
+    """The κ study: gradient and critic error against κ for every feature map (exact and
+    sampled), and training's distance to exact central MGDA: report.md and plots."""
+    from netmorl.experiments import truncation_study
+    from netmorl.experiments.progress import UnitProgress
+
+    total = truncation_study.count_units(truncation_study.truncation_budget(quick))
+    with UnitProgress("units", total, title="reproduce truncation",
+                      terminal=None if progress else False) as bar:
+        report = truncation_study.reproduce_truncation(out, quick=quick, log=bar.advance)
+    typer.echo(f"wrote {report}")
+
+
+def reproduce_envs(
+    out: StudyOutOption,
+    quick: Annotated[
+        bool,
+        typer.Option("--quick", help="5 seeds (MOMAPPO 2) and short runs: minutes, not hours."),
+    ] = False,
+    backend: BackendOption = "serial",
+    workers: WorkersOption = None,
+    fmt: FormatOption = "png",
+    progress: ProgressOption = True,
+) -> None:
+    """Every environment, every learner: GT-MOAC, independent learners, fixed-weight
+    scalarization and MOAC on equal agent-step budgets, MOMAland's MOMAPPO on a smaller one
+    where every learner is compared again, and a κ sweep: report.md and plots."""
+    from netmorl.experiments import envs_study
+
+    try:
+        report = envs_study.reproduce_envs(out, quick=quick, backend=backend, workers=workers,
+                                           progress=progress, fmt=fmt)
+    except RuntimeError as err:  # runs of the study failed; the errors are in results.csv
+        typer.echo(f"netmorl reproduce envs: {' '.join(str(err).split())}", err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"wrote {report}")
+
+
+# ---- front -------------------------------------------------------------------------------
+def _preferences(text: str) -> int | list[tuple[float, ...]]:
+    """``"6"`` → 6 (that many, spread over the simplex); ``"1,0;0.5,0.5;0,1"`` → vectors."""
+    text = text.strip()
+    if text.isdigit():
+        if int(text) < 1:
+            raise ValueError(f"bad --preferences {text!r}: need at least one")
+        return int(text)
+    vectors = [_preference(part) for part in text.split(";")]
+    if any(v is None for v in vectors) or len({len(v or ()) for v in vectors}) != 1:
+        raise ValueError(f"bad --preferences {text!r}: the vectors differ in length")
+    return [v for v in vectors if v is not None]
+
+
+def front(
+    out: Annotated[Path, typer.Option("--out", help="The front directory.")],
+    env: EnvOption = "robot-paths-v0",
+    network: NetworkOption = None,
+    env_arg: EnvArgOption = None,
+    preferences: Annotated[
+        str,
+        typer.Option(
+            "--preferences",
+            help="How many preference vectors (spread over the simplex), or explicit ones "
+            "separated by ';': 1,0,0;0,1,0.",
+        ),
+    ] = "6",
+    starts: Annotated[int, typer.Option("--starts", help="Random starts per preference.")] = 2,
+    iterations: Annotated[int, typer.Option("--iterations", help="Updates per run.")] = 300,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the starts and the runs.")] = 0,
+    fmt: FormatOption = "png",
+    progress: ProgressOption = True,
+) -> None:
+    """Trace a Pareto front with GT-MOAC over preferences and random starts.
+
+    Keeps the non-dominated points, reports their hypervolume and plots them.
+    """
+    from netmorl.envs import make
+    from netmorl.experiments import front as fronts  # type: ignore[attr-defined]
+
+    kwargs = _env_kwargs(env, network, env_arg)
+    chosen = _preferences(preferences)
+    count = make(env, **kwargs).spec.num_objectives
+    if not isinstance(chosen, int) and len(chosen[0]) != count:
+        raise ValueError(
+            f"preference {list(chosen[0])} has {len(chosen[0])} entries but {env} has "
+            f"{count} objectives"
+        )
+    from netmorl.experiments.plots import check_format
+
+    check_format(fmt)
+    if starts < 1 or iterations < 1 or not 0 <= seed < 2**32:
+        raise ValueError(
+            f"need --starts >= 1, --iterations >= 1, 0 <= --seed < 2**32; got {starts}, "
+            f"{iterations}, {seed}"
+        )
+    result = fronts.trace_front(
+        env,
+        kwargs,
+        preferences=chosen,
+        starts=starts,
+        iterations=iterations,
+        seed=seed,
+        out_dir=out,
+        progress=progress,
+        fmt=fmt,
+    )
+    points = len(result.nondominated)
+    _OUT.print(
+        f"{points} non-dominated points; hypervolume {result.hypervolume:.6g} against the "
+        f"reference point ({', '.join(f'{v:.4g}' for v in result.reference_point)}), "
+        f"{result.reference_rule}",
+        markup=False,
+    )
+    if result.reference_gap is not None:
+        import statistics
+
+        gaps = [float(g) for g, keep in zip(result.reference_gap, result.is_nondominated,
+                                            strict=True) if keep]
+        _OUT.print(f"gap to the exact reference front of the non-dominated points (> 0: "
+                   f"dominated by it): median {statistics.median(gaps):.3g}, largest "
+                   f"{max(gaps):.3g}", markup=False)
+    typer.echo(f"wrote {out}")
+
+
+# ---- reference front ---------------------------------------------------------------------
+def reference_front(
+    network: Annotated[
+        list[str] | None,
+        typer.Option("--network", help="A robot-paths network (repeatable); default: "
+                     "3-3-2, 4-3-1 and 5-5-5-3, the fronts that ship with netmorl."),
+    ] = None,
+    env: EnvOption = "robot-paths-v0",
+    env_arg: EnvArgOption = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Folder of the front files (default: the user's cache "
+                     "folder, $XDG_CACHE_HOME/netmorl/fronts, where run summaries look first)."),
+    ] = None,
+    preferences: Annotated[int, typer.Option("--preferences", help="Preference vectors.")] = 45,
+    starts: Annotated[int, typer.Option("--starts", help="Starts: θ = 0 and random ones.")] = 3,
+    iterations: Annotated[int, typer.Option("--iterations", help="Exact steps per ascent.")] = 1000,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the random starts.")] = 0,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing front file.")] = False,
+    progress: ProgressOption = True,
+) -> None:
+    """Build the exact reference front of small networks (exact central MGDA and
+    exact-gradient scalarizations from many starts), against which every run's final J is
+    measured: its gap to the front, and whether exact MGDA dominates it.
+    """
+    from netmorl.envs import make
+    from netmorl.experiments import reference as refs
+
+    settings = refs.ReferenceSettings(preferences=preferences, starts=starts,
+                                      iterations=iterations, seed=seed)
+    folder = out if out is not None else refs.user_dir()
+    networks: list[str | None] = list(network or [])
+    if not networks:
+        networks = list(refs.REFERENCE_NETWORKS) if env == "robot-paths-v0" else [None]
+    jobs = []
+    for net in networks:
+        kwargs = _env_kwargs(env, net, env_arg)
+        resolved = make(env, **kwargs).kwargs
+        path = folder / refs.reference_filename(env, resolved)
+        if path.exists() and not force:
+            raise ValueError(f"{path} exists; give --force to replace it")
+        jobs.append((net, kwargs, path))
+    for net, kwargs, _ in jobs:
+        name = net or env
+        if progress:
+            from netmorl.experiments.progress import UnitProgress
+
+            total = refs.ascent_count(settings, make(env, **kwargs).spec.num_objectives)
+            with UnitProgress("ascents", total, title=f"reference {name}",
+                              every=max(1, total // 10)) as bar:
+                front_ = refs.build_reference(
+                    env, kwargs, settings, progress=lambda done, _: bar.update(done)
+                )
+        else:
+            front_ = refs.build_reference(env, kwargs, settings)
+        written = refs.write_reference(front_, folder)
+        mgda = ", ".join(f"{v:.4g}" for v in front_.mgda_point)
+        _OUT.print(f"{name}: {len(front_.points)} non-dominated of {front_.candidates} exact "
+                   f"points; exact MGDA from θ = 0 at ({mgda})", markup=False)
+        typer.echo(f"wrote {written}")
