@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import netmorl
-from netmorl.algos import features
+from netmorl.algos import features, td
 from netmorl.algos.policy import rollout
 
 
@@ -223,7 +223,7 @@ def test_td_update_matches_slow_one_hot_reference(request, env_name, name, kappa
     rewards = rng.normal(size=(H, B, spec.n, 2)).astype(np.float32)
     weights = (0.1 * rng.normal(size=(spec.n, fmap.num_features, 2))).astype(np.float32)
     gamma = jnp.asarray([0.9, 0.6], jnp.float32)  # per-objective discounts
-    ours, rms = features.td_update(jnp.asarray(weights.transpose(1, 0, 2)), fmap,
+    ours, rms = td.td_update(jnp.asarray(weights.transpose(1, 0, 2)), fmap,
                                    jnp.asarray(states), jnp.asarray(actions),
                                    jnp.asarray(rewards), gamma, 0.7, 2)
     ref, ref_rms = slow_td_update(spec, kappa, name, step, weights, states, actions, rewards,
@@ -251,7 +251,7 @@ def test_td_converges_to_the_least_squares_fixed_point(small_sample, name, kappa
     fmap = features.make_feature_map(spec, kappa, name, step)
     rewards = np.asarray(traj.rewards) / 3.0  # any per-agent reward; here r_i / n
     gamma = spec.gamma
-    weights, _ = features.td_update(
+    weights, _ = td.td_update(
         jnp.zeros((fmap.num_features, 3, 2)), fmap, traj.states, traj.actions,
         jnp.asarray(rewards), jnp.asarray(gamma, jnp.float32), 1.0, passes=400,
     )
@@ -285,8 +285,8 @@ def test_batch_chunks_do_not_change_the_numbers(robots, monkeypatch):
     weights = jnp.zeros((fmap.num_features, spec.n, 3))
 
     def run():
-        counts = features.visit_counts(fmap, states, actions)
-        return counts, features.td_update(weights, fmap, states, actions, rewards, gamma, 1.0, 3)
+        counts = td.visit_counts(fmap, states, actions)
+        return counts, td.td_update(weights, fmap, states, actions, rewards, gamma, 1.0, 3)
 
     assert features.batch_chunk(B, spec.n * fmap.num_slots) == B
     whole = run()
@@ -322,12 +322,12 @@ def test_agent_blocks_do_not_change_the_numbers(monkeypatch, block, given_indice
     idx = features.batch_indices(fmap, states, actions) if given_indices else None
 
     def run():
-        return jax.jit(lambda w: features.td_update(w, fmap, states, actions, rewards, gamma,
+        return jax.jit(lambda w: td.td_update(w, fmap, states, actions, rewards, gamma,
                                                     0.8, 3, idx=idx))(weights)
 
-    monkeypatch.setattr(features, "CRITIC_BLOCK", spec.n)
+    monkeypatch.setattr(td, "CRITIC_BLOCK", spec.n)
     whole_w, whole_rms = run()
-    monkeypatch.setattr(features, "CRITIC_BLOCK", block)
+    monkeypatch.setattr(td, "CRITIC_BLOCK", block)
     blocked_w, blocked_rms = run()
     np.testing.assert_allclose(blocked_w, whole_w, atol=1e-6)
     np.testing.assert_allclose(blocked_rms, whole_rms, rtol=1e-5)

@@ -367,7 +367,7 @@ def test_actor_gradient_is_the_policy_gradient_of_the_critic_coefficients(
     monkeypatch.setattr("netmorl.kernels.batching.CHUNK_ELEMENTS", 1)  # one episode per scan step
     np.testing.assert_allclose(ours(True), with_baseline, atol=1e-5)
     for block in (2, 3):  # agents in blocks (the closed form): 2 + 2, and 3 + a rest of 1
-        monkeypatch.setattr(features, "CRITIC_BLOCK", block)
+        monkeypatch.setattr(td, "CRITIC_BLOCK", block)
         np.testing.assert_allclose(ours(True), with_baseline, atol=1e-5)
 
 

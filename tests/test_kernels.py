@@ -12,7 +12,7 @@ import pytest
 
 import netmorl
 from netmorl import kernels
-from netmorl.algos import features, gtmoac
+from netmorl.algos import features, gtmoac, td
 from netmorl.kernels import columns
 
 # (lead batch shape, columns F, agents n): an ordinary case, an empty batch, one agent, and
@@ -166,8 +166,8 @@ def test_feature_products_on_reference_kernels():
         idx = features.feature_indices(fmap, states[0], 0, actions[0])
         return (features.linear_values(weights, fmap, idx),
                 features.action_values(weights, fmap, states[1], 1),
-                features.visit_counts(fmap, states, actions),
-                *features.td_update(weights, fmap, states, actions, rewards, gamma, 1.0, 2))
+                td.visit_counts(fmap, states, actions),
+                *td.td_update(weights, fmap, states, actions, rewards, gamma, 1.0, 2))
 
     ours, theirs = products(fast, weights), products(ref, weights)
     for name, x, y in zip(["values", "action values", "counts", "weights", "td_rms"], ours,

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from netmorl.algos import features
+from netmorl.algos import features, td
 from netmorl.algos.policy import action_probs
 
 __all__ = ["OWN_ACTION_MAPS", "actor_coefficients", "actor_gradients"]
@@ -118,7 +118,7 @@ def _own_action_gradients(
     critic gathers at all. The general path gives the same numbers
     (``tests/test_gtmoac.py``).
 
-    Agents are taken :data:`~netmorl.algos.features.CRITIC_BLOCK` at a time (each one's
+    Agents are taken :data:`~netmorl.algos.td.CRITIC_BLOCK` at a time (each one's
     gradient reads only its own states, actions, θ and weights): the visit sums and the
     advantage are a block's, a few MB, and only the ``[M, n, S, A]`` gradients are whole.
     """
@@ -155,7 +155,7 @@ def _own_action_gradients(
         grad = counts - probs[..., None] * counts.sum(axis=2, keepdims=True)
         return jnp.moveaxis(grad, -1, 0)
 
-    block = max(1, min(features.CRITIC_BLOCK, n))
+    block = max(1, min(td.CRITIC_BLOCK, n))
     full, rest = divmod(n, block)
     if full == 1 and rest == 0:
         return block_gradients(0, n)

@@ -224,7 +224,7 @@ def fixed_point(
 ) -> jax.Array:
     """The batch TD(0) fixed point of a time-crossed critic, step by step (eq. (T.1)).
 
-    The weights batch TD (:func:`netmorl.algos.features.td_update`) converges to from zero,
+    The weights batch TD (:func:`netmorl.algos.td.td_update`) converges to from zero,
     computed directly: the targets ``y_t`` backwards from t = H − 1, each step's cells solved
     by :func:`min_norm_solve` (a per-feature mean where a cell has one feature).
 

@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from netmorl.algos import critic_solve, features, runner
+from netmorl.algos import critic_solve, features, runner, td
 from netmorl.algos.actor import OWN_ACTION_MAPS, actor_coefficients, actor_gradients
 from netmorl.algos.communication import communication
 from netmorl.algos.policy import discounted_returns, rollout
@@ -52,34 +52,11 @@ from netmorl.config import check_choices, documented
 from netmorl.envs.base import NetworkedEnv
 
 __all__ = [
-    "ALGORITHM",
-    "LAMBDA_MODES",
-    "OWN_ACTION_MAPS",
-    "PRESETS",
-    "Config",
-    "State",
-    "Tables",
-    "actor_coefficients",
-    "actor_gradients",
-    "bind",
-    "communication",
-    "consensus_average",
-    "consensus_error",
-    "estimate_gradients",
-    "fit_critic",
-    "init",
-    "learn_step",
-    "local_grams",
-    "make_gradient_estimator",
-    "make_tables",
-    "make_train",
-    "make_train_seeds",
-    "make_update",
-    "metropolis_weights",
-    "pareto_weights",
-    "preset",
-    "train",
-    "truncated_rewards",
+    "ALGORITHM", "LAMBDA_MODES", "OWN_ACTION_MAPS", "PRESETS", "Config", "State", "Tables",
+    "actor_coefficients", "actor_gradients", "bind", "communication", "consensus_average",
+    "consensus_error", "estimate_gradients", "fit_critic", "init", "learn_step", "local_grams",
+    "make_gradient_estimator", "make_tables", "make_train", "make_train_seeds", "make_update",
+    "metropolis_weights", "pareto_weights", "preset", "train", "truncated_rewards",
 ]
 
 LAMBDA_MODES: tuple[str, ...] = ("central", "consensus", "fixed")
@@ -92,29 +69,11 @@ Metrics = dict[str, Any]
 class Config:
     """GT-MOAC hyper-parameters (docs/method.md, section 2; the module docstring has the steps).
 
-    The defaults are the ``default`` preset. They were chosen on ``robot-paths-v0`` ``3-3-2``
-    and ``5-5-5-3`` against the exact Pareto-stationarity and objectives, from a 300-iteration
-    sweep over 3 seeds per setting (PS fall from θ = 0 in brackets, 3-3-2 then 5-5-5-3;
-    ``benchmarks/presets_study.py --set FIELD=VALUE`` reruns any of them; the sweep ran
-    before the sampler became inverse-CDF, so a rerun draws other episodes and gives other
-    digits, the ranking being the point):
-
-    * ``actor_lr = 2`` (η_θ = 2n): 1 falls 3–4× less far (≈5·10³, ≈1.7·10³); 4 falls
-      further (≈5·10⁴, ≈10⁴) but improves the worst objective of 3-3-2 ~10 % less.
-    * ``batch_size = 16``: 8 is too noisy (one seed in three fell only 357× on 3-3-2 and
-      270× on 5-5-5-3, with the least improved objectives); 32 doubles the samples for no
-      larger fall.
-    * ``critic_lr = 1``, ``critic_passes = 4``: each batch's critic is fitted close to its TD
-      fixed point; one pass falls about half as far (≈10⁴, ≈1.3·10³). TD dominates the cost
-      of an iteration, linearly in the passes.
-    * ``step_features = True``: under a finite horizon Q depends on t; without the step block
-      one 5-5-5-3 seed fell only 113× (3-3-2, with H = 10 and 2 steps to go, does not care).
-    * ``lambda_momentum = 0.1``: plain MGDA (1) works too, a little less well (≈1.5·10⁴ on
-      3-3-2).
-
-    Over 1000 iterations the ``default`` preset lowers the exact PS 2.3·10⁵× on 3-3-2 and
-    4.5·10⁴× on 5-5-5-3 (geometric means over 10 seeds) with every objective better than at
-    θ = 0 (``netmorl reproduce paper``; the tables are in ``docs/study/paper/report.md``).
+    The defaults are the ``default`` preset; docs/gtmoac.md ("How the defaults were chosen")
+    gives the sweep behind each one and what the alternatives did. Over 1000 iterations the
+    ``default`` preset lowers the exact PS 2.3·10⁵× on 3-3-2 and 4.5·10⁴× on 5-5-5-3
+    (geometric means over 10 seeds) with every objective better than at θ = 0 (``netmorl
+    reproduce paper``; the tables are in ``docs/study/paper/report.md``).
     """
 
     kappa: int = documented(
@@ -328,7 +287,7 @@ def fit_critic(
     Returns:
         ``(critic, td_rms [M])``, the RMS TD error of the last pass before its step.
     """
-    return features.td_update(
+    return td.td_update(
         critic, fmap, states, actions, rewards_bar, gamma, cfg.critic_lr, cfg.critic_passes,
         idx=idx,
     )
@@ -561,7 +520,7 @@ def make_gradient_estimator(
 
         def fit(carry: tuple[jax.Array, jax.Array, jax.Array]) -> tuple[Any, ...]:
             critic, _, done = carry
-            new, _ = features.td_update(critic, fmap, states, actions, rewards_bar, gamma,
+            new, _ = td.td_update(critic, fmap, states, actions, rewards_bar, gamma,
                                         cfg.critic_lr, passes, idx=idx)
             scale = jnp.maximum(jnp.max(jnp.abs(new)), 1e-30)
             return new, jnp.max(jnp.abs(new - critic)) / scale, done + passes
