@@ -14,7 +14,7 @@ import pytest
 
 import netmorl
 from netmorl import exact, graphs
-from netmorl.algos import features, gtmoac, weighting
+from netmorl.algos import features, gtmoac, td, weighting
 from netmorl.algos.policy import policy_gradient, rollout
 from netmorl.mo import min_norm_weights, min_norm_weights_np
 

@@ -100,3 +100,18 @@ def test_the_import_graph_sees_local_and_type_checking_imports() -> None:
 
 def test_no_import_cycles() -> None:
     assert cycles(import_graph(module_names())) == []
+
+
+#: The longest a module may be: past it, a file holds more than one topic.
+MAX_LINES = 600
+
+
+def test_no_module_is_longer_than_the_limit():
+    """Every module of the package and of ``benchmarks/`` has at most :data:`MAX_LINES`
+    lines."""
+    roots = [PACKAGE, PACKAGE.parent.parent / "benchmarks"]
+    lengths = {str(path.relative_to(root.parent)): len(path.read_text(encoding="utf-8")
+                                                        .splitlines())
+               for root in roots for path in root.rglob("*.py")}
+    assert len(lengths) > 50
+    assert {name: n for name, n in lengths.items() if n > MAX_LINES} == {}
