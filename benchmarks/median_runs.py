@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from benchmarks.throughput import _inverse, evaluate_targets, fit_exponent, format_table
+from benchmarks.throughput_report import _inverse, evaluate_targets, fit_exponent, format_table
 
 __all__ = ["HEADLINE", "main", "merge"]
 
