@@ -297,11 +297,9 @@ def train_loop(
         begins with the θ_0 row (``iteration`` −1, exact values only).
     """
     check_int("iterations", iterations, minimum=0)
-    if evaluator is not None:
-        pass
-    elif evaluate_on is None or evaluate_on is compiled.env:
+    if evaluator is None and (evaluate_on is None or evaluate_on is compiled.env):
         evaluator = compiled.exact
-    else:
+    elif evaluator is None:
         from netmorl import exact
 
         evaluator = exact.optional_evaluator(evaluate_on)
