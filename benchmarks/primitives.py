@@ -20,7 +20,10 @@ sums; ``tests/test_primitives.py``):
   pass the values permuted into that order and ``segment_sum(indices_are_sorted=True)``;
   its per-row cost counts the sort shared over the passes and the count pass;
 * ``one_hot_matmul``: per column, the one-hot ``[H·B, K, n]`` contracted with the TD errors
-  ``[H·B, M, n]`` over the samples (a dot batched over agents).
+  ``[H·B, M, n]`` over the samples (a dot batched over agents);
+* ``blocked_reduction``: the compare-and-accumulate of ``dense_compare`` as one reduction
+  over all ``H·B`` samples, one block of :data:`REDUCTION_BLOCK` agents at a time (a
+  ``lax.map`` over blocks: a block's accumulators and samples stay in cache).
 
 The fastest formulation bounds the critic, and through it training:
 
@@ -55,7 +58,9 @@ from benchmarks.throughput import BATCH_SIZE, machine_info, robot_network
 __all__ = [
     "FORMULATIONS",
     "Layout",
+    "REDUCTION_BLOCK",
     "bandwidth_gb_per_s",
+    "blocked_reduction",
     "bytes_per_agent_step",
     "critic_layout",
     "dense_compare",
@@ -67,6 +72,10 @@ __all__ = [
     "sorted_segments",
     "table_sums",
 ]
+
+#: Agents per block of :func:`blocked_reduction` (8, 16 and 1000 measured at 10^4: 16 the
+#: fastest, within 1 % of 8; 1000 five times slower).
+REDUCTION_BLOCK = 16
 
 #: Floats of the arrays that the bandwidth is measured on (2^26 float32: 256 MB).
 BANDWIDTH_FLOATS = 2**26
@@ -218,6 +227,39 @@ def one_hot_matmul(layout: Layout) -> list[Any]:
             for k, w in enumerate(layout.widths)]
 
 
+def blocked_reduction(layout: Layout, block: int = REDUCTION_BLOCK) -> list[Any]:
+    """:func:`dense_compare`'s sums as one reduction per block of ``block`` agents: per column
+    ``k``, ``Σ_s [local[s, k, i] = v] · values_t[s, :, i]`` over the ``H·B`` samples at once
+    (agents padded to a multiple of ``block`` with indices that match nothing) →
+    ``[widths[k], M, n]`` per column."""
+    import jax
+    import jax.numpy as jnp
+
+    horizon, batch, columns, n = layout.local.shape
+    m = layout.values_t.shape[2]
+    blocks = -(-n // block)
+    pad = blocks * block - n
+    samples = horizon * batch
+    local = jnp.pad(layout.local.reshape(samples, columns, n), ((0, 0), (0, 0), (0, pad)),
+                    constant_values=-1)
+    values = jnp.pad(layout.values_t.reshape(samples, m, n), ((0, 0), (0, 0), (0, pad)))
+    local = local.reshape(samples, columns, blocks, block).transpose(2, 0, 1, 3)
+    values = values.reshape(samples, m, blocks, block).transpose(2, 0, 1, 3)
+
+    def one_block(xs: tuple[Any, Any]) -> list[Any]:
+        loc, val = xs  # [S, F', block], [S, M, block]
+        sums = []
+        for k, width in enumerate(layout.widths):
+            hit = loc[:, k][:, None, None, :] == jnp.arange(width, dtype=loc.dtype)[
+                None, :, None, None]  # [S, K, 1, block]
+            sums.append(jnp.sum(jnp.where(hit, val[:, None], 0.0), axis=0))  # [K, M, block]
+        return sums
+
+    per_block = jax.lax.map(one_block, (local, values))  # each [blocks, K, M, block]
+    return [s.transpose(1, 2, 0, 3).reshape(s.shape[1], m, blocks * block)[..., :n]
+            for s in per_block]
+
+
 def table_sums(layout: Layout, per_column: Sequence[Any]) -> Any:
     """``[D·n, M]`` table rows of per-column sums ``[widths[k], M, n]`` (the dense forms'
     output in the row scatter's layout; the rows no sparse column owns stay 0)."""
@@ -232,7 +274,7 @@ def table_sums(layout: Layout, per_column: Sequence[Any]) -> Any:
 
 #: The formulations of the TD sums that :func:`measure` times, by name.
 FORMULATIONS: tuple[str, ...] = ("row_scatter", "dense_compare", "sorted_segments",
-                                 "one_hot_matmul")
+                                 "one_hot_matmul", "blocked_reduction")
 
 
 # ---- timing --------------------------------------------------------------------------------
@@ -320,6 +362,7 @@ def measure(n: int, repeats: int = 7, seed: int = 0,
         "sorted_segments": _time_on_arrays(sorted_segments, layout, repeats,
                                            (order, sorted_rows)),
         "one_hot_matmul": _time_on_arrays(one_hot_matmul, layout, repeats),
+        "blocked_reduction": _time_on_arrays(blocked_reduction, layout, repeats),
     }
     scatter_ns = {name: s / updates * 1e9 for name, s in scatter_ns.items()}
     # One sort serves the critic's passes and its count pass.

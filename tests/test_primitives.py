@@ -59,8 +59,12 @@ def test_every_formulation_gives_the_loop_s_sums(layout: primitives.Layout) -> N
         "dense_compare": primitives.table_sums(layout, primitives.dense_compare(layout)),
         "sorted_segments": primitives.sorted_segments(layout, order, sorted_rows),
         "one_hot_matmul": primitives.table_sums(layout, primitives.one_hot_matmul(layout)),
+        # 20 agents in blocks of 16 and of 3: the last block padded.
+        "blocked_reduction": primitives.table_sums(layout, primitives.blocked_reduction(layout)),
     }
-    assert set(got) == set(primitives.FORMULATIONS)
+    got["blocked_reduction_3"] = primitives.table_sums(
+        layout, primitives.blocked_reduction(layout, block=3))
+    assert set(got) == set(primitives.FORMULATIONS) | {"blocked_reduction_3"}
     for name, sums in got.items():
         np.testing.assert_allclose(np.asarray(sums), expected, rtol=1e-5, atol=1e-5,
                                    err_msg=name)

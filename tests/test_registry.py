@@ -152,3 +152,26 @@ def test_chunks_give_the_numbers_of_one_iteration_at_a_time():
         assert rows[t + 1]["step_rms"] == pytest.approx(float(metrics["step_rms"]), rel=1e-6)
     np.testing.assert_allclose(by_chunks.theta, one_at_a_time.theta, rtol=1e-6, atol=1e-7)
     assert int(by_chunks.step) == 7 and np.abs(np.asarray(state.theta)).max() == 0  # not consumed
+
+
+def test_small_programs_compile_with_the_older_emitters_and_give_the_same_numbers(monkeypatch):
+    from netmorl.algos import gtmoac
+
+    small = netmorl.make("robot-paths-v0", network="3-3-2")
+    cfg = gtmoac.preset("default", batch_size=16)
+    assert runner.compiler_options(small, cfg) == {"xla_cpu_use_fusion_emitters": False}
+    large_batch = gtmoac.preset("default", batch_size=runner.SMALL_PROGRAM_AGENT_STEPS)
+    assert runner.compiler_options(small, large_batch) is None  # n·H·B > 2^16
+    assert runner.compiler_options(small, SearchConfig()) is not None  # no batch_size: B = 1
+
+    def chunk(options_threshold: int):
+        monkeypatch.setattr(runner, "SMALL_PROGRAM_AGENT_STEPS", options_threshold)
+        compiled = runner.Compiled(gtmoac.ALGORITHM, small, cfg)
+        state = compiled.own(compiled.init(jax.random.key(0)))
+        return compiled.chunk(state, jax.random.key(1), 0, 5, 5)
+
+    (older, older_rows), (newer, newer_rows) = chunk(2**16), chunk(-1)
+    for name in ("theta", "critic", "lam"):
+        np.testing.assert_allclose(getattr(older, name), getattr(newer, name),
+                                   rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(older_rows["J_sample"], newer_rows["J_sample"], rtol=1e-5)

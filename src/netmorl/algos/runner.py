@@ -36,6 +36,7 @@ __all__ = [
     "chunk_ends",
     "compile_first",
     "compile_update",
+    "compiler_options",
     "entry_points",
     "exact_metrics",
     "iterate",
@@ -54,6 +55,28 @@ Callback = Callable[[list[dict[str, Any]], Any], None]
 
 
 # ---- compiling -------------------------------------------------------------------------------
+#: Up to this many agent-steps per iteration (n · H · B), the runner's programs are compiled
+#: by XLA:CPU with its LLVM-IR fusion emitters instead of the newer MLIR ones
+#: (``xla_cpu_use_fusion_emitters=False``). On a small problem the compile is most of a short
+#: run: a 60-iteration ``netmorl train`` on ``3-3-2`` compiles its chunk program in about
+#: 1.3 s instead of 2.3 s, with the same metrics, while iterations at 10^3 run at the same
+#: speed and at 10^4 agents about 20 % slower (benchmarks/README.md, "Start-up").
+SMALL_PROGRAM_AGENT_STEPS = 2**16
+
+
+def compiler_options(env: NetworkedEnv, cfg: Any) -> dict[str, Any] | None:
+    """XLA options for the compiled programs of ``cfg`` on ``env``: the older fusion
+    emitters on a CPU at up to :data:`SMALL_PROGRAM_AGENT_STEPS` agent-steps per iteration
+    (``batch_size`` episodes of the config, 1 if it has none), else None (XLA's defaults)."""
+    if jax.default_backend() != "cpu":
+        return None
+    batch = getattr(cfg, "batch_size", 1)
+    steps = env.spec.n * env.spec.horizon * (batch if isinstance(batch, int) else 1)
+    if steps > SMALL_PROGRAM_AGENT_STEPS:
+        return None
+    return {"xla_cpu_use_fusion_emitters": False}
+
+
 @functools.cache
 def _malloc_trim() -> Callable[[int], int] | None:
     name = ctypes.util.find_library("c")
@@ -153,6 +176,7 @@ class Compiled:
         self.update = algorithm.bind(env, cfg)
         self.constants = to_row(dict(self.update.constants))
         self._programs: dict[tuple[str, int], Callable[..., Any]] = {}
+        self._options = compiler_options(env, cfg)
         self._exact: tuple[Any] | None = None
 
     @property
@@ -182,7 +206,8 @@ class Compiled:
             name = "step_donated" if donate else "step"
             if (name, 0) not in self._programs:
                 self._programs[name, 0] = compile_first(
-                    jax.jit(self.update.apply, donate_argnums=(1,) if donate else ()))
+                    jax.jit(self.update.apply, donate_argnums=(1,) if donate else (),
+                            compiler_options=self._options))
             state, metrics = self._programs[name, 0](self.update.tables, state, key)
         else:
             state, metrics = self.update(state, key)
@@ -205,7 +230,7 @@ class Compiled:
         if ("chunk", length) not in self._programs:
             program = functools.partial(iterate, self.update, length=length)
             self._programs["chunk", length] = compile_first(
-                jax.jit(program, donate_argnums=(1,)))
+                jax.jit(program, donate_argnums=(1,), compiler_options=self._options))
         state, history = self._programs["chunk", length](
             self.update.tables, state, loop_key, jnp.int32(start), jnp.int32(count))
         return state, {k: np.asarray(v)[:count] for k, v in jax.device_get(history).items()}
