@@ -332,3 +332,18 @@ def test_bench_command_options(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) 
         lines = result.stderr.strip().splitlines()
         assert result.exit_code == 2 and len(lines) == 1 and needle in lines[0], result.stderr
     assert len(calls) == 2
+
+
+def test_emitters_benchmark_measures_both_and_finds_the_same_numbers() -> None:
+    from benchmarks import emitters
+
+    result = emitters.measure([("update", 20)], repeats=1, calls=1, note=lambda _: None)
+    (row,) = result["problems"]
+    assert row["llvm_ir"]["options"] == {"xla_cpu_use_fusion_emitters": False}
+    assert row["default"]["options"] is None
+    for emitter in emitters.EMITTERS:
+        median = row[emitter]["median"]
+        assert median["first_call_s"] > median["iteration_s"] > 0
+    # the same numbers to float rounding (Σθ itself is near 0: compare Σ|θ|)
+    (older,), (newer,) = (row[e]["theta_abs_sums"] for e in emitters.EMITTERS)
+    assert older == pytest.approx(newer, rel=1e-5) and older > 0
