@@ -18,6 +18,11 @@ Each worker also returns Σθ and Σ|θ| after its calls, so a change of numbers
 emitters agree bit for bit on ``3-3-2`` and ``5-5-5-3`` and to float rounding elsewhere.
 
     python -m benchmarks.emitters --repeats 3 --json benchmarks/results/emitters.json
+    python -m benchmarks.emitters --same-numbers     # the paper study's runs, both emitters
+
+``--same-numbers`` trains each configuration of the paper's study (robot paths ``3-3-2`` and
+``5-5-5-3``; GT-MOAC ``default``, ``paper``, ``independent``, and MOAC) for 300 iterations
+with each emitter in this process and prints whether the final θ are equal bit for bit.
 """
 
 from __future__ import annotations
@@ -40,7 +45,13 @@ PROBLEMS: tuple[tuple[str, int], ...] = (("chunk", 6), ("update", 100), ("update
 #: The two settings: the runner's choice below the threshold, and XLA's default.
 EMITTERS: tuple[str, ...] = ("llvm_ir", "default")
 
-__all__ = ["EMITTERS", "PROBLEMS", "main", "measure", "summarise", "worker"]
+__all__ = ["EMITTERS", "PROBLEMS", "main", "measure", "same_numbers", "summarise", "worker"]
+
+#: The paper study's configurations that ``--same-numbers`` compares.
+PAPER_RUNS: tuple[tuple[str, str, str], ...] = tuple(
+    (network, algorithm, preset) for network in ("3-3-2", "5-5-5-3")
+    for algorithm, preset in (("gtmoac", "default"), ("gtmoac", "paper"),
+                              ("gtmoac", "independent"), ("moac", "default")))
 
 
 def worker(kind: str, n: int, emitter: str, calls: int) -> dict[str, Any]:
@@ -91,6 +102,39 @@ def worker(kind: str, n: int, emitter: str, calls: int) -> dict[str, Any]:
     return {"first_call_s": first, "iteration_s": statistics.median(times),
             **_theta_sums(state.theta),
             "options": runner.compiler_options(env, cfg)}
+
+
+def same_numbers(iterations: int = 300, runs: Sequence[tuple[str, str, str]] = PAPER_RUNS,
+                 note: Any = print) -> list[dict[str, Any]]:
+    """Each of ``runs`` trained ``iterations`` iterations from seed 0 with each emitter:
+    ``{network, algorithm, preset, identical, max_abs_diff}`` per run."""
+    import jax
+    import numpy as np
+
+    import netmorl
+    from netmorl.algos import registry, runner
+
+    saved = runner.SMALL_PROGRAM_AGENT_STEPS
+    out = []
+    try:
+        for network, name, preset in runs:
+            env = netmorl.make("robot-paths-v0", network=network)
+            algorithm = registry.get(name)
+            cfg = algorithm.preset(preset)
+            thetas = []
+            for threshold in (2**30, -1):  # LLVM IR, then XLA's default
+                runner.SMALL_PROGRAM_AGENT_STEPS = threshold
+                state, _ = runner.train(algorithm, jax.random.key(0), env, cfg, iterations)
+                thetas.append(np.asarray(state.theta))
+            row = {"network": network, "algorithm": name, "preset": preset,
+                   "identical": bool(np.array_equal(*thetas)),
+                   "max_abs_diff": float(np.abs(thetas[0] - thetas[1]).max())}
+            note(f"{network} {name} {preset}: "
+                 + ("identical" if row["identical"] else f"differ by {row['max_abs_diff']:.2e}"))
+            out.append(row)
+    finally:
+        runner.SMALL_PROGRAM_AGENT_STEPS = saved
+    return out
 
 
 def _theta_sums(theta: Any) -> dict[str, float]:
@@ -157,12 +201,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--agents", default=None,
                         help="comma-separated n of the update problems (default 100,1000,10000)")
     parser.add_argument("--json", default=None, help="write the numbers here")
+    parser.add_argument("--same-numbers", action="store_true",
+                        help="compare the paper study's runs under both emitters instead")
     parser.add_argument("--worker", nargs=4, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker is not None:
         kind, n, emitter, calls = args.worker
         print(json.dumps(worker(kind, int(n), emitter, int(calls))))
         return 0
+    if args.same_numbers:
+        rows = same_numbers()
+        return 0 if all(r["identical"] for r in rows) else 1
     for name in ("repeats", "calls"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")

@@ -347,3 +347,13 @@ def test_emitters_benchmark_measures_both_and_finds_the_same_numbers() -> None:
     # the same numbers to float rounding (Σθ itself is near 0: compare Σ|θ|)
     (older,), (newer,) = (row[e]["theta_abs_sums"] for e in emitters.EMITTERS)
     assert older == pytest.approx(newer, rel=1e-5) and older > 0
+
+
+def test_same_numbers_compares_a_paper_run_under_both_emitters() -> None:
+    from benchmarks import emitters
+    from netmorl.algos import runner
+
+    before = runner.SMALL_PROGRAM_AGENT_STEPS
+    (row,) = emitters.same_numbers(4, [("3-3-2", "gtmoac", "default")], note=lambda _: None)
+    assert runner.SMALL_PROGRAM_AGENT_STEPS == before  # restored
+    assert row["max_abs_diff"] < 1e-6 and row["identical"] == (row["max_abs_diff"] == 0)
