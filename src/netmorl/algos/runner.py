@@ -56,11 +56,12 @@ Callback = Callable[[list[dict[str, Any]], Any], None]
 
 # ---- compiling -------------------------------------------------------------------------------
 #: Up to this many agent-steps per iteration (n · H · B), the runner's programs are compiled
-#: by XLA:CPU with its LLVM-IR fusion emitters instead of the newer MLIR ones
-#: (``xla_cpu_use_fusion_emitters=False``). On a small problem the compile is most of a short
-#: run: a 60-iteration ``netmorl train`` on ``3-3-2`` compiles its chunk program in about
-#: 1.3 s instead of 2.3 s, with the same metrics, while iterations at 10^3 run at the same
-#: speed and at 10^4 agents about 20 % slower (benchmarks/README.md, "Start-up").
+#: by XLA:CPU with its LLVM-IR fusion emitters instead of its default MLIR ones
+#: (``xla_cpu_use_fusion_emitters=False``): on a small problem the compile is most of a short
+#: run. ``3-3-2``'s ``train`` chunk takes 1.65 s instead of 2.30 s to its first result and
+#: runs its later chunks 8 % slower, with the same numbers; at n = 10^3 and 10^4 (above the
+#: threshold) iterations would run 31 % and 12 % slower (``python -m benchmarks.emitters``,
+#: benchmarks/README.md "Start-up").
 SMALL_PROGRAM_AGENT_STEPS = 2**16
 
 
