@@ -405,8 +405,10 @@ def make_train(
 ) -> Callable[[jax.Array], tuple[Any, Metrics]]:
     """A pure ``train(key) -> (state, metrics)`` of ``iterations`` iterations: :func:`iterate`
     over the whole run (a ``lax.scan``), with the keys of :func:`train`, so both give the same
-    parameters. Metrics are stacked over iterations (``[iterations, ...]``, without the
-    constants). Seeds vmap: ``jax.vmap(make_train(...))(keys)``.
+    parameters (to float rounding where :func:`compiler_options` compiles :func:`train`'s
+    programs with other emitters than the caller's ``jax.jit``; bit for bit on the robot-paths
+    networks of the paper's study). Metrics are stacked over iterations (``[iterations, ...]``,
+    without the constants). Seeds vmap: ``jax.vmap(make_train(...))(keys)``.
     """
     check_int("iterations", iterations, minimum=0)
     if not algorithm.traceable:
