@@ -37,6 +37,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from benchmarks.throughput_settings import parse_agents, robot_network
+
 ROOT = Path(__file__).resolve().parents[1]
 #: The problems measured: ``("chunk", 6)`` is the ``train`` path on 3-3-2, the others are
 #: iterations at n agents.
@@ -62,7 +64,6 @@ def worker(kind: str, n: int, emitter: str, calls: int) -> dict[str, Any]:
     import numpy as np
 
     import netmorl
-    from benchmarks.throughput_settings import robot_network
     from netmorl.algos import gtmoac, runner
 
     # The threshold decides: every problem here is below 2^30, none below 0.
@@ -72,35 +73,32 @@ def worker(kind: str, n: int, emitter: str, calls: int) -> dict[str, Any]:
         cfg = gtmoac.preset("default", batch_size=16)
         compiled = runner.Compiled(gtmoac.ALGORITHM, env, cfg)
         state = compiled.own(compiled.init(jax.random.key(0)))
+
+        def call(k: int) -> Any:  # chunk k: iterations 50k … 50k + 49
+            nonlocal state
+            state, rows = compiled.chunk(state, jax.random.key(1), 50 * k, 50, 50)
+            return rows
+    else:
+        env = netmorl.make("robot-paths-v0", network=robot_network(n))
+        cfg = gtmoac.preset("default", batch_size=8)
+        state = gtmoac.init(jax.random.key(0), env, cfg)
+        update = gtmoac.make_update(env, cfg, donate=True)
+
+        def call(k: int) -> Any:
+            nonlocal state
+            state, metrics = update(state, jax.random.key(1 + k))
+            return jax.block_until_ready(metrics)
+
+    seconds = []
+    for k in range(calls + 1):  # call 0 traces and compiles
         started = time.perf_counter()
-        state, _ = compiled.chunk(state, jax.random.key(1), 0, 50, 50)
-        first = time.perf_counter() - started
-        seconds = []
-        for k in range(calls):
-            started = time.perf_counter()
-            state, rows = compiled.chunk(state, jax.random.key(1), 50 * (k + 1), 50, 50)
-            seconds.append(time.perf_counter() - started)
-        second = statistics.median(seconds)
-        steps = float(np.sum(rows["agent_steps"]))
-        return {"first_call_s": first, "chunk_s": second, "agent_steps_per_s": steps / second,
-                **_theta_sums(state.theta),
-                "options": runner.compiler_options(env, cfg)}
-    env = netmorl.make("robot-paths-v0", network=robot_network(n))
-    cfg = gtmoac.preset("default", batch_size=8)
-    state = gtmoac.init(jax.random.key(0), env, cfg)
-    update = gtmoac.make_update(env, cfg, donate=True)
-    started = time.perf_counter()
-    state, _ = update(state, jax.random.key(1))
-    jax.block_until_ready(state)
-    first = time.perf_counter() - started
-    times = []
-    for k in range(calls):
-        started = time.perf_counter()
-        state, _ = update(state, jax.random.key(2 + k))
-        jax.block_until_ready(state)
-        times.append(time.perf_counter() - started)
-    return {"first_call_s": first, "iteration_s": statistics.median(times),
-            **_theta_sums(state.theta),
+        out = call(k)
+        seconds.append(time.perf_counter() - started)
+    steady = statistics.median(seconds[1:])
+    timed = ({"chunk_s": steady,
+              "agent_steps_per_s": float(np.sum(out["agent_steps"])) / steady}
+             if kind == "chunk" else {"iteration_s": steady})
+    return {"first_call_s": seconds[0], **timed, **_theta_sums(state.theta),
             "options": runner.compiler_options(env, cfg)}
 
 
@@ -218,11 +216,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     problems = list(PROBLEMS)
     if args.agents is not None:
         try:
-            sizes = [int(part) for part in args.agents.split(",") if part.strip()]
-        except ValueError:
-            parser.error(f"--agents must be comma-separated integers, got {args.agents!r}")
-        if any(n < 4 or n % 2 for n in sizes):
-            parser.error(f"--agents must be even numbers >= 4, got {args.agents!r}")
+            sizes = parse_agents(args.agents)
+        except ValueError as error:
+            parser.error(str(error))
         problems = [("chunk", 6)] + [("update", n) for n in sizes]
     result = measure(problems, args.repeats, args.calls)
     if args.json is not None:
