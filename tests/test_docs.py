@@ -265,3 +265,71 @@ def test_traffic_learning_table_is_generated_from_the_benchmark_json() -> None:
         block = page.split(f"<!-- {name} -->\n", 1)[1].split(f"<!-- /{name} -->", 1)[0]
         result = json.loads((ROOT / f"benchmarks/results/{name}.json").read_text())
         assert block.strip() == table(result)
+
+
+# ---- the truncation section's prose --------------------------------------------------------
+#: A number as written in text: digits with a decimal point (settings such as κ, B or seeds
+#: are integers; measured values carry decimals).
+DECIMAL = re.compile(r"(?<![\w.^])(\d+\.\d+)(?![\w.])")
+#: Any number in a source (JSON or markdown), exponents included.
+NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
+
+
+def _decimals_in(text: str) -> list[str]:
+    return DECIMAL.findall(text.replace("–", " ").replace("/", " "))
+
+
+def _rounds_to(written: str, sources: str) -> bool:
+    """Whether some number of ``sources``, rounded to as many decimals as ``written`` has,
+    is ``written``."""
+    places = len(written.split(".")[1])
+    return any(format(abs(float(x)), f".{places}f") == written
+               for x in NUMBER.findall(sources.replace(",", "")))
+
+
+def test_rounds_to_finds_rounded_values_and_only_those() -> None:
+    assert _rounds_to("0.34", "bias 0.344 and 7.9e-15")
+    assert _rounds_to("0.0019", '{"bias": 0.00194}')
+    assert not _rounds_to("0.35", "bias 0.344")
+    assert _decimals_in("0.5, 0.34 (κ = 4), 0.30–0.47, 1.672 / 1.658, 2^31 and v0.1") == [
+        "0.5", "0.34", "0.30", "0.47", "1.672", "1.658"]
+
+
+def test_readme_truncation_prose_numbers_are_the_studies_numbers() -> None:
+    """Every decimal number in the prose of the README's truncation section (outside the
+    generated tables) is a number of the source its paragraph cites, as rounded: the
+    truncation study's JSON, report and training table; docs/truncation.md's sampled-gradient
+    table; the κ-at-finite-samples benchmark's JSON and table."""
+    import json
+
+    from benchmarks.kappa_samples import table
+    from netmorl.experiments.studies.truncation import training_summary
+
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Truncation: does κ help?", 1)[1].split("\n## ", 1)[0]
+    for name in ("truncation-training", "kappa-samples"):
+        head, rest = section.split(f"<!-- {name} -->", 1)
+        section = head + rest.split(f"<!-- /{name} -->", 1)[1]
+    truncation_json = (ROOT / "docs/study/truncation/truncation.json").read_text()
+    truncation = (truncation_json + (ROOT / "docs/study/truncation/report.md").read_text()
+                  + training_summary(json.loads(truncation_json)))
+    kappa_json = (ROOT / "benchmarks/results/kappa-samples.json").read_text()
+    kappa = kappa_json + table(json.loads(kappa_json)["rows"])
+    sampled = (ROOT / "docs/truncation.md").read_text()
+    #: (words that open the paragraph, its source).
+    sources = [("`netmorl reproduce truncation", truncation), ("The error any exact", truncation),
+               ("`hashed-t` stores", sampled), ("The `local` critic", truncation),
+               ("Sampled estimates", sampled), ("In training at", truncation),
+               ("The rows with a critic shrink", truncation), ("**κ at finite", kappa),
+               ("Gap differences", kappa)]
+    paragraphs = [p.strip().removeprefix("- ") for p in re.split(r"\n\s*\n|\n- ", section)]
+    paragraphs = [p for p in paragraphs if p]
+    checked = 0
+    for paragraph in paragraphs:
+        (source,) = [s for opening, s in sources if paragraph.startswith(opening)]
+        for written in _decimals_in(paragraph):
+            if written == "0.005" and paragraph.startswith("Gap differences"):
+                continue  # the tie threshold: a choice, not a measurement
+            assert _rounds_to(written, source), (written, paragraph[:60])
+            checked += 1
+    assert checked >= 30
