@@ -13,8 +13,10 @@ throughout; 5 seeds (2 with ``quick``).
 Both go through :func:`netmorl.experiments.sweeps.sweep.sweep` into ``out_dir`` (``runs/``,
 ``results.csv``; a re-run skips finished runs and resumes unfinished ones), then write
 ``out_dir/report.md`` (one table per network: exact final objectives and exact
-Pareto-stationarity, mean ± std over seeds, the final λ, wall time and agent-steps per run)
-and the plots under ``out_dir/plots/``.
+Pareto-stationarity, mean ± std over seeds, the final λ, wall time and agent-steps per run),
+the plots under ``out_dir/plots/`` and ``out_dir/summary.json``, the per-seed numbers of the
+tables (:mod:`netmorl.experiments.studies.study_summary`) from which
+:func:`netmorl.experiments.studies.findings.findings` writes the findings in words.
 
 JAX compiles every run's update anew (a run builds its own environment and closure). The
 study turns on JAX's persistent compilation cache (``$JAX_COMPILATION_CACHE_DIR``, else
@@ -394,6 +396,18 @@ def _write_report(out_dir: Path, text: str) -> Path:
     return store.atomic_write_text(out_dir / REPORT_FILE, text)
 
 
+def _write_summary(study: str, out_dir: Path, command: str, mode: str, budget: Budget,
+                   results: Mapping[str, Mapping[str, Sequence[Any]]]) -> Path:
+    """``out_dir/summary.json`` (:mod:`netmorl.experiments.studies.study_summary`)."""
+    import json
+
+    from netmorl.experiments.studies.study_summary import SUMMARY_FILE, study_summary
+
+    payload = study_summary(study, command, mode, budget, results)
+    return store.atomic_write_text(out_dir / SUMMARY_FILE,
+                                   json.dumps(payload, indent=1, ensure_ascii=False) + "\n")
+
+
 def _check_backend(backend: str) -> None:
     from netmorl.experiments.sweeps.sweep import BACKENDS
 
@@ -481,6 +495,7 @@ def reproduce_paper(
         + "\n".join(sections)
     )
     report = _write_report(root, text)
+    _write_summary("paper", root, command, mode, budget, results)
     if echo:
         print("\n".join(tables))
     return report
@@ -540,6 +555,7 @@ def reproduce_scale(
         + "\n".join(sections)
     )
     report = _write_report(root, text)
+    _write_summary("scale", root, command, mode, budget, results)
     if echo:
         print("\n".join(tables))
     return report
