@@ -71,7 +71,7 @@ def _bullets(text: str) -> list[str]:
 PAPER_BULLETS = [
     "A seed counts as on the exact front when its gap is at most 0.01 and its margin at most "
     "0.05, off it when its gap is larger; medians hide single runs, so those off it are "
-    "named. 5 of 7 runs have converged by the report's criterion (1 too short to tell).",
+    "named. 5 of 7 runs have converged by the report's criterion, 1 too short to tell.",
 
     "On `2-1` (3 robots), GT-MOAC `default` (κ = 1, state baseline) does not always end on "
     "the exact front (the report's strip plot shows its seeds split): median gap 0.101, "
@@ -88,8 +88,8 @@ PAPER_BULLETS = [
     "the front (margin 0.900) and 1 at its edge (gap ≤ 0.01 but margin 0.300: weakly "
     "Pareto-optimal, yet worse than θ = 0 on time); exact central MGDA's point dominates 1 of "
     "its 2 runs, 0 of 2 beat θ = 0 on every objective (per objective: time 0, energy 2), and "
-    "its hypervolume is 0.000 ± 0.000; its final λ (mean over seeds) is (0.01, 0.99), on "
-    "energy alone.",
+    "its hypervolume is 0.000 ± 0.000; its final λ (mean over seeds) is (0.01, 0.99), weight "
+    "≥ 0.95 on energy.",
 
     "Exact central MGDA is one Pareto-stationary point of the exact gradients from θ = 0, not "
     "an optimum: its own gap is 0.001 on `2-1` (margin 0.004).",
@@ -135,6 +135,62 @@ def test_paper_findings_follow_the_numbers() -> None:
                  a_dominates=c["b_dominates"], b_dominates=c["a_dominates"],
                  verdict={"A": "B", "B": "A"}.get(c["verdict"], "mixed"))
     assert _bullets(findings(swapped)) == PAPER_BULLETS
+
+
+def scale_summary() -> dict[str, Any]:
+    """Two sizes, no exact front: GT-MOAC default ahead at n = 4 and a trade-off at n = 8
+    (stored MOAC-first there); MOAC's runs fail θ = 0 on time at n = 8."""
+    T, F = True, False
+    objectives = ["time", "congestion", "energy"]
+
+    def network(n: int, name: str, default: list[dict[str, Any]], moac: list[dict[str, Any]],
+                comparison: dict[str, Any]) -> dict[str, Any]:
+        return {"network": name, "n_agents": n, "objectives": objectives,
+                "J_zero": [-5.0] * 3, "pareto_stationarity_zero": 1e-3, "exact_front": False,
+                "mgda_point": None, "comparisons": [comparison], "methods": [
+                    {"label": "D", "algo": "gtmoac", "preset": "default", "seeds": default},
+                    {"label": "M", "algo": "moac", "preset": "default", "seeds": moac}]}
+
+    small = network(4, "2-2-2-1", [
+        _seed(0, None, None, None, [T, T, T], 2.0, 1e-6, [0.1, 0.1, 0.8], 300.0, T, run_s=2.0),
+        _seed(1, None, None, None, [T, T, T], 1.0, 1e-6, [0.1, 0.1, 0.8], 300.0, T, run_s=4.0),
+    ], [
+        _seed(0, None, None, None, [T, T, T], 0.5, 1e-6, [0.0, 0.0, 1.0], 50.0, F, run_s=1.0),
+        _seed(1, None, None, None, [T, T, T], 0.5, 1e-6, [0.0, 0.0, 1.0], 50.0, None, run_s=1.0),
+    ], _comparison("D", "M", -0.1, 0.5, 3, 0, 4, "A"))
+    large = network(8, "4-4-4-2", [
+        _seed(0, None, None, None, [T, T, T], 1.0, 1e-6, [0.02, 0.02, 0.96], 320.0, T, run_s=5.0),
+        _seed(1, None, None, None, [T, T, T], 1.0, 1e-6, [0.02, 0.02, 0.96], 340.0, T, run_s=5.0),
+    ], [
+        _seed(0, None, None, None, [F, T, F], 0.0, 1e-6, [0.5, 0.5, 0.0], 50.0, T, run_s=2.0),
+        _seed(1, None, None, None, [F, T, T], 0.0, 1e-6, [0.5, 0.5, 0.0], 50.0, T, run_s=2.0),
+    ], _comparison("M", "D", 0.2, 0.3, 1, 1, 4, "mixed"))
+    return {"study": "scale", "command": "netmorl reproduce scale --quick --out s",
+            "mode": "quick", "budget": {"iterations": 100, "seeds": 2, "eval_every": 10},
+            "networks": [small, large]}
+
+
+def test_scale_findings_are_the_hand_worked_text() -> None:
+    assert _bullets(findings(scale_summary())) == [
+        "`netmorl reproduce scale --quick --out s` runs GT-MOAC `default` (κ = 1) against "
+        "MOAC on `L-L-L-L/2` networks with 4 and 8 robots, both with 16 episodes per iteration "
+        "(2 seeds × 100 iterations, quick mode; 6 of 8 runs have converged by the report's "
+        "criterion, 1 too short to tell). No exact reference front is stored for these "
+        "networks, so the verdict per size comes from the method-against-method table.",
+        "GT-MOAC `default` is ahead of MOAC at n = 4: ε-indicator GT-MOAC/MOAC -0.100/0.500; "
+        "seed pairs dominated by GT-MOAC 3, by MOAC 0, of 4 (n = 4).",
+        "GT-MOAC `default` and MOAC are a trade-off at n = 8: ε-indicator GT-MOAC/MOAC "
+        "0.300/0.200; seed pairs dominated by GT-MOAC 1, by MOAC 1, of 4 (n = 8).",
+        "The runs of GT-MOAC `default` all beat θ = 0 on every objective at every n. Its final "
+        "λ (mean over seeds) at n = 4, 8: (0.10, 0.10, 0.80); (0.02, 0.02, 0.96), weight ≥ "
+        "0.95 on energy at n = 8.",
+        "The runs of MOAC all beat θ = 0 on every objective at n = 4 only; at n = 8 0 of 2 "
+        "(none better than θ = 0 on time; hypervolume 0.000). Its final λ (mean over seeds) at "
+        "n = 4, 8: (0.00, 0.00, 1.00); (0.50, 0.50, 0.00), weight ≥ 0.95 on energy at n = 4.",
+        "MOAC sends fewer numbers per agent and iteration (50 against GT-MOAC's 300–330). "
+        "Median seconds per run without compilation (iterations and exact evaluations, shared "
+        "cores), MOAC against GT-MOAC: 1 against 3 at n = 4, 2 against 5 at n = 8.",
+    ]
 
 
 def test_findings_refuses_an_unknown_study_and_main_prints_a_file(

@@ -30,7 +30,8 @@ __all__ = ["LEAN", "ON_FRONT_GAP", "ON_FRONT_MARGIN", "findings", "paper_finding
 ON_FRONT_GAP = 0.01
 #: Largest Pareto-improvement margin of a seed that ends on the front (larger: at its edge).
 ON_FRONT_MARGIN = 0.05
-#: A final λ with at least this weight on one objective is said to rest on it alone.
+#: A final λ (mean over seeds, as shown to two digits) with at least this weight on one
+#: objective is said to rest on it.
 LEAN = 0.95
 
 Method = Mapping[str, Any]
@@ -170,12 +171,21 @@ def _outcome(seeds: Sequence[Mapping[str, Any]], objectives: Sequence[str]) -> s
     return text + f", and its hypervolume is {hv.mean():.3f} ± {hv.std():.3f}"
 
 
-def _lambda(method: Method, objectives: Sequence[str]) -> str:
-    """The final λ, mean over seeds, and the objective it rests on (with weight ≥ LEAN)."""
-    lam = np.mean([s["lambda"] for s in method["seeds"]], axis=0)
-    text = "(" + ", ".join(f"{v:.2f}" for v in lam) + ")"
+def _lambda(method: Method) -> str:
+    """The final λ, mean over seeds, as ``(0.03, 0.02, 0.95)``."""
+    return "(" + ", ".join(f"{v:.2f}" for v in _mean_lambda(method)) + ")"
+
+
+def _mean_lambda(method: Method) -> np.ndarray:
+    """``[M]``: the final λ, mean over seeds, rounded to the two digits the text shows."""
+    return np.round(np.mean([s["lambda"] for s in method["seeds"]], axis=0), 2)
+
+
+def _rests_on(method: Method, objectives: Sequence[str]) -> str | None:
+    """The objective the mean final λ rests on (weight ≥ LEAN as shown), else None."""
+    lam = _mean_lambda(method)
     top = int(np.argmax(lam))
-    return text + (f", on {objectives[top]} alone" if lam[top] >= LEAN else "")
+    return objectives[top] if lam[top] >= LEAN else None
 
 
 def _comm(method: Method) -> float:
@@ -187,7 +197,7 @@ def _converged(networks: Sequence[Network]) -> str:
     states = [s["converged"] for net in networks for m in net["methods"] for s in m["seeds"]]
     unknown = sum(c is None for c in states)
     return (f"{sum(c is True for c in states)} of {len(states)} runs have converged by the "
-            "report's criterion" + (f" ({unknown} too short to tell)" if unknown else ""))
+            "report's criterion" + (f", {unknown} too short to tell" if unknown else ""))
 
 
 # ---- the paper study ------------------------------------------------------------------------
@@ -230,7 +240,10 @@ def _paper_bullet(networks: Sequence[Network]) -> str:
         objectives = net["objectives"]
         parts.append(f"on `{net['network']}` it {_placement(p['seeds'], objectives)}; "
                      f"{_outcome(p['seeds'], objectives)}; its final λ (mean over seeds) is "
-                     f"{_lambda(p, objectives)}")
+                     f"{_lambda(p)}")
+        rest = _rests_on(p, objectives)
+        if rest is not None:
+            parts[-1] += f", weight ≥ {LEAN} on {rest}"
     parts = [parts[0]] + [part[0].upper() + part[1:] for part in parts[1:]]
     return text + ": " + ". ".join(parts) + "."
 
@@ -352,22 +365,33 @@ def scale_findings(summary: Mapping[str, Any]) -> str:
 def _scale_start(pairs: Sequence[tuple[Network, Any, Any]], index: int) -> str:
     """One method's runs against θ = 0 and its final λ at each n (index 1: GT-MOAC, 2: MOAC)."""
     name = _name(pairs[0][index])
-    short = []
+    full, short = [], []
     for net, *methods in pairs:
         seeds, objectives = methods[index - 1]["seeds"], net["objectives"]
         beat = sum(all(s["better_than_zero"]) for s in seeds)
+        if beat == len(seeds):
+            full.append(str(net["n_agents"]))
+            continue
+        worse = _worse_on(seeds, objectives)
         hv = np.mean([s["hypervolume"] for s in seeds])
-        if beat < len(seeds):
-            worse = _worse_on(seeds, objectives)
-            short.append(f"n = {net['n_agents']}: {beat} of {len(seeds)}"
-                         + (f", none better on {_join(worse)}" if worse else "")
-                         + f", hypervolume {hv:.3f}")
-    lam = "; ".join(f"n = {net['n_agents']}: {_lambda(methods[index - 1], net['objectives'])}"
-                    for net, *methods in pairs)
-    beats = (f"every run of {name} beats θ = 0 on every objective at every n" if not short else
-             f"runs of {name} that beat θ = 0 on every objective: " + "; ".join(short)
-             + " (every run at the other n)" * (len(short) < len(pairs)))
-    return f"{beats[0].upper()}{beats[1:]}. Its final λ (mean over seeds): {lam}."
+        short.append(f"at n = {net['n_agents']} {beat} of {len(seeds)} ("
+                     + (f"none better than θ = 0 on {_join(worse)}; " if worse else "")
+                     + f"hypervolume {hv:.3f})")
+    where = ("at every n" if not short else "at no n" if not full else
+             "at n = " + _join(full) + " only")
+    text = f"The runs of {name} all beat θ = 0 on every objective {where}"
+    if short:
+        text += "; " + ", ".join(short)
+    sizes = [str(net["n_agents"]) for net, *_ in pairs]
+    text += (f". Its final λ (mean over seeds) at n = {', '.join(sizes)}: "
+             + "; ".join(_lambda(methods[index - 1]) for _, *methods in pairs))
+    rests = [(net["n_agents"], _rests_on(methods[index - 1], net["objectives"]))
+             for net, *methods in pairs]
+    for objective in dict.fromkeys(r for _, r in rests if r is not None):
+        at = [str(n) for n, r in rests if r == objective]
+        text += (f", weight ≥ {LEAN} on {objective} " + (
+            "at every n" if len(at) == len(pairs) else "at n = " + _join(at)))
+    return text + "."
 
 
 def _scale_cost(pairs: Sequence[tuple[Network, Any, Any]]) -> str:
