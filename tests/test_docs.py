@@ -333,3 +333,39 @@ def test_readme_truncation_prose_numbers_are_the_studies_numbers() -> None:
             assert _rounds_to(written, source), (written, paragraph[:60])
             checked += 1
     assert checked >= 30
+
+
+# ---- the paper and scale studies' findings -------------------------------------------------
+@pytest.mark.parametrize("study", ["paper", "scale"])
+def test_readme_study_findings_are_generated_from_the_committed_summary(study: str) -> None:
+    """The README's findings bullets of a study are what ``python -m
+    netmorl.experiments.studies.findings docs/study/STUDY/summary.json`` prints."""
+    import json
+
+    from netmorl.experiments.studies.findings import findings
+
+    summary = json.loads((ROOT / f"docs/study/{study}/summary.json").read_text())
+    assert _readme_block(f"{study}-findings") == findings(summary)
+
+
+@pytest.mark.parametrize("study", ["paper", "scale"])
+def test_committed_summary_is_the_committed_reports_run(study: str) -> None:
+    """The committed ``summary.json`` and ``report.md`` come from one run: each method's
+    outcome row starts with its seed count and its seeds' mean ± std of every J, as the
+    report formats them."""
+    import json
+
+    import numpy as np
+
+    summary = json.loads((ROOT / f"docs/study/{study}/summary.json").read_text())
+    report = (ROOT / f"docs/study/{study}/report.md").read_text()
+    for network in summary["networks"]:
+        section = report.split(f"`{network['network']}`", 1)[1].split("\n## ", 1)[0]
+        for method in network["methods"]:
+            J = np.asarray([s["J"] for s in method["seeds"]])
+            cells = [f"{v[0]:.3f}" if len(v) == 1 else f"{v.mean():.3f} ± {v.std():.3f}"
+                     for v in J.T]
+            row = next(line for line in section.splitlines()
+                       if line.startswith(f"| {method['label']} | "))
+            values = [c.split(";")[0].strip() for c in row.strip("|").split("|")[1:]]
+            assert values[: 1 + len(cells)] == [str(len(J)), *cells], row

@@ -177,10 +177,11 @@ def test_scale_findings_are_the_hand_worked_text() -> None:
         "(2 seeds × 100 iterations, quick mode; 6 of 8 runs have converged by the report's "
         "criterion, 1 too short to tell). No exact reference front is stored for these "
         "networks, so the verdict per size comes from the method-against-method table.",
-        "GT-MOAC `default` is ahead of MOAC at n = 4: ε-indicator GT-MOAC/MOAC -0.100/0.500; "
-        "seed pairs dominated by GT-MOAC 3, by MOAC 0, of 4 (n = 4).",
-        "GT-MOAC `default` and MOAC are a trade-off at n = 8: ε-indicator GT-MOAC/MOAC "
-        "0.300/0.200; seed pairs dominated by GT-MOAC 1, by MOAC 1, of 4 (n = 8).",
+        "GT-MOAC `default` is ahead of MOAC at n = 4: ε-indicator (GT-MOAC's/MOAC's) "
+        "-0.100/0.500; seed pairs dominated by GT-MOAC 3, by MOAC 0, of 4 (n = 4).",
+        "GT-MOAC `default` and MOAC are a trade-off at n = 8: ε-indicator "
+        "(GT-MOAC's/MOAC's) 0.300/0.200; seed pairs dominated by GT-MOAC 1, by MOAC 1, of 4 "
+        "(n = 8).",
         "The runs of GT-MOAC `default` all beat θ = 0 on every objective at every n. Its final "
         "λ (mean over seeds) at n = 4, 8: (0.10, 0.10, 0.80); (0.02, 0.02, 0.96), weight ≥ "
         "0.95 on energy at n = 8.",

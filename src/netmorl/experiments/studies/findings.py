@@ -134,7 +134,8 @@ def _placement(seeds: Sequence[Mapping[str, Any]], objectives: Sequence[str]) ->
         if len(off) <= 3:
             seeds_off = _join([str(s["seed"]) for s in off])
             gaps_off = _join([format(s["gap"], ".3f") for s in off])
-            parts.append(f"{len(off)} (seed {seeds_off}) {'ends' if len(off) == 1 else 'end'} "
+            parts.append(f"{len(off)} (seed{'' if len(off) == 1 else 's'} {seeds_off}) "
+                         f"{'ends' if len(off) == 1 else 'end'} "
                          f"{gaps_off} off the front ({_margins(off)})")
         else:
             parts.append(f"{len(off)} end {_span([s['gap'] for s in off])} off the front "
@@ -178,7 +179,8 @@ def _lambda(method: Method) -> str:
 
 def _mean_lambda(method: Method) -> np.ndarray:
     """``[M]``: the final λ, mean over seeds, rounded to the two digits the text shows."""
-    return np.round(np.mean([s["lambda"] for s in method["seeds"]], axis=0), 2)
+    lam = np.asarray([s["lambda"] for s in method["seeds"]], dtype=np.float64)
+    return np.asarray(np.round(lam.mean(axis=0), 2))
 
 
 def _rests_on(method: Method, objectives: Sequence[str]) -> str | None:
@@ -304,7 +306,8 @@ def _moac_bullet(net: Network) -> str:
 
 def paper_findings(summary: Mapping[str, Any]) -> str:
     """The paper study's findings (module docstring) as markdown bullets."""
-    networks = [net for net in summary["networks"] if net["exact_front"]]
+    networks = [net for net in summary["networks"] if net["exact_front"] and all(
+        s["gap"] is not None for m in net["methods"] for s in m["seeds"])]
     bullets = [f"A seed counts as on the exact front when its gap is at most {ON_FRONT_GAP} "
                f"and its margin at most {ON_FRONT_MARGIN}, off it when its gap is larger; "
                f"medians hide single runs, so those off it are named. "
@@ -349,7 +352,7 @@ def scale_findings(summary: Mapping[str, Any]) -> str:
         where = "at every n" if len(rows) == len(nets) else (
             "at n = " + _join([str(n) for n, _ in rows]))
         bullets.append(
-            f"{word[verdict]} {where}: ε-indicator GT-MOAC/MOAC "
+            f"{word[verdict]} {where}: ε-indicator (GT-MOAC's/MOAC's) "
             + ", ".join(f"{c['eps_ab']:.3f}/{c['eps_ba']:.3f}" for _, c in rows)
             + "; seed pairs dominated by GT-MOAC "
             + ", ".join(str(c["a_dominates"]) for _, c in rows)
