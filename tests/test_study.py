@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -230,6 +231,29 @@ def _table_rows(report: str, heading: str) -> dict[str, list[str]]:
     return rows
 
 
+def _check_summary(root: Path, results: list[dict[str, Any]], name: str) -> None:
+    """``root/summary.json`` holds every run of ``results.csv`` with its final J, and
+    :func:`~netmorl.experiments.studies.findings.findings` reads it."""
+    import json
+
+    from netmorl.experiments.studies.findings import findings
+
+    summary = json.loads((root / "summary.json").read_text())
+    assert (summary["study"], summary["mode"]) == (name, "custom-budget")
+    seen = 0
+    for network in summary["networks"]:
+        for method in network["methods"]:
+            for seed in method["seeds"]:
+                (row,) = [r for r in results if r["env.network"] == network["network"]
+                          and r["algo"] == method["algo"] and r["preset"] == method["preset"]
+                          and int(r["seed"]) == seed["seed"]]
+                assert seed["J"] == pytest.approx(
+                    [float(row[f"J_{m}"]) for m in network["objectives"]])
+                seen += 1
+    assert seen == len(results)
+    assert findings(summary).startswith("- ")
+
+
 @pytest.mark.slow
 def test_reproduce_paper_tiny(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
@@ -266,6 +290,7 @@ def test_reproduce_paper_tiny(
             png = tmp_path / "plots" / f"{prefix}_{kind}.png"
             assert png.read_bytes()[:4] == b"\x89PNG"
             assert f"(plots/{png.name})" in report
+    _check_summary(tmp_path, results, "paper")
     # Re-running skips every finished run (attempts 0) and rewrites the same table.
     again = study.reproduce_paper(tmp_path, budget=TINY, progress=False, echo=False)
     assert {r["attempts"] for r in load_results(tmp_path)} == {0}

@@ -10,6 +10,7 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from netmorl.experiments.studies import paper as study  # noqa: E402
+from netmorl.experiments.sweeps.sweep import load_results  # noqa: E402
 
 TINY = study.Budget(iterations=2, seeds=1, eval_every=1, robots=(2, 4))
 
@@ -34,3 +35,17 @@ def test_reproduce_scale_tiny(tmp_path: Path) -> None:
         assert f"(plots/{name})" in report
     rows = _table_rows(report, "`2-2-2-1`")
     assert set(rows) == {"θ = 0 (uniform start)", "GT-MOAC κ=1 (default)", study.MOAC.label}
+    # summary.json holds every run with its final J, and the findings read it.
+    import json
+
+    from netmorl.experiments.studies.findings import findings
+
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    final = {(r["env.network"], r["algo"], int(r["seed"])): [r[f"J_{m}"] for m in
+             ("time", "congestion", "energy")] for r in load_results(tmp_path)}
+    stored = {(net["network"], m["algo"], s["seed"]): s["J"] for net in summary["networks"]
+              for m in net["methods"] for s in m["seeds"]}
+    assert stored.keys() == final.keys()
+    for key, J in stored.items():
+        assert J == pytest.approx([float(v) for v in final[key]])
+    assert findings(summary).startswith("- `netmorl reproduce scale --out")

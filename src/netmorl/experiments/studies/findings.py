@@ -259,7 +259,8 @@ def _central_bullet(networks: Sequence[Network]) -> str:
     own = _join([f"{c['seeds'][0]['gap']:.3f} on `{net['network']}`" for net, c, _ in rows])
     margins = _join([f"{c['seeds'][0]['margin']:.3f}" for _, c, _ in rows])
     text = ("Exact central MGDA is one Pareto-stationary point of the exact gradients from "
-            f"θ = 0, not an optimum: its own gap is {own} (margin {margins})")
+            f"θ = 0, not an optimum: its own gap is {own} "
+            f"({'margin' if len(rows) == 1 else 'margins'} {margins})")
     for net, c, d in rows:
         if d is not None and not any(s["dominated_by_mgda"] for s in d["seeds"]):
             verdict = _comparison(net, d, c)["verdict"]
