@@ -13,6 +13,7 @@ table of medians; docs/gtmoac.md, "How the defaults were chosen", holds it.
         --json benchmarks/results/defaults-sweep.json
     python -m benchmarks.defaults_sweep --settings default actor_lr=4 --seeds 3
     python -m benchmarks.defaults_sweep --table-from benchmarks/results/defaults-sweep.json
+    python -m benchmarks.defaults_sweep --refresh benchmarks/results/defaults-sweep.json
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import jax
 import numpy as np
 
 import netmorl
+from benchmarks.kappa_samples import refresh
 from netmorl import exact
 from netmorl.algos import gtmoac
 from netmorl.experiments.fronts.measures import (
@@ -177,7 +179,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--table-from", type=Path, default=None,
                         help="print the table of this JSON file's rows and run nothing")
+    parser.add_argument("--refresh", type=Path, default=None,
+                        help="recompute this JSON's gaps and margins against the fronts found "
+                             "now, rewrite it, and run nothing")
     args = parser.parse_args(argv)
+    if args.refresh is not None:
+        rows = refresh(json.loads(args.refresh.read_text())["rows"])
+        args.refresh.write_text(json.dumps({"rows": rows}, indent=1))
+        print(table(rows))
+        return
     if args.table_from is not None:
         print(table(json.loads(args.table_from.read_text())["rows"]))
         return
