@@ -11,8 +11,11 @@ table of medians; docs/gtmoac.md, "How the defaults were chosen", holds it.
 
     python -m benchmarks.defaults_sweep --networks 3-3-2 5-5-5-3 --seeds 10 --iterations 300 \
         --json benchmarks/results/defaults-sweep.json
-    python -m benchmarks.defaults_sweep --settings default actor_lr=4 --seeds 3
-    python -m benchmarks.defaults_sweep --table-from benchmarks/results/defaults-sweep.json
+    python -m benchmarks.defaults_sweep --settings default actor_lr=4.0 --seeds 3
+    python -m benchmarks.defaults_sweep --settings batch_size=32 --seeds 10 --iterations 150 \
+        --json benchmarks/results/defaults-sweep-equal-episodes.json
+    python -m benchmarks.defaults_sweep --table-from benchmarks/results/defaults-sweep.json \
+        benchmarks/results/defaults-sweep-equal-episodes.json
     python -m benchmarks.defaults_sweep --refresh benchmarks/results/defaults-sweep.json
 """
 
@@ -28,7 +31,7 @@ import jax
 import numpy as np
 
 import netmorl
-from benchmarks.kappa_samples import refresh
+from benchmarks.kappa_samples import merged, refresh
 from netmorl import exact
 from netmorl.algos import gtmoac
 from netmorl.experiments.fronts.measures import (
@@ -49,6 +52,9 @@ SETTINGS: dict[str, tuple[Any, ...]] = {
     "step_features": (False,),
     "lambda_momentum": (0.03, 1.0),
 }
+
+#: The iterations of every run of the sweep (``--iterations``' default).
+ITERATIONS = 300
 
 #: The measures a setting is compared with ``default`` on: name → +1 where larger is better,
 #: −1 where smaller is.
@@ -128,44 +134,54 @@ def _defaults(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 
 def winners(rows: list[dict[str, Any]]) -> list[str]:
-    """The settings whose median beats ``default``'s on every measure of :data:`COMPARED`
-    on every network that has both rows, in row order."""
+    """The :func:`label` of each setting whose median beats ``default``'s on every measure
+    of :data:`COMPARED` on every network that has both rows, in row order."""
     defaults = _defaults(rows)
     by_setting: dict[str, list[bool]] = {}
     for r in rows:
         if r["setting"] == "default" or r["network"] not in defaults:
             continue
         won = len(better_on(r, defaults[r["network"]])) == len(COMPARED)
-        by_setting.setdefault(r["setting"], []).append(won)
+        by_setting.setdefault(label(r), []).append(won)
     return [s for s, won in by_setting.items() if all(won)]
+
+
+def label(row: dict[str, Any]) -> str:
+    """The row's setting, with its iterations where they are not :data:`ITERATIONS`."""
+    if row["iterations"] == ITERATIONS:
+        return str(row["setting"])
+    return f"{row['setting']} at {row['iterations']} iterations"
 
 
 def table(rows: list[dict[str, Any]]) -> str:
     """Markdown: one line per row, medians [min–max] over seeds, the count of seeds better
     than θ = 0 on every objective, the median PS fall and the measures on which the row's
-    median beats its network's ``default``; then a line naming :func:`winners`."""
+    median beats its network's ``default`` (whatever their episodes per iteration B and
+    iterations); then, where there are ``default`` rows, a line naming :func:`winners`."""
     def cell(values: list[float] | None, digits: int) -> str:
         if values is None:
             return "—"
         return f"{np.median(values):.{digits}f} [{min(values):.{digits}f}–{max(values):.{digits}f}]"
 
     defaults = _defaults(rows)
-    lines = ["| network | setting | gap to front | margin | hypervolume | all better than θ = 0 "
-             "| PS fall | median better than default on |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| network | setting | B × iterations | gap to front | margin | hypervolume "
+             "| all better than θ = 0 | PS fall | median better than default on |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["setting"] == "default" or r["network"] not in defaults:
             versus = ""
         else:
             versus = ", ".join(better_on(r, defaults[r["network"]])) or "none"
-        lines.append(f"| {r['network']} | `{r['setting']}` | {cell(r['gap'], 4)} | "
+        lines.append(f"| {r['network']} | `{r['setting']}` | {r['batch_size']} × "
+                     f"{r['iterations']} | {cell(r['gap'], 4)} | "
                      f"{cell(r['margin'], 4)} | {cell(r['hypervolume'], 3)} | "
                      f"{sum(r['better_than_zero'])}/{r['seeds']} | "
                      f"{np.median(r['ps_fall']):.1e} | {versus} |")
-    won = winners(rows)
-    networks = ", ".join(f"`{n}`" for n in defaults)
-    lines += ["", f"Better than `default` on the median gap, margin and hypervolume on {networks}: "
-              + (", ".join(f"`{s}`" for s in won) if won else "none") + "."]
+    if defaults:
+        won = ", ".join(f"`{s}`" for s in winners(rows)) or "none"
+        networks = ", ".join(f"`{n}`" for n in defaults)
+        lines += ["", f"Better than `default` on the median gap, margin and hypervolume on "
+                      f"{networks}: {won}."]
     return "\n".join(lines)
 
 
@@ -175,10 +191,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--settings", nargs="+", default=setting_names(),
                         choices=setting_names())
     parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--iterations", type=int, default=300)
+    parser.add_argument("--iterations", type=int, default=ITERATIONS)
     parser.add_argument("--json", type=Path, default=None)
-    parser.add_argument("--table-from", type=Path, default=None,
-                        help="print the table of this JSON file's rows and run nothing")
+    parser.add_argument("--table-from", type=Path, nargs="+", default=None,
+                        help="print the table of these JSON files' rows (merged) and run "
+                             "nothing")
     parser.add_argument("--refresh", type=Path, default=None,
                         help="recompute this JSON's gaps and margins against the fronts found "
                              "now, rewrite it, and run nothing")
@@ -189,7 +206,7 @@ def main(argv: list[str] | None = None) -> None:
         print(table(rows))
         return
     if args.table_from is not None:
-        print(table(json.loads(args.table_from.read_text())["rows"]))
+        print(table(merged(args.table_from)))
         return
     rows = []
     for network in args.networks:
