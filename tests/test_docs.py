@@ -253,6 +253,20 @@ def test_gtmoac_shrink_table_is_generated_from_the_benchmark_json() -> None:
     assert block.strip() == table(rows) + "\n\n" + ceiling_line(["5-5-5-3", "4-3-1"])
 
 
+def test_gtmoac_defaults_table_is_generated_from_the_benchmark_json() -> None:
+    """The defaults sweep's table in docs/gtmoac.md is ``benchmarks/defaults_sweep.py``'s
+    table of its two committed JSON files (``--table-from``) and the ``--ceiling`` line of
+    ``benchmarks/kappa_samples.py``."""
+    from benchmarks.defaults_sweep import table
+    from benchmarks.kappa_samples import ceiling_line, merged
+
+    results = ROOT / "benchmarks/results"
+    rows = merged([results / "defaults-sweep.json", results / "defaults-sweep-equal-episodes.json"])
+    page = (ROOT / "docs/gtmoac.md").read_text()
+    block = page.split("<!-- defaults-sweep -->\n", 1)[1].split("<!-- /defaults-sweep -->", 1)[0]
+    assert block.strip() == table(rows) + "\n\n" + ceiling_line(["3-3-2", "5-5-5-3"])
+
+
 def test_traffic_learning_table_is_generated_from_the_benchmark_json() -> None:
     """docs/envs/traffic.md's learning table is ``benchmarks/traffic_learning.py``'s table of
     its committed result file (``--table-from``)."""
