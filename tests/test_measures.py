@@ -267,14 +267,17 @@ BEYOND_TOLERANCE = 0.005
 
 def _committed_end_points(network):
     """Every exact final J of ``network`` that a committed study or benchmark JSON holds:
-    the truncation study's training runs and the κ curve of ``benchmarks/kappa_samples``."""
+    the truncation study's training runs, the κ curve of ``benchmarks/kappa_samples`` and the
+    defaults sweep of ``benchmarks/defaults_sweep``."""
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     points = []
     truncation = json.loads((root / "docs/study/truncation/truncation.json").read_text())
     points += [j for r in truncation["training"] if r["case"] == network for j in r["J"]]
-    for path in sorted((root / "benchmarks/results").glob("kappa-samples*.json")):
+    results = root / "benchmarks/results"
+    for path in sorted([*results.glob("kappa-samples*.json"),
+                        *results.glob("defaults-sweep*.json")]):
         rows = json.loads(path.read_text())["rows"]
         points += [j for r in rows if r["network"] == network for j in r["J"]]
     return np.asarray(points, dtype=np.float64).reshape(-1, 3)
