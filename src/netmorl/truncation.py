@@ -45,6 +45,7 @@ __all__ = [
     "projected_gradients",
     "relative_error",
     "state_distributions",
+    "truncated_ascent",
     "truncated_gradients",
 ]
 
@@ -112,6 +113,52 @@ def truncated_gradients(env: NetworkedEnv, theta: Any, reward_hop: int,
     jac = agent_jacobian(env, theta) if jacobian is None else jacobian  # [j, M, i, S, A]
     n = env.spec.n
     return np.einsum("ij,jmisa->misa", _within(env, reward_hop), jac) / n
+
+
+def truncated_ascent(env: NetworkedEnv, reward_hop: int, iterations: int, *,
+                     actor_lr: float = 2.0, lambda_momentum: float = 0.1) -> np.ndarray:
+    """``[n, S, A]`` θ after ``iterations`` exact ascent steps from θ = 0 along the
+    reward-truncated gradient (:func:`truncated_gradients`) with GT-MOAC's central-λ rule:
+    GT-MOAC with a critic exact for its truncated reward, no sampling. Per step, with
+    ``g^m`` the truncated gradients ``[M, n, S, A]``:
+
+        λ̂ = argmin_{λ∈Δ_M} λᵀ G λ,  G_{mm'} = ⟨g^m, g^{m'}⟩,
+        λ ← (1 − η_λ) λ + η_λ λ̂,   θ ← θ + actor_lr · n · Σ_m λ_m g^m,
+
+    from uniform λ. With ``reward_hop`` at least the diameter and ``lambda_momentum = 1``
+    it is exact central MGDA (:mod:`netmorl.algos.central`). One compiled float64 scan.
+    """
+    from netmorl.mo import min_norm_weights
+
+    if not isinstance(iterations, int) or iterations < 1:
+        raise ValueError(f"iterations must be an int >= 1, got {iterations!r}")
+    if not 0.0 < lambda_momentum <= 1.0:
+        raise ValueError(f"lambda_momentum must lie in (0, 1], got {lambda_momentum!r}")
+    fn, tables = _per_agent_fn(env)
+    spec = env.spec
+    step = actor_lr * spec.n
+    with jax.enable_x64(True):
+        within = jnp.asarray(_within(env, reward_hop)) / spec.n
+        jacobian = jax.jacrev(fn)
+
+        def one_step(carry: tuple[jax.Array, jax.Array], _: None
+                     ) -> tuple[tuple[jax.Array, jax.Array], None]:
+            theta, lam = carry
+            grads = jnp.einsum("ij,jmisa->misa", within, jacobian(theta, tables))
+            flat = grads.reshape(grads.shape[0], -1)
+            lam = (1.0 - lambda_momentum) * lam + lambda_momentum * min_norm_weights(
+                flat @ flat.T)
+            return (theta + step * jnp.einsum("m,misa->isa", lam, grads), lam), None
+
+        @jax.jit
+        def run(theta: jax.Array, lam: jax.Array) -> jax.Array:
+            (theta, _), _ = jax.lax.scan(one_step, (theta, lam), None, length=iterations)
+            return theta
+
+        num_obj = spec.num_objectives
+        theta = run(jnp.zeros((spec.n, spec.num_states, spec.num_actions)),
+                    jnp.full(num_obj, 1.0 / num_obj))
+    return np.asarray(theta, np.float64)
 
 
 def _within(env: NetworkedEnv, hops: int) -> np.ndarray:
