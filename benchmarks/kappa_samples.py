@@ -56,8 +56,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # weights that read a_i pulled towards the κ = 0 critic's by a ridge prior of ρ visits
     # (``ridge``), or the gradient's difference from the κ = 0 one scaled per objective by the
     # agreement of the batch's halves (``blend``); all with the split-batch Gram.
+    "local-ridge-16-split": {"features": "local", "shrink": "ridge", "shrink_prior": 16.0,
+                             "gram": "split"},
     "local-ridge-64-split": {"features": "local", "shrink": "ridge", "shrink_prior": 64.0,
                              "gram": "split"},
+    "local-ridge-128-split": {"features": "local", "shrink": "ridge", "shrink_prior": 128.0,
+                              "gram": "split"},
     "local-ridge-256-split": {"features": "local", "shrink": "ridge", "shrink_prior": 256.0,
                               "gram": "split"},
     "local-blend-split": {"features": "local", "shrink": "blend", "gram": "split"},

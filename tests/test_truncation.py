@@ -286,3 +286,43 @@ def test_sampled_hashed_gradient_is_within_five_percent_at_the_diameter():
                         hash_bits=8)
     est = gtmoac.estimate_gradients(jax.random.key(1), env, cfg, theta, 32768)
     assert float(tr.relative_error(est, exact.gradients(env, theta)).max()) < 0.05
+
+
+def _slow_truncated_ascent(env, reward_hop, iterations, momentum):
+    """The loop of truncated_ascent written out: truncated_gradients and DAQP's weights."""
+    from netmorl.mo import min_norm_weights_np
+
+    spec = env.spec
+    theta = np.zeros((spec.n, spec.num_states, spec.num_actions))
+    lam = np.full(spec.num_objectives, 1.0 / spec.num_objectives)
+    for _ in range(iterations):
+        grads = tr.truncated_gradients(env, theta, reward_hop)
+        flat = grads.reshape(grads.shape[0], -1)
+        lam = (1.0 - momentum) * lam + momentum * min_norm_weights_np(flat @ flat.T)
+        theta = theta + 2.0 * spec.n * np.einsum("m,misa->isa", lam, grads)
+    return theta
+
+
+@pytest.mark.parametrize("reward_hop,momentum", [(0, 0.1), (1, 1.0)])
+def test_truncated_ascent_is_the_written_out_loop(tiny_robots, reward_hop, momentum):
+    got = tr.truncated_ascent(tiny_robots, reward_hop, 4, lambda_momentum=momentum)
+    want = _slow_truncated_ascent(tiny_robots, reward_hop, 4, momentum)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert np.abs(got).max() > 1e-3  # it moved
+
+
+def test_truncated_ascent_at_the_diameter_is_exact_central_mgda(tiny_robots):
+    from netmorl.algos import central
+
+    env = tiny_robots
+    state, _ = central.train(jax.random.key(0), env, central.PRESETS["default"], 5)
+    got = tr.truncated_ascent(env, env.spec.graph.diameter(), 5, lambda_momentum=1.0)
+    np.testing.assert_allclose(got, np.asarray(state.theta), atol=1e-10)
+
+
+@pytest.mark.parametrize("kwargs,match", [({"iterations": 0}, "iterations"),
+                                          ({"lambda_momentum": 0.0}, "lambda_momentum")])
+def test_truncated_ascent_rejects_bad_input(tiny_robots, kwargs, match):
+    args = {"iterations": 2, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        tr.truncated_ascent(tiny_robots, 1, args.pop("iterations"), **args)
