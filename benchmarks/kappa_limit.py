@@ -66,11 +66,12 @@ def _num(value: float | None) -> str:
 
 def table(rows: list[dict[str, Any]]) -> str:
     """Markdown: one line per exact end point."""
-    lines = ["| network | method | η_λ | κ | gap to front | margin | hypervolume |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| network | method | iterations | η_λ | κ | gap to front | margin | hypervolume |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         kappa = "—" if r["kappa"] is None else str(r["kappa"])
-        lines.append(f"| {r['network']} | {r['method']} | {r['lambda_momentum']:g} | {kappa} | "
+        lines.append(f"| {r['network']} | {r['method']} | {r['iterations']} | "
+                     f"{r['lambda_momentum']:g} | {kappa} | "
                      f"{_num(r['gap'])} | {_num(r['margin'])} | {_num(r['hypervolume'])} |")
     return "\n".join(lines)
 
@@ -78,14 +79,14 @@ def table(rows: list[dict[str, Any]]) -> str:
 def relative_table(limits: list[dict[str, Any]], samples: list[dict[str, Any]],
                    momentum: float = 0.1) -> str:
     """Markdown: per sampled row, the median hypervolume beside that of the exact ascent of
-    the same network and κ (η_λ = ``momentum``), and the median of each seed's ratio
-    ``HV(run) / HV(limit)`` [min–max]."""
-    exact_hv = {(r["network"], r["kappa"]): r["hypervolume"] for r in limits
+    the same network and κ for as many iterations (η_λ = ``momentum``), and the median of
+    each seed's ratio ``HV(run) / HV(limit)`` [min–max]."""
+    exact_hv = {(r["network"], r["kappa"], r["iterations"]): r["hypervolume"] for r in limits
                 if r["method"] == "truncated ascent" and r["lambda_momentum"] == momentum}
     lines = ["| network | variant | B | κ | sampled HV | exact-ascent HV | HV / exact-ascent HV |",
              "|---|---|---|---|---|---|---|"]
     for r in samples:
-        limit = exact_hv[(r["network"], r["kappa"])]
+        limit = exact_hv[(r["network"], r["kappa"], r["iterations"])]
         ratio = [h / limit for h in r["hypervolume"]]
         lines.append(f"| {r['network']} | {r['variant']} | {r['batch_size']} | {r['kappa']} | "
                      f"{np.median(r['hypervolume']):.3f} | {limit:.3f} | "
@@ -100,8 +101,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--momenta", nargs="+", type=float, default=[0.1, 1.0],
                         help="η_λ of the truncated ascents (0.1: GT-MOAC's default)")
     parser.add_argument("--json", type=Path, default=None)
-    parser.add_argument("--table-from", type=Path, default=None,
-                        help="print the table of this JSON's rows and run nothing")
+    parser.add_argument("--table-from", type=Path, nargs="+", default=None,
+                        help="print the table of these JSON files' rows and run nothing")
     parser.add_argument("--samples", type=Path, nargs="+", default=None,
                         help="with --table-from: kappa_samples JSON files whose rows get the "
                              "relative hypervolume table")
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
                         help="with --samples: only these variants' rows")
     args = parser.parse_args(argv)
     if args.table_from is not None:
-        rows = json.loads(args.table_from.read_text())["rows"]
+        rows = [r for path in args.table_from for r in json.loads(path.read_text())["rows"]]
         print(table(rows))
         if args.samples is not None:
             samples = [r for path in args.samples for r in json.loads(path.read_text())["rows"]
