@@ -253,6 +253,40 @@ def test_gtmoac_shrink_table_is_generated_from_the_benchmark_json() -> None:
     assert block.strip() == table(rows) + "\n\n" + ceiling_line(["5-5-5-3", "4-3-1"])
 
 
+def _page_block(page: str, name: str) -> str:
+    text = (ROOT / page).read_text()
+    return text.split(f"<!-- {name} -->\n", 1)[1].split(f"<!-- /{name} -->", 1)[0].strip()
+
+
+def test_truncation_kappa_limit_tables_are_generated_from_the_benchmark_json() -> None:
+    """docs/truncation.md's exact κ limits are ``benchmarks/kappa_limit.py``'s two tables
+    (``--table-from ... --samples ... --variant local-split``) of the committed JSON."""
+    import json
+
+    from benchmarks.kappa_limit import relative_table, table
+
+    results = ROOT / "benchmarks/results"
+    limits = [r for name in ("kappa-limit", "kappa-limit-1000")
+              for r in json.loads((results / f"{name}.json").read_text())["rows"]]
+    samples = [r for name in ("kappa-samples", "kappa-explore-b256")
+               for r in json.loads((results / f"{name}.json").read_text())["rows"]
+               if r["variant"] == "local-split"]
+    expected = table(limits) + "\n\n" + relative_table(limits, samples)
+    assert _page_block("docs/truncation.md", "kappa-limit") == expected
+
+
+def test_truncation_kappa_ridge_tables_are_generated_from_the_benchmark_json() -> None:
+    """docs/truncation.md's B = 256 and ridge-sweep tables are ``benchmarks/kappa_samples.py``'s
+    tables of the committed JSON files (``--table-from``)."""
+    from benchmarks.kappa_samples import merged, table
+
+    results = ROOT / "benchmarks/results"
+    explore = merged([results / "kappa-explore-b256.json", results / "kappa-explore-ridge.json"])
+    assert _page_block("docs/truncation.md", "kappa-explore-ridge") == table(explore)
+    final = merged([results / "kappa-samples-ridge.json"])
+    assert _page_block("docs/truncation.md", "kappa-ridge") == table(final)
+
+
 def test_traffic_learning_table_is_generated_from_the_benchmark_json() -> None:
     """docs/envs/traffic.md's learning table is ``benchmarks/traffic_learning.py``'s table of
     its committed result file (``--table-from``)."""
