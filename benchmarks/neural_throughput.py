@@ -1,8 +1,9 @@
 """Agent-steps per second of one neural GT-MOAC training iteration on ``cacc-v0``, and of
 MOMAland's MOMAPPO on the same environment's PettingZoo view, in the same run.
 
-Neural GT-MOAC (``default`` preset: κ = 1, central λ, 8 critic passes, hidden width 64, the
-time step as ``t/H``) trains on catch-up platoons of ``n`` vehicles, ``H`` steps, ``B``
+Neural GT-MOAC (each preset of ``--preset``, by default ``default``: κ = 1, central λ, 8
+critic passes, hidden width 64; ``fast``: 2 critic passes, width 32; the time step as
+``t/H``) trains on catch-up platoons of ``n`` vehicles, ``H`` steps, ``B``
 episodes per iteration (:func:`batch_for`: ``B·H·n`` stays near :data:`STEPS_PER_ITERATION`
 at large n, the horizon shortened where one episode alone would pass it:
 :func:`horizon_for`); an iteration is rollout + critic passes + actor step, compiled as one loop of
@@ -21,6 +22,7 @@ per agent-step (over every repeat's updates).
     python -m benchmarks.neural_throughput --json benchmarks/results/neural-throughput.json
     python -m benchmarks.neural_throughput --quick          # n = 8, 100 only, fewer repeats
     python -m benchmarks.neural_throughput --devices 2      # and the largest n on 2 devices
+    python -m benchmarks.neural_throughput --preset default,fast  # rows of both presets
 
 ``--devices N`` also trains the largest n with its agents split over 2, 4, … up to N devices
 (``netmorl train --devices``: :func:`netmorl.algos.sharding.compile_sharded`), the counts
@@ -80,13 +82,13 @@ def horizon_for(n: int) -> int:
 
 
 def neural_rate(n: int, repeats: int, horizon: int | None = None,
-                devices: int = 1) -> dict[str, Any]:
-    """Neural GT-MOAC at ``n`` vehicles, the agents split over ``devices`` devices: median
-    agent-steps/s over ``repeats`` chunks."""
+                devices: int = 1, preset: str = "default") -> dict[str, Any]:
+    """Neural GT-MOAC (``preset``) at ``n`` vehicles, the agents split over ``devices``
+    devices: median agent-steps/s over ``repeats`` chunks."""
     horizon = horizon_for(n) if horizon is None else horizon
     env = netmorl.make("cacc-v0", n=n, horizon=horizon)
     batch = batch_for(n, horizon)
-    cfg = neural.preset("default", batch_size=batch, time_input="fraction")
+    cfg = neural.preset(preset, batch_size=batch, time_input="fraction")
     compiled = compile_sharded(neural.ALGORITHM, env, cfg, devices)
     init_key, loop_key = jax.random.split(jax.random.key(0))
     state = compiled.own(compiled.init(init_key))
@@ -102,7 +104,8 @@ def neural_rate(n: int, repeats: int, horizon: int | None = None,
         seconds.append(time.perf_counter() - started)
     steps = CHUNK * batch * horizon * n
     median = statistics.median(seconds)
-    return {"n": n, "devices": devices, "horizon": horizon, "batch_size": batch,
+    return {"preset": preset, "hidden": cfg.hidden, "critic_passes": cfg.critic_passes,
+            "n": n, "devices": devices, "horizon": horizon, "batch_size": batch,
             "agent_steps_per_chunk": steps,
             "chunk_iterations": CHUNK, "seconds": seconds, "first_chunk_s": first_s,
             "agent_steps_per_s": steps / median, "ns_per_agent_step": 1e9 * median / steps}
@@ -166,24 +169,52 @@ def split_counts(n: int, devices: int) -> list[int]:
     return [c for c in sorted({*counts, devices}) if 1 < c <= devices and n % c == 0]
 
 
+def check_presets(text: str) -> tuple[str, ...]:
+    """``"default,fast"`` → ``("default", "fast")``; a name that is not a key of
+    :data:`netmorl.algos.neural.PRESETS`, or one given twice, refused."""
+    names = tuple(part.strip() for part in text.split(","))
+    for name in names:
+        if name not in neural.PRESETS:
+            raise ValueError(f"--preset {name!r} is not a neural GT-MOAC preset; choose from "
+                             f"{', '.join(sorted(neural.PRESETS))}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"--preset {text!r} names a preset twice")
+    return names
+
+
+def speedups(rows: list[dict[str, Any]], peer: dict[str, Any]) -> dict[str, float]:
+    """``{preset: agent-steps/s at n = 8 on one device / MOMAPPO's}`` (empty where MOMAPPO
+    was not measured)."""
+    if "agent_steps_per_s" not in peer:
+        return {}
+    return {r["preset"]: r["agent_steps_per_s"] / peer["agent_steps_per_s"]
+            for r in rows if r["n"] == 8 and r["devices"] == 1}
+
+
 def run_benchmark(agents: tuple[int, ...], repeats: int, momappo_repeats: int,
-                  extra_updates: int, devices: int = 1) -> dict[str, Any]:
-    """Every measurement, with the machine's description; with ``devices`` > 1 also the
-    largest n split over :func:`split_counts` devices."""
+                  extra_updates: int, devices: int = 1,
+                  presets: tuple[str, ...] = ("default",)) -> dict[str, Any]:
+    """Every measurement, with the machine's description: each preset at each n (with
+    ``devices`` > 1 also the largest n split over :func:`split_counts` devices), then
+    MOMAPPO."""
     import os
 
-    rows = [neural_rate(n, repeats) for n in agents]
-    rows += [neural_rate(max(agents), repeats, devices=c)
-             for c in split_counts(max(agents), devices)]
+    rows = []
+    for name in presets:
+        rows += [neural_rate(n, repeats, preset=name) for n in agents]
+        rows += [neural_rate(max(agents), repeats, devices=c, preset=name)
+                 for c in split_counts(max(agents), devices)]
     peer = momappo_rate(momappo_repeats, extra_updates)
     report: dict[str, Any] = {
         "cpu_model": cpu_model(), "cpu_count": os.cpu_count(),
         "load_average": list(os.getloadavg()), "jax_backend": jax.default_backend(),
         "jax_version": jax.__version__, "neural": rows, "momappo": peer,
     }
-    at8 = next((r for r in rows if r["n"] == 8 and r["devices"] == 1), None)
-    if at8 is not None and "agent_steps_per_s" in peer:
-        report["speedup_vs_momappo_n8"] = at8["agent_steps_per_s"] / peer["agent_steps_per_s"]
+    ratios = speedups(rows, peer)
+    if ratios:
+        report["speedups_vs_momappo_n8"] = ratios
+    if "default" in ratios:
+        report["speedup_vs_momappo_n8"] = ratios["default"]
     return report
 
 
@@ -191,20 +222,20 @@ def print_report(report: dict[str, Any]) -> None:
     print(f"CPU: {report['cpu_model']} ({report['cpu_count']} cores seen, load average "
           f"{', '.join(f'{v:.1f}' for v in report['load_average'])}), JAX "
           f"{report['jax_version']} on {report['jax_backend']}")
-    print(f"{'learner':<16}{'n':>7}{'dev':>4}{'B':>4}{'H':>5}{'agent-steps/s':>16}"
-          f"{'ns/agent-step':>15}")
+    print(f"{'learner':<16}{'preset':<9}{'n':>7}{'dev':>4}{'B':>4}{'H':>5}"
+          f"{'agent-steps/s':>16}{'ns/agent-step':>15}")
     for r in report["neural"]:
-        print(f"{'neural GT-MOAC':<16}{r['n']:>7}{r.get('devices', 1):>4}{r['batch_size']:>4}"
-              f"{r['horizon']:>5}{r['agent_steps_per_s']:>16.4g}{r['ns_per_agent_step']:>15.4g}")
+        print(f"{'neural GT-MOAC':<16}{r.get('preset', 'default'):<9}{r['n']:>7}"
+              f"{r.get('devices', 1):>4}{r['batch_size']:>4}{r['horizon']:>5}"
+              f"{r['agent_steps_per_s']:>16.4g}{r['ns_per_agent_step']:>15.4g}")
     peer = report["momappo"]
     if "error" in peer:
         print(f"MOMAPPO: not measured ({peer['error']})")
     else:
-        print(f"{'MOMAPPO':<16}{peer['n']:>7}{'1':>4}{'1':>4}{peer['horizon']:>5}"
+        print(f"{'MOMAPPO':<16}{'-':<9}{peer['n']:>7}{'1':>4}{'1':>4}{peer['horizon']:>5}"
               f"{peer['agent_steps_per_s']:>16.4g}{peer['ns_per_agent_step']:>15.4g}")
-    if "speedup_vs_momappo_n8" in report:
-        print(f"neural GT-MOAC / MOMAPPO per agent-step at n = 8: "
-              f"{report['speedup_vs_momappo_n8']:.3g}x")
+    for name, ratio in report.get("speedups_vs_momappo_n8", {}).items():
+        print(f"neural GT-MOAC ({name}) / MOMAPPO per agent-step at n = 8: {ratio:.3g}x")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -215,6 +246,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--devices", type=int, default=1,
                         help="also the largest n split over 2, 4, ... up to N devices")
+    parser.add_argument("--preset", default="default",
+                        help="comma-separated neural GT-MOAC presets, each measured at every "
+                             "n (default: default)")
     args = parser.parse_args(argv)
     agents = tuple(int(a) for a in args.agents.split(",")) if args.agents else (
         QUICK_AGENTS if args.quick else AGENTS)
@@ -223,10 +257,11 @@ def main(argv: list[str] | None = None) -> None:
     repeats = args.repeats or (3 if args.quick else 5)
     try:
         devices = check_devices(args.devices)
+        presets = check_presets(args.preset)
     except ValueError as err:
         parser.error(str(err))
     report = run_benchmark(agents, repeats, 1 if args.quick else 3, 2 if args.quick else 4,
-                           devices=devices)
+                           devices=devices, presets=presets)
     print_report(report)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ import pytest
 from netmorl.cli import app
 from netmorl.experiments.studies import cacc
 
+DOCS_CACC = Path(__file__).resolve().parents[1] / "docs" / "study" / "cacc"
 #: A one-point reference front for the tiny study's catch-up platoon (none for slow-down).
 TINY_FRONT = [[-5.0, -2.0, -0.5, 0.0]]
 
@@ -132,6 +134,41 @@ def test_the_cli_lists_reproduce_cacc():
     assert result.exit_code == 0 and "--quick" in result.stdout
     bad = CliRunner().invoke(app, ["reproduce", "cacc", "--out", "x", "--format", "bmp"])
     assert bad.exit_code == 2
+
+
+def test_a_preset_sets_the_networks_of_the_neural_runs_and_keeps_the_agent_steps():
+    quick = cacc.cacc_budget(True)
+    fast = cacc.with_preset(quick, "fast")
+    assert (fast.hidden, fast.critic_passes, fast.preset) == (32, 2, "fast")
+    assert (fast.seeds, fast.iterations, fast.batch_size, fast.horizon, fast.n) == (
+        quick.seeds, quick.iterations, quick.batch_size, quick.horizon, quick.n)
+    default = cacc.with_preset(quick, "default")
+    assert (default.hidden, default.critic_passes) == (64, 8)
+    for method in cacc.study_methods(fast):
+        spec = cacc._spec(fast, method, 0, "catchup")
+        cfg = spec.config()
+        assert spec.preset == "fast" and (cfg.hidden, cfg.critic_passes) == (32, 2)
+        assert cfg.kappa == method.overrides["kappa"]
+        assert spec.run_name() != cacc._spec(quick, method, 0, "catchup").run_name()
+    with pytest.raises(ValueError, match="'quick'"):
+        cacc.with_preset(quick, "quick")
+
+
+def test_the_report_names_a_preset_other_than_the_default():
+    payload = json.loads((DOCS_CACC / "cacc.json").read_text())
+    assert "preset" not in cacc.report_text(payload).split("\n\n")[1]
+    payload["budget"] = {**payload["budget"], "preset": "fast", "critic_passes": 2}
+    assert "32, 2 critic passes (neural GT-MOAC preset fast)." in cacc.report_text(payload)
+
+
+def test_reproduce_cacc_refuses_an_unknown_preset_in_one_line(tmp_path):
+    from typer.testing import CliRunner
+
+    result = CliRunner().invoke(app, ["reproduce", "cacc", "--quick", "--preset", "quick",
+                                      "--out", str(tmp_path / "x")])
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1 and "'quick'" in lines[0], result.stderr
+    assert not (tmp_path / "x").exists()
 
 
 def test_momappo_policy_sees_what_momappo_sees_on_the_view():

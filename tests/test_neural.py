@@ -60,6 +60,16 @@ def test_registered_with_its_title():
     assert algorithm.title == "neural GT-MOAC" and set(algorithm.PRESETS) >= {"default"}
 
 
+def test_the_fast_preset_is_the_default_narrower_with_two_critic_passes():
+    import dataclasses
+
+    assert neural.PRESETS["default"] == neural.Config()
+    fast = neural.PRESETS["fast"]
+    assert fast == dataclasses.replace(neural.Config(), hidden=32, critic_passes=2)
+    # the actor d → 32 → 32 → A with biases: d = 3, A = 2
+    assert neural.parameter_count(spec_of(4), fast) == 3 * 32 + 32 + 32 * 32 + 32 + 32 * 2 + 2
+
+
 # ---- graph inputs -------------------------------------------------------------------------------
 def test_hop_distances_are_shortest_path_lengths():
     graph = graphs.random_geometric(12, 0.4, seed=3)

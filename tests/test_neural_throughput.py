@@ -19,7 +19,8 @@ def test_the_batch_keeps_an_iteration_near_its_agent_step_target():
 
 @pytest.mark.slow
 def test_a_tiny_measurement_reports_its_own_seconds():
-    row = bench.neural_rate(3, repeats=3, horizon=5)
+    row = bench.neural_rate(3, repeats=3, horizon=5, preset="fast")
+    assert (row["preset"], row["hidden"], row["critic_passes"]) == ("fast", 32, 2)
     steps = bench.CHUNK * row["batch_size"] * 5 * 3
     assert row["agent_steps_per_chunk"] == steps and len(row["seconds"]) == 3
     assert row["agent_steps_per_s"] == pytest.approx(steps / statistics.median(row["seconds"]))
@@ -34,6 +35,19 @@ def test_split_counts_are_the_doubling_counts_that_divide_n():
     assert bench.split_counts(12, 6) == [2, 4, 6]
 
 
+def test_presets_are_checked_and_each_gets_its_ratio_to_momappo():
+    assert bench.check_presets("default, fast") == ("default", "fast")
+    for bad, needle in (("default,quick", "'quick'"), ("fast,fast", "twice")):
+        with pytest.raises(ValueError, match=needle):
+            bench.check_presets(bad)
+    rows = [{"preset": p, "n": n, "devices": d, "agent_steps_per_s": s}
+            for p, n, d, s in (("default", 8, 1, 300.0), ("default", 100, 1, 900.0),
+                               ("fast", 8, 1, 1200.0), ("fast", 8, 2, 5000.0))]
+    assert bench.speedups(rows, {"agent_steps_per_s": 3.0}) == {"default": 100.0,
+                                                               "fast": 400.0}
+    assert bench.speedups(rows, {"error": "no peers"}) == {}
+
+
 def test_netmorl_bench_neural_runs_this_benchmark(monkeypatch, tmp_path):
     from typer.testing import CliRunner
 
@@ -41,8 +55,8 @@ def test_netmorl_bench_neural_runs_this_benchmark(monkeypatch, tmp_path):
 
     calls = []
 
-    def run_benchmark(agents, repeats, momappo_repeats, extra_updates, devices):  # type: ignore[no-untyped-def]
-        calls.append((agents, repeats, momappo_repeats, extra_updates, devices))
+    def run_benchmark(agents, repeats, momappo_repeats, extra_updates, devices, presets):  # type: ignore[no-untyped-def]
+        calls.append((agents, repeats, momappo_repeats, extra_updates, devices, presets))
         return {"cpu_model": "x", "cpu_count": 2, "load_average": [0.0, 0.0, 0.0],
                 "jax_backend": "cpu", "jax_version": "0", "neural": [],
                 "momappo": {"n": 8, "error": "not run"}}
@@ -53,10 +67,15 @@ def test_netmorl_bench_neural_runs_this_benchmark(monkeypatch, tmp_path):
     result = runner.invoke(app, ["bench", "--neural", "--agents", "8,100", "--repeats", "2",
                                  "--json", str(out)])
     assert result.exit_code == 0, result.output
-    assert calls == [((8, 100), 2, 3, 4, 1)] and out.is_file()
+    assert calls == [((8, 100), 2, 3, 4, 1, ("default",))] and out.is_file()
     assert "MOMAPPO: not measured (not run)" in result.output
+    result = runner.invoke(app, ["bench", "--neural", "--agents", "8", "--preset",
+                                 "default,fast"])
+    assert result.exit_code == 0 and calls[-1] == ((8,), 5, 3, 4, 1, ("default", "fast"))
     for bad, needle in ((["--agents", "0"], "0"), (["--repeats", "0"], "0"),
-                        (["--devices", "2"], "--devices 2")):
+                        (["--devices", "2"], "--devices 2"), (["--preset", "slow"], "'slow'")):
         result = runner.invoke(app, ["bench", "--neural", *bad])
         lines = result.stderr.strip().splitlines()
         assert result.exit_code == 2 and len(lines) == 1 and needle in lines[0], result.stderr
+    result = runner.invoke(app, ["bench", "--preset", "fast"])
+    assert result.exit_code == 2 and "--neural only" in result.stderr

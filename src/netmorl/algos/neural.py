@@ -162,9 +162,12 @@ class Config:
 #: Named configurations. ``default``: κ = 1, shared parameters, central λ. ``exact-check``:
 #: with a per-agent embedding (robots that share a node but not a path can then act apart, as
 #: their tabular policies do), the setting of docs/neural.md's check against the exact front.
-#: ``independent``: κ = κ_r = 0. ``scalarized``: λ fixed to a preference.
+#: ``independent``: κ = κ_r = 0. ``scalarized``: λ fixed to a preference. ``fast``: the
+#: default with a 32-wide actor and critic and 2 critic passes, for CPUs (about a ninth of the
+#: default's floating-point operations per agent-step: docs/neural.md, Speed).
 PRESETS: dict[str, Config] = {
     "default": Config(),
+    "fast": Config(hidden=32, critic_passes=2),
     "exact-check": Config(agent_embedding=8, hidden=32, critic_passes=4),
     "independent": Config(kappa=0, reward_hop=0),
     "scalarized": Config(lambda_mode="fixed"),

@@ -250,6 +250,12 @@ def bench(
                            "at n = 8, 100, 10^4 (--agents to choose) and MOMAland's MOMAPPO's "
                            "on the same environment's view (benchmarks/neural_throughput.py).")
     ] = False,
+    preset: Annotated[
+        str | None,
+        typer.Option("--preset", help="With --neural: comma-separated neural GT-MOAC presets, "
+                     "each measured at every n in the same run (default: default; fast: 32 "
+                     "wide, 2 critic passes).")
+    ] = None,
 ) -> None:
     """Throughput and scaling of environment steps and GT-MOAC training against n.
 
@@ -261,6 +267,8 @@ def bench(
     """
     if json_file is not None:
         check_output("--json", json_file, directory=False)
+    if preset is not None and not neural:
+        raise ValueError(f"--preset {preset!r} is an option of --neural only")
     if neural:
         if agents is not None and not all(a.strip().isdigit() and int(a) >= 1
                                           for a in agents.split(",")):
@@ -270,11 +278,15 @@ def bench(
         from netmorl.algos.sharding import check_devices
 
         check_devices(devices)
+        module = _throughput("neural_throughput")
+        if preset is not None:
+            module.check_presets(preset)
         options = [*(["--quick"] if quick else []), *(["--agents", agents] if agents else []),
                    *(["--repeats", str(repeats)] if repeats else []),
                    *(["--json", str(json_file)] if json_file is not None else []),
-                   *(["--devices", str(devices)] if devices != 1 else [])]
-        _throughput("neural_throughput").main(options)
+                   *(["--devices", str(devices)] if devices != 1 else []),
+                   *(["--preset", preset] if preset is not None else [])]
+        module.main(options)
         return
     throughput = _throughput()
     sizes = throughput.parse_agents(agents) if agents is not None else list(

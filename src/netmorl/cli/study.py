@@ -167,6 +167,12 @@ def reproduce_cacc(
         typer.Option("--quick", help="2 seeds, 20 iterations of 8 episodes of 100 steps "
                      "(not the paper's 600), smaller networks: minutes, not hours."),
     ] = False,
+    preset: Annotated[
+        str | None,
+        typer.Option("--preset", help="Run neural GT-MOAC from this preset (e.g. fast), its "
+                     "hidden width and critic passes replacing the study's (quick: 32 wide, 4 "
+                     "passes; full: 64, 8); the agent-steps stay the same."),
+    ] = None,
     fmt: FormatOption = "png",
     progress: ProgressOption = True,
 ) -> None:
@@ -178,8 +184,11 @@ def reproduce_cacc(
     from netmorl.experiments.studies import cacc as cacc_study
 
     check_format(fmt)
+    budget = cacc_study.cacc_budget(quick)
+    if preset is not None:
+        budget = cacc_study.with_preset(budget, preset)
     log = (lambda line: typer.echo(line, err=True)) if progress else None
-    report = cacc_study.reproduce_cacc(out, quick=quick, log=log, fmt=fmt)
+    report = cacc_study.reproduce_cacc(out, quick=quick, budget=budget, log=log, fmt=fmt)
     typer.echo(f"wrote {report}")
 
 

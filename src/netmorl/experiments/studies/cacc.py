@@ -43,7 +43,7 @@ from netmorl.experiments.run_store import store
 from netmorl.experiments.run_store.spec import RunSpec
 
 __all__ = ["METHODS", "MOMAPPO", "SCENARIOS", "CaccBudget", "CaccMethod", "cacc_budget",
-           "paper_score", "report_text", "reproduce_cacc", "tiny_budget"]
+           "paper_score", "report_text", "reproduce_cacc", "tiny_budget", "with_preset"]
 
 #: The paper's reward weights (headway, speed, comfort, safety): ``w · J`` is its reward.
 PAPER_WEIGHTS = (1.0, 1.0, 0.1, 5.0)
@@ -91,6 +91,9 @@ class CaccBudget:
     #: Joint steps per MOMAPPO update (None: netmorl's default of its Config, 128).
     momappo_steps_per_update: int | None = None
     momappo: bool = True
+    #: The neural GT-MOAC preset the runs start from (:func:`with_preset` sets its hidden
+    #: width and critic passes as the budget's).
+    preset: str = "default"
 
     def env_kwargs(self, scenario: str) -> dict[str, Any]:
         return {"n": self.n, "scenario": scenario, "horizon": self.horizon}
@@ -109,6 +112,21 @@ def cacc_budget(quick: bool) -> CaccBudget:
                           critic_passes=4)
     return CaccBudget(seeds=5, iterations=200, horizon=600, batch_size=16, hidden=64,
                       critic_passes=8)
+
+
+def with_preset(budget: CaccBudget, name: str) -> CaccBudget:
+    """``budget`` whose neural runs are those of the neural GT-MOAC preset ``name``: its
+    hidden width and critic passes replace the budget's (the other budget fields, the same
+    agent-steps, stay); an unknown name refused."""
+    from dataclasses import replace
+
+    from netmorl.algos.neural import PRESETS
+
+    if name not in PRESETS:
+        raise ValueError(f"unknown neural GT-MOAC preset {name!r}; choose one of "
+                         f"{sorted(PRESETS)}")
+    cfg = PRESETS[name]
+    return replace(budget, preset=name, hidden=cfg.hidden, critic_passes=cfg.critic_passes)
 
 
 def tiny_budget() -> CaccBudget:
@@ -138,7 +156,7 @@ def paper_score(j: Sequence[float]) -> float:
 
 def _spec(budget: CaccBudget, method: CaccMethod, seed: int, scenario: str) -> RunSpec:
     return RunSpec(env_id="cacc-v0", env_kwargs=budget.env_kwargs(scenario), algo="neural",
-                   overrides={**budget.config(), **method.overrides},
+                   preset=budget.preset, overrides={**budget.config(), **method.overrides},
                    iterations=budget.iterations, seed=seed, eval_every=0)
 
 
@@ -357,6 +375,7 @@ def report_text(payload: dict[str, Any], plot_names: Sequence[str] = ()) -> str:
     """``report.md`` from the study's JSON (every number in it comes from ``payload``)."""
     budget = payload["budget"]
     steps = budget["batch_size"] * budget["horizon"] * budget["n"]
+    preset = budget.get("preset", "default")
     objectives = payload["objectives"]
     lines = [
         "# cacc-v0: neural GT-MOAC, its κ sweep and its baselines", "",
@@ -365,8 +384,10 @@ def report_text(payload: dict[str, Any], plot_names: Sequence[str] = ()) -> str:
         f"{budget['horizon']} steps, B = {budget['batch_size']} episodes, "
         f"{budget['iterations']} iterations ({steps} agent-steps each, the same for every "
         f"method), {budget['seeds']} seeds; hidden width {budget['hidden']}, "
-        f"{budget['critic_passes']} critic passes. Wall time of the call that wrote this "
-        f"report {_f(payload['wall_time_s'] / 60)} min{_read_back_note(payload['runs'])}.", "",
+        f"{budget['critic_passes']} critic passes"
+        f"{'' if preset == 'default' else f' (neural GT-MOAC preset {preset})'}. Wall time "
+        f"of the call that wrote this report {_f(payload['wall_time_s'] / 60)} min"
+        f"{_read_back_note(payload['runs'])}.", "",
         "J is the Monte Carlo J of each run's final policy on held-out evaluation seeds "
         "(docs/measures.md); the paper score is w·J with the paper's weights "
         f"w = {tuple(payload['paper_weights'])} (higher is better); HV the hypervolume of "
