@@ -23,6 +23,7 @@ per agent-step (over every repeat's updates).
     python -m benchmarks.neural_throughput --quick          # n = 8, 100 only, fewer repeats
     python -m benchmarks.neural_throughput --devices 2      # and the largest n on 2 devices
     python -m benchmarks.neural_throughput --preset default,fast  # rows of both presets
+    python -m benchmarks.neural_throughput --table benchmarks/results/neural-throughput.json
 
 ``--devices N`` also trains the largest n with its agents split over 2, 4, … up to N devices
 (``netmorl train --devices``: :func:`netmorl.algos.sharding.compile_sharded`), the counts
@@ -238,6 +239,27 @@ def print_report(report: dict[str, Any]) -> None:
         print(f"neural GT-MOAC ({name}) / MOMAPPO per agent-step at n = 8: {ratio:.3g}x")
 
 
+def table(report: dict[str, Any]) -> str:
+    """The markdown table of docs/neural.md (Speed) of a written report: a row per
+    measurement, each one-device n = 8 row with its ratio to MOMAPPO's agent-steps/s."""
+    ratios = report.get("speedups_vs_momappo_n8", {})
+    lines = ["| learner | preset | n | devices | B | H | agent-steps/s | µs per agent-step "
+             "| × MOMAPPO per agent-step |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in report["neural"]:
+        name = r.get("preset", "default")
+        ratio = ratios.get(name) if r["n"] == 8 and r.get("devices", 1) == 1 else None
+        lines.append(f"| neural GT-MOAC | {name} | {r['n']:,} | {r.get('devices', 1)} | "
+                     f"{r['batch_size']} | {r['horizon']} | {r['agent_steps_per_s']:.3g} | "
+                     f"{r['ns_per_agent_step'] / 1e3:.3g} | "
+                     f"{'' if ratio is None else f'{ratio:.3g}'} |")
+    peer = report["momappo"]
+    if "agent_steps_per_s" in peer:
+        lines.append(f"| MOMAPPO | - | {peer['n']} | 1 | 1 | {peer['horizon']} | "
+                     f"{peer['agent_steps_per_s']:.3g} | {peer['ns_per_agent_step'] / 1e3:.3g}"
+                     " | 1 |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="n = 8, 100; 3 repeats")
@@ -249,7 +271,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--preset", default="default",
                         help="comma-separated neural GT-MOAC presets, each measured at every "
                              "n (default: default)")
+    parser.add_argument("--table", type=Path, default=None,
+                        help="instead: print the docs table of this written JSON")
     args = parser.parse_args(argv)
+    if args.table is not None:
+        print(table(json.loads(args.table.read_text())))
+        return
     agents = tuple(int(a) for a in args.agents.split(",")) if args.agents else (
         QUICK_AGENTS if args.quick else AGENTS)
     if any(a < 1 for a in agents):
