@@ -59,6 +59,33 @@ CHUNK = 2
 PAPER_WEIGHTS = (1.0, 1.0, 0.1, 5.0)
 
 
+def critic_macs(hidden: int, obs_dim: int, others: int, kappa: int, time_width: int,
+                objectives: int, actions: int) -> int:
+    """Multiply-adds of one critic evaluation for one agent (the weight products of (N.2),
+    (N.3)): ``ψ`` d·h, ``ϕ`` over the K−1 padded others (K−1)(d+κ+1)·h, ``ρ`` h², the joint
+    layer (2h+T)·h, the heads h·M·A."""
+    h = hidden
+    return (obs_dim * h + others * (obs_dim + kappa + 1) * h + h * h
+            + (2 * h + time_width) * h + h * objectives * actions)
+
+
+def actor_macs(hidden: int, obs_dim: int, actions: int) -> int:
+    """Multiply-adds of one actor evaluation for one agent: d·h + h² + h·A."""
+    return obs_dim * hidden + hidden * hidden + hidden * actions
+
+
+def flops_per_agent_step(cfg: neural.Config, obs_dim: int, others: int, objectives: int,
+                         actions: int) -> int:
+    """Floating-point operations (2 per multiply-add) of one agent-step of an iteration
+    (discrete actions, τ(t) = t/H): ``critic_passes`` passes of 3 critic evaluations each
+    (forward and backward), 2 evaluations outside them (the targets' values, the
+    advantages); the actor's forward in the rollout and for π, and the Jacobian of (N.6):
+    a forward and M backward passes of 2 evaluations each."""
+    c = critic_macs(cfg.hidden, obs_dim, others, cfg.kappa, 1, objectives, actions)
+    a = actor_macs(cfg.hidden, obs_dim, actions)
+    return 2 * ((3 * cfg.critic_passes + 2) * c + (3 + 2 * objectives) * a)
+
+
 def batch_for(n: int, horizon: int = HORIZON) -> int:
     """Episodes per iteration: 16, fewer where ``16·H·n`` would pass
     :data:`STEPS_PER_ITERATION` (at least 1)."""
@@ -90,6 +117,9 @@ def neural_rate(n: int, repeats: int, horizon: int | None = None,
     env = netmorl.make("cacc-v0", n=n, horizon=horizon)
     batch = batch_for(n, horizon)
     cfg = neural.preset(preset, batch_size=batch, time_input="fraction")
+    spec = env.observed_spec
+    flops = flops_per_agent_step(cfg, spec.obs_dim, neural.make_tables(spec, cfg).others.shape[1],
+                                 spec.num_objectives, spec.action_space.size)
     compiled = compile_sharded(neural.ALGORITHM, env, cfg, devices)
     init_key, loop_key = jax.random.split(jax.random.key(0))
     state = compiled.own(compiled.init(init_key))
@@ -109,7 +139,8 @@ def neural_rate(n: int, repeats: int, horizon: int | None = None,
             "n": n, "devices": devices, "horizon": horizon, "batch_size": batch,
             "agent_steps_per_chunk": steps,
             "chunk_iterations": CHUNK, "seconds": seconds, "first_chunk_s": first_s,
-            "agent_steps_per_s": steps / median, "ns_per_agent_step": 1e9 * median / steps}
+            "agent_steps_per_s": steps / median, "ns_per_agent_step": 1e9 * median / steps,
+            "flops_per_agent_step": flops, "gflops_per_s": flops * steps / median / 1e9}
 
 
 def momappo_rate(repeats: int, extra_updates: int, n: int = 8,
@@ -244,19 +275,20 @@ def table(report: dict[str, Any]) -> str:
     measurement, each one-device n = 8 row with its ratio to MOMAPPO's agent-steps/s."""
     ratios = report.get("speedups_vs_momappo_n8", {})
     lines = ["| learner | preset | n | devices | B | H | agent-steps/s | µs per agent-step "
-             "| × MOMAPPO per agent-step |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "| flops per agent-step | GFlop/s | × MOMAPPO per agent-step |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in report["neural"]:
         name = r.get("preset", "default")
         ratio = ratios.get(name) if r["n"] == 8 and r.get("devices", 1) == 1 else None
         lines.append(f"| neural GT-MOAC | {name} | {r['n']:,} | {r.get('devices', 1)} | "
                      f"{r['batch_size']} | {r['horizon']} | {r['agent_steps_per_s']:.3g} | "
-                     f"{r['ns_per_agent_step'] / 1e3:.3g} | "
-                     f"{'' if ratio is None else f'{ratio:.3g}'} |")
+                     f"{r['ns_per_agent_step'] / 1e3:.3g} | {r['flops_per_agent_step']:.3g} | "
+                     f"{r['gflops_per_s']:.3g} | {'' if ratio is None else f'{ratio:.3g}'} |")
     peer = report["momappo"]
     if "agent_steps_per_s" in peer:
         lines.append(f"| MOMAPPO | - | {peer['n']} | 1 | 1 | {peer['horizon']} | "
                      f"{peer['agent_steps_per_s']:.3g} | {peer['ns_per_agent_step'] / 1e3:.3g}"
-                     " | 1 |")
+                     " | - | - | 1 |")
     return "\n".join(lines)
 
 

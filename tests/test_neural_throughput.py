@@ -79,3 +79,50 @@ def test_netmorl_bench_neural_runs_this_benchmark(monkeypatch, tmp_path):
         assert result.exit_code == 2 and len(lines) == 1 and needle in lines[0], result.stderr
     result = runner.invoke(app, ["bench", "--preset", "fast"])
     assert result.exit_code == 2 and "--neural only" in result.stderr
+
+
+@pytest.mark.parametrize("preset", ["default", "fast"])
+def test_the_flop_count_is_what_xla_counts_for_the_critic_and_the_actor(preset):
+    """The closed-form counts against XLA's cost analysis of the compiled critic forward, its
+    gradient (one pass) and the actor's Jacobian of (N.6), on a catch-up platoon of 6: within
+    10 % (XLA also counts the element-wise operations, the count only the weight products)."""
+    import jax
+    import jax.numpy as jnp
+    from jax.flatten_util import ravel_pytree
+
+    import netmorl
+    from netmorl.algos import neural
+    from netmorl.algos import neural_nets as nets
+
+    def xla_flops(fn, *args):
+        cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+        return (cost[0] if isinstance(cost, list) else cost)["flops"]
+
+    env = netmorl.make("cacc-v0", n=6, horizon=10)
+    spec = env.observed_spec
+    cfg = neural.preset(preset, batch_size=1, time_input="fraction")
+    pieces = neural.learner(spec, cfg)
+    state = pieces.init(jax.random.key(0))
+    rows, n, d, m, a = 10, spec.n, spec.obs_dim, spec.num_objectives, spec.action_space.size
+    own = jnp.zeros((rows, n, d))
+    tab = pieces.tables
+    others = jnp.take(own, tab.others, axis=-2)
+
+    def q(params):
+        return nets.apply(pieces.critic, params, own, others, tab.hops, tab.others_mask,
+                          jnp.zeros((rows, n, 1)), jnp.arange(n), None)
+
+    c = bench.critic_macs(cfg.hidden, d, tab.others.shape[1], cfg.kappa, 1, m, a)
+    assert xla_flops(q, state.critic) / (rows * n) == pytest.approx(2 * c, rel=0.1)
+    grad = jax.grad(lambda p: jnp.sum(q(p) ** 2))
+    assert xla_flops(grad, state.critic) / (rows * n) == pytest.approx(3 * 2 * c, rel=0.1)
+    flat, unravel = ravel_pytree(state.actor)
+
+    def surrogate(x):
+        return neural.policy_surrogate(pieces.actor, True, unravel(x), own[:, None],
+                                       jnp.zeros((rows, 1, n), jnp.int32),
+                                       jnp.ones((rows, 1, n, m)))
+
+    actor = bench.actor_macs(cfg.hidden, d, a)
+    assert xla_flops(jax.jacrev(surrogate), flat) / (rows * n) == pytest.approx(
+        2 * (1 + 2 * m) * actor, rel=0.1)
