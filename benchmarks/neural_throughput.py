@@ -1,8 +1,9 @@
 """Agent-steps per second of one neural GT-MOAC training iteration on ``cacc-v0``, and of
 MOMAland's MOMAPPO on the same environment's PettingZoo view, in the same run.
 
-Neural GT-MOAC (``default`` preset: κ = 1, central λ, 8 critic passes, hidden width 64, the
-time step as ``t/H``) trains on catch-up platoons of ``n`` vehicles, ``H`` steps, ``B``
+Neural GT-MOAC (each preset of ``--preset``, by default ``default``: κ = 1, central λ, 8
+critic passes, hidden width 64; ``fast``: 2 critic passes, width 32; the time step as
+``t/H``) trains on catch-up platoons of ``n`` vehicles, ``H`` steps, ``B``
 episodes per iteration (:func:`batch_for`: ``B·H·n`` stays near :data:`STEPS_PER_ITERATION`
 at large n, the horizon shortened where one episode alone would pass it:
 :func:`horizon_for`); an iteration is rollout + critic passes + actor step, compiled as one loop of
@@ -21,6 +22,8 @@ per agent-step (over every repeat's updates).
     python -m benchmarks.neural_throughput --json benchmarks/results/neural-throughput.json
     python -m benchmarks.neural_throughput --quick          # n = 8, 100 only, fewer repeats
     python -m benchmarks.neural_throughput --devices 2      # and the largest n on 2 devices
+    python -m benchmarks.neural_throughput --preset default,fast  # rows of both presets
+    python -m benchmarks.neural_throughput --table benchmarks/results/neural-throughput.json
 
 ``--devices N`` also trains the largest n with its agents split over 2, 4, … up to N devices
 (``netmorl train --devices``: :func:`netmorl.algos.sharding.compile_sharded`), the counts
@@ -56,6 +59,33 @@ CHUNK = 2
 PAPER_WEIGHTS = (1.0, 1.0, 0.1, 5.0)
 
 
+def critic_macs(hidden: int, obs_dim: int, others: int, kappa: int, time_width: int,
+                objectives: int, actions: int) -> int:
+    """Multiply-adds of one critic evaluation for one agent (the weight products of (N.2),
+    (N.3)): ``ψ`` d·h, ``ϕ`` over the K−1 padded others (K−1)(d+κ+1)·h, ``ρ`` h², the joint
+    layer (2h+T)·h, the heads h·M·A."""
+    h = hidden
+    return (obs_dim * h + others * (obs_dim + kappa + 1) * h + h * h
+            + (2 * h + time_width) * h + h * objectives * actions)
+
+
+def actor_macs(hidden: int, obs_dim: int, actions: int) -> int:
+    """Multiply-adds of one actor evaluation for one agent: d·h + h² + h·A."""
+    return obs_dim * hidden + hidden * hidden + hidden * actions
+
+
+def flops_per_agent_step(cfg: neural.Config, obs_dim: int, others: int, objectives: int,
+                         actions: int) -> int:
+    """Floating-point operations (2 per multiply-add) of one agent-step of an iteration
+    (discrete actions, τ(t) = t/H): ``critic_passes`` passes of 3 critic evaluations each
+    (forward and backward), 2 evaluations outside them (the targets' values, the
+    advantages); the actor's forward in the rollout and for π, and the Jacobian of (N.6):
+    a forward and M backward passes of 2 evaluations each."""
+    c = critic_macs(cfg.hidden, obs_dim, others, cfg.kappa, 1, objectives, actions)
+    a = actor_macs(cfg.hidden, obs_dim, actions)
+    return 2 * ((3 * cfg.critic_passes + 2) * c + (3 + 2 * objectives) * a)
+
+
 def batch_for(n: int, horizon: int = HORIZON) -> int:
     """Episodes per iteration: 16, fewer where ``16·H·n`` would pass
     :data:`STEPS_PER_ITERATION` (at least 1)."""
@@ -80,13 +110,16 @@ def horizon_for(n: int) -> int:
 
 
 def neural_rate(n: int, repeats: int, horizon: int | None = None,
-                devices: int = 1) -> dict[str, Any]:
-    """Neural GT-MOAC at ``n`` vehicles, the agents split over ``devices`` devices: median
-    agent-steps/s over ``repeats`` chunks."""
+                devices: int = 1, preset: str = "default") -> dict[str, Any]:
+    """Neural GT-MOAC (``preset``) at ``n`` vehicles, the agents split over ``devices``
+    devices: median agent-steps/s over ``repeats`` chunks."""
     horizon = horizon_for(n) if horizon is None else horizon
     env = netmorl.make("cacc-v0", n=n, horizon=horizon)
     batch = batch_for(n, horizon)
-    cfg = neural.preset("default", batch_size=batch, time_input="fraction")
+    cfg = neural.preset(preset, batch_size=batch, time_input="fraction")
+    spec = env.observed_spec
+    flops = flops_per_agent_step(cfg, spec.obs_dim, neural.make_tables(spec, cfg).others.shape[1],
+                                 spec.num_objectives, spec.action_space.size)
     compiled = compile_sharded(neural.ALGORITHM, env, cfg, devices)
     init_key, loop_key = jax.random.split(jax.random.key(0))
     state = compiled.own(compiled.init(init_key))
@@ -102,10 +135,12 @@ def neural_rate(n: int, repeats: int, horizon: int | None = None,
         seconds.append(time.perf_counter() - started)
     steps = CHUNK * batch * horizon * n
     median = statistics.median(seconds)
-    return {"n": n, "devices": devices, "horizon": horizon, "batch_size": batch,
+    return {"preset": preset, "hidden": cfg.hidden, "critic_passes": cfg.critic_passes,
+            "n": n, "devices": devices, "horizon": horizon, "batch_size": batch,
             "agent_steps_per_chunk": steps,
             "chunk_iterations": CHUNK, "seconds": seconds, "first_chunk_s": first_s,
-            "agent_steps_per_s": steps / median, "ns_per_agent_step": 1e9 * median / steps}
+            "agent_steps_per_s": steps / median, "ns_per_agent_step": 1e9 * median / steps,
+            "flops_per_agent_step": flops, "gflops_per_s": flops * steps / median / 1e9}
 
 
 def momappo_rate(repeats: int, extra_updates: int, n: int = 8,
@@ -166,24 +201,52 @@ def split_counts(n: int, devices: int) -> list[int]:
     return [c for c in sorted({*counts, devices}) if 1 < c <= devices and n % c == 0]
 
 
+def check_presets(text: str) -> tuple[str, ...]:
+    """``"default,fast"`` → ``("default", "fast")``; a name that is not a key of
+    :data:`netmorl.algos.neural.PRESETS`, or one given twice, refused."""
+    names = tuple(part.strip() for part in text.split(","))
+    for name in names:
+        if name not in neural.PRESETS:
+            raise ValueError(f"--preset {name!r} is not a neural GT-MOAC preset; choose from "
+                             f"{', '.join(sorted(neural.PRESETS))}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"--preset {text!r} names a preset twice")
+    return names
+
+
+def speedups(rows: list[dict[str, Any]], peer: dict[str, Any]) -> dict[str, float]:
+    """``{preset: agent-steps/s at n = 8 on one device / MOMAPPO's}`` (empty where MOMAPPO
+    was not measured)."""
+    if "agent_steps_per_s" not in peer:
+        return {}
+    return {r["preset"]: r["agent_steps_per_s"] / peer["agent_steps_per_s"]
+            for r in rows if r["n"] == 8 and r["devices"] == 1}
+
+
 def run_benchmark(agents: tuple[int, ...], repeats: int, momappo_repeats: int,
-                  extra_updates: int, devices: int = 1) -> dict[str, Any]:
-    """Every measurement, with the machine's description; with ``devices`` > 1 also the
-    largest n split over :func:`split_counts` devices."""
+                  extra_updates: int, devices: int = 1,
+                  presets: tuple[str, ...] = ("default",)) -> dict[str, Any]:
+    """Every measurement, with the machine's description: each preset at each n (with
+    ``devices`` > 1 also the largest n split over :func:`split_counts` devices), then
+    MOMAPPO."""
     import os
 
-    rows = [neural_rate(n, repeats) for n in agents]
-    rows += [neural_rate(max(agents), repeats, devices=c)
-             for c in split_counts(max(agents), devices)]
+    rows = []
+    for name in presets:
+        rows += [neural_rate(n, repeats, preset=name) for n in agents]
+        rows += [neural_rate(max(agents), repeats, devices=c, preset=name)
+                 for c in split_counts(max(agents), devices)]
     peer = momappo_rate(momappo_repeats, extra_updates)
     report: dict[str, Any] = {
         "cpu_model": cpu_model(), "cpu_count": os.cpu_count(),
         "load_average": list(os.getloadavg()), "jax_backend": jax.default_backend(),
         "jax_version": jax.__version__, "neural": rows, "momappo": peer,
     }
-    at8 = next((r for r in rows if r["n"] == 8 and r["devices"] == 1), None)
-    if at8 is not None and "agent_steps_per_s" in peer:
-        report["speedup_vs_momappo_n8"] = at8["agent_steps_per_s"] / peer["agent_steps_per_s"]
+    ratios = speedups(rows, peer)
+    if ratios:
+        report["speedups_vs_momappo_n8"] = ratios
+    if "default" in ratios:
+        report["speedup_vs_momappo_n8"] = ratios["default"]
     return report
 
 
@@ -191,20 +254,42 @@ def print_report(report: dict[str, Any]) -> None:
     print(f"CPU: {report['cpu_model']} ({report['cpu_count']} cores seen, load average "
           f"{', '.join(f'{v:.1f}' for v in report['load_average'])}), JAX "
           f"{report['jax_version']} on {report['jax_backend']}")
-    print(f"{'learner':<16}{'n':>7}{'dev':>4}{'B':>4}{'H':>5}{'agent-steps/s':>16}"
-          f"{'ns/agent-step':>15}")
+    print(f"{'learner':<16}{'preset':<9}{'n':>7}{'dev':>4}{'B':>4}{'H':>5}"
+          f"{'agent-steps/s':>16}{'ns/agent-step':>15}")
     for r in report["neural"]:
-        print(f"{'neural GT-MOAC':<16}{r['n']:>7}{r.get('devices', 1):>4}{r['batch_size']:>4}"
-              f"{r['horizon']:>5}{r['agent_steps_per_s']:>16.4g}{r['ns_per_agent_step']:>15.4g}")
+        print(f"{'neural GT-MOAC':<16}{r.get('preset', 'default'):<9}{r['n']:>7}"
+              f"{r.get('devices', 1):>4}{r['batch_size']:>4}{r['horizon']:>5}"
+              f"{r['agent_steps_per_s']:>16.4g}{r['ns_per_agent_step']:>15.4g}")
     peer = report["momappo"]
     if "error" in peer:
         print(f"MOMAPPO: not measured ({peer['error']})")
     else:
-        print(f"{'MOMAPPO':<16}{peer['n']:>7}{'1':>4}{'1':>4}{peer['horizon']:>5}"
+        print(f"{'MOMAPPO':<16}{'-':<9}{peer['n']:>7}{'1':>4}{'1':>4}{peer['horizon']:>5}"
               f"{peer['agent_steps_per_s']:>16.4g}{peer['ns_per_agent_step']:>15.4g}")
-    if "speedup_vs_momappo_n8" in report:
-        print(f"neural GT-MOAC / MOMAPPO per agent-step at n = 8: "
-              f"{report['speedup_vs_momappo_n8']:.3g}x")
+    for name, ratio in report.get("speedups_vs_momappo_n8", {}).items():
+        print(f"neural GT-MOAC ({name}) / MOMAPPO per agent-step at n = 8: {ratio:.3g}x")
+
+
+def table(report: dict[str, Any]) -> str:
+    """The markdown table of docs/neural.md (Speed) of a written report: a row per
+    measurement, each one-device n = 8 row with its ratio to MOMAPPO's agent-steps/s."""
+    ratios = report.get("speedups_vs_momappo_n8", {})
+    lines = ["| learner | preset | n | devices | B | H | agent-steps/s | µs per agent-step "
+             "| flops per agent-step | GFlop/s | × MOMAPPO per agent-step |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in report["neural"]:
+        name = r.get("preset", "default")
+        ratio = ratios.get(name) if r["n"] == 8 and r.get("devices", 1) == 1 else None
+        lines.append(f"| neural GT-MOAC | {name} | {r['n']:,} | {r.get('devices', 1)} | "
+                     f"{r['batch_size']} | {r['horizon']} | {r['agent_steps_per_s']:.3g} | "
+                     f"{r['ns_per_agent_step'] / 1e3:.3g} | {r['flops_per_agent_step']:.3g} | "
+                     f"{r['gflops_per_s']:.3g} | {'' if ratio is None else f'{ratio:.3g}'} |")
+    peer = report["momappo"]
+    if "agent_steps_per_s" in peer:
+        lines.append(f"| MOMAPPO | - | {peer['n']} | 1 | 1 | {peer['horizon']} | "
+                     f"{peer['agent_steps_per_s']:.3g} | {peer['ns_per_agent_step'] / 1e3:.3g}"
+                     " | - | - | 1 |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -215,7 +300,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--devices", type=int, default=1,
                         help="also the largest n split over 2, 4, ... up to N devices")
+    parser.add_argument("--preset", default="default",
+                        help="comma-separated neural GT-MOAC presets, each measured at every "
+                             "n (default: default)")
+    parser.add_argument("--table", type=Path, default=None,
+                        help="instead: print the docs table of this written JSON")
     args = parser.parse_args(argv)
+    if args.table is not None:
+        print(table(json.loads(args.table.read_text())))
+        return
     agents = tuple(int(a) for a in args.agents.split(",")) if args.agents else (
         QUICK_AGENTS if args.quick else AGENTS)
     if any(a < 1 for a in agents):
@@ -223,10 +316,11 @@ def main(argv: list[str] | None = None) -> None:
     repeats = args.repeats or (3 if args.quick else 5)
     try:
         devices = check_devices(args.devices)
+        presets = check_presets(args.preset)
     except ValueError as err:
         parser.error(str(err))
     report = run_benchmark(agents, repeats, 1 if args.quick else 3, 2 if args.quick else 4,
-                           devices=devices)
+                           devices=devices, presets=presets)
     print_report(report)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
