@@ -40,8 +40,16 @@ from jax.flatten_util import ravel_pytree
 from netmorl.algos import neural_nets as nets
 from netmorl.algos import runner
 from netmorl.algos.communication import communication
-from netmorl.algos.neural_ops import lambda_returns, merge_steps, polyak
+from netmorl.algos.neural_ops import (
+    batch_entropy,
+    lambda_returns,
+    merge_steps,
+    objective_preference,
+    objective_scale,
+    polyak,
+)
 from netmorl.algos.registry import Algorithm, Update, check_int, check_preference, is_real
+from netmorl.algos.split_gram import split_gram_weights
 from netmorl.algos.truncated_reward import truncated_rewards
 from netmorl.algos.weighting import (
     consensus_average,
@@ -107,6 +115,14 @@ class Config:
     lambda_mode: Literal["central", "consensus", "fixed"] = documented(
         "central", "How the Pareto weights λ are found (N.7)."
     )
+    gram: Literal["batch", "split"] = documented(
+        "batch", "The Gram matrix of the min-norm weights (N.7): ``batch`` from the batch's "
+        "gradients; ``split`` ⟨g_A^m, g_B^m'⟩ of the batch's two halves (N.7s; central λ only)."
+    )
+    entropy_coef: float = documented(
+        0.0, "β ≥ 0, weight of the entropy bonus β ∇H̄ added to the actor's direction (N.8e); "
+        "0 is none."
+    )
     lambda_momentum: float = documented(
         0.1, "η_λ ∈ (0, 1], momentum of the min-norm weights (1 is plain MGDA)."
     )
@@ -141,9 +157,16 @@ class Config:
             raise ValueError(f"target_update must lie in (0, 1], got {self.target_update!r}")
         if not is_real(self.lambda_momentum) or not 0.0 < self.lambda_momentum <= 1.0:
             raise ValueError(f"lambda_momentum must lie in (0, 1], got {self.lambda_momentum!r}")
+        if not is_real(self.entropy_coef) or not (np.isfinite(self.entropy_coef)
+                                                  and self.entropy_coef >= 0):
+            raise ValueError(f"entropy_coef must be a finite number >= 0, got "
+                             f"{self.entropy_coef!r}")
         if not isinstance(self.baseline, bool):
             raise ValueError(f"baseline must be a bool, got {self.baseline!r}")
-        check_choices(self)  # time_input, actor_optimizer, lambda_mode
+        check_choices(self)  # time_input, actor_optimizer, gram, lambda_mode
+        if self.gram == "split" and (self.lambda_mode != "central" or self.batch_size < 2):
+            raise ValueError(f"gram 'split' needs lambda_mode 'central' and batch_size >= 2, "
+                             f"got {self.lambda_mode!r} and {self.batch_size}")
         check_preference(self.preference)
         if self.reward_scale is not None:
             scale = self.reward_scale
@@ -206,29 +229,6 @@ class Tables(NamedTuple):
     preference: jax.Array
 
 
-def _preference(spec: ObservedSpec, cfg: Config) -> np.ndarray:
-    m = spec.num_objectives
-    if cfg.preference is None:
-        return np.full(m, 1.0 / m)
-    if len(cfg.preference) != m:
-        raise ValueError(f"preference {list(cfg.preference)} has {len(cfg.preference)} entries "
-                         f"but the environment has M={m} objectives {list(spec.objectives)}")
-    pref = np.asarray(cfg.preference, np.float64)
-    return pref / pref.sum()
-
-
-def _reward_scale(spec: ObservedSpec, cfg: Config) -> np.ndarray | None:
-    """``[M]`` factors of (N.0), or None; a length other than M refused."""
-    if cfg.reward_scale is None:
-        return None
-    m = spec.num_objectives
-    if len(cfg.reward_scale) != m:
-        raise ValueError(f"reward_scale {list(cfg.reward_scale)} has {len(cfg.reward_scale)} "
-                         f"entries but the environment has M={m} objectives "
-                         f"{list(spec.objectives)}")
-    return np.asarray(cfg.reward_scale, np.float32)
-
-
 def make_tables(spec: ObservedSpec, cfg: Config) -> Tables:
     """The :class:`Tables` of ``spec`` under ``cfg`` (κ and κ_r past the graph's diameter
     refused, as for the tabular GT-MOAC)."""
@@ -240,7 +240,7 @@ def make_tables(spec: ObservedSpec, cfg: Config) -> Tables:
         others=jnp.asarray(others), others_mask=jnp.asarray(mask), hops=jnp.asarray(hops),
         reward_index=jnp.asarray(reward.index), reward_mask=jnp.asarray(reward.mask),
         neighbours=jnp.asarray(neighbours), weights=jnp.asarray(weights, jnp.float32),
-        preference=jnp.asarray(_preference(spec, cfg), jnp.float32),
+        preference=jnp.asarray(objective_preference(spec, cfg.preference), jnp.float32),
     )
 
 
@@ -312,8 +312,8 @@ def learner(spec: ObservedSpec, cfg: Config) -> Learner:
     """The neural GT-MOAC :class:`Learner` of ``spec`` under ``cfg`` (every piece pure)."""
     if not isinstance(cfg, Config):
         raise ValueError(f"cfg must be a neural.Config, got {type(cfg).__name__}")
-    _preference(spec, cfg)
-    scale = _reward_scale(spec, cfg)
+    objective_preference(spec, cfg.preference)
+    scale = objective_scale(spec, cfg.reward_scale)
     n, m, horizon = spec.n, spec.num_objectives, spec.horizon
     space = spec.action_space
     discrete = space.is_discrete
@@ -337,7 +337,8 @@ def learner(spec: ObservedSpec, cfg: Config) -> Learner:
         action = None if discrete else jnp.zeros((1, n, space.size), jnp.float32)
         actor_params = actor.init(actor_key, obs, agents)
         critic_params = critic.init(critic_key, own, others, hops, mask, time, agents, action)
-        lam0 = _preference(spec, cfg) if cfg.lambda_mode == "fixed" else np.full(m, 1.0 / m)
+        lam0 = (objective_preference(spec, cfg.preference) if cfg.lambda_mode == "fixed"
+                else np.full(m, 1.0 / m))
         return State(actor_params, critic_params, tx_actor.init(actor_params),
                      tx_critic.init(critic_params),
                      jnp.broadcast_to(jnp.asarray(lam0, jnp.float32), (n, m)),
@@ -438,6 +439,12 @@ def learner(spec: ObservedSpec, cfg: Config) -> Learner:
         coef = jax.lax.stop_gradient(advantage * discount[:, None, None, :] * alive)
         lam, direction, ps, lam_central = _pareto_direction(tab, state, obs[:-1],
                                                             batch.actions, coef)
+        if cfg.entropy_coef > 0:  # (N.8e): + β ∇_θ H̄
+            bonus = jax.grad(lambda p: batch_entropy(nets.distribution(
+                actor_outputs(actor, p, obs[:-1], agents), discrete).entropy(),
+                merge_steps(alive[..., 0], 1), batch_size))(state.actor)
+            direction = jax.tree_util.tree_map(lambda d, e: d + cfg.entropy_coef * e,
+                                               direction, bonus)
         updates, actor_opt = tx_actor.update(jax.tree_util.tree_map(jnp.negative, direction),
                                              state.actor_opt, state.actor)
         actor_params = optax.apply_updates(state.actor, updates)
@@ -467,6 +474,14 @@ def learner(spec: ObservedSpec, cfg: Config) -> Learner:
 
         if cfg.lambda_mode != "consensus":
             grads = jax.jacrev(surrogate)(flat0, obs, actions, coef)  # [M, P]
+            if cfg.gram == "split":  # (N.7s): the halves' gradients, each its half's mean
+                half = obs.shape[1] // 2
+                half_a, half_b = (jax.jacrev(surrogate)(flat0, obs[:, part], actions[:, part],
+                                                        coef[:, part])
+                                  for part in (slice(0, half), slice(half, 2 * half)))
+                lam, ps, lam_central = split_gram_weights(half_a, half_b, state.lam,
+                                                          cfg.lambda_momentum)
+                return lam, unravel(lam[0] @ grads), ps, lam_central
             lam, ps, lam_central = pareto_weights(grads[:, None, :, None], state.lam, cfg,
                                                   None, tab.preference)
             return lam, unravel(lam[0] @ grads), ps, lam_central
@@ -555,24 +570,9 @@ def parameter_count(spec: ObservedSpec, cfg: Config) -> int:
 def tabulate(state: State, env: Any) -> jax.Array:
     """The actor as GT-MOAC's table: ``theta [n, S, A]`` logits, ``theta[i, s] =`` the logits
     of π(· | one-hot of ``env.observation(s)``, agent i), for a finite NetworkedEnv (so that
-    :mod:`netmorl.exact` evaluates the neural policy exactly)."""
-    spec = env.spec
-    n, num_states = spec.n, spec.num_states
-    grid = jnp.broadcast_to(jnp.arange(num_states)[:, None], (num_states, n))
-    obs = jax.nn.one_hot(env.observation(grid), env.num_observations, dtype=jnp.float32)
-    embed = _embedding_width(state.actor)
-    actor = nets.Actor(_hidden_width(state.actor), n, embed, True, spec.num_actions)
-    logits = nets.apply(actor, state.actor, obs, jnp.arange(n))  # [S, n, A]
-    return jnp.transpose(logits, (1, 0, 2))
-
-
-def _embedding_width(params: Any) -> int:
-    table = params["params"].get("agent_embedding")
-    return 0 if table is None else int(table["embedding"].shape[1])
-
-
-def _hidden_width(params: Any) -> int:
-    return int(params["params"]["Dense_0"]["kernel"].shape[1])
+    :mod:`netmorl.exact` evaluates the neural policy exactly; :func:`~netmorl.algos.
+    neural_nets.table_logits`)."""
+    return nets.table_logits(state.actor, env)
 
 
 def sampled_policy(state: State, env: Any, cfg: Config) -> Callable[[jax.Array, jax.Array],

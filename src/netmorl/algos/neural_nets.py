@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["Actor", "Critic", "apply", "at_action", "distribution", "hop_distances",
-           "time_code"]
+           "table_logits", "time_code"]
 
 
 class Actor(nn.Module):
@@ -124,3 +124,19 @@ def at_action(q: jax.Array, actions: jax.Array) -> jax.Array:
     """``q [..., n, M, A]`` at ``actions [..., n]`` → ``[..., n, M]``."""
     return jnp.einsum("...nma,...na->...nm", q, jax.nn.one_hot(actions, q.shape[-1],
                                                                dtype=q.dtype))
+
+
+def table_logits(params: Any, env: Any) -> jax.Array:
+    """The actor of ``params`` at every local state of a finite NetworkedEnv ``env``:
+    ``[n, S, A]`` logits, row ``[i, s]`` those of π(· | one-hot of ``env.observation(s)``,
+    agent i) (the actor's widths read from ``params``)."""
+    spec = env.spec
+    n, num_states = spec.n, spec.num_states
+    grid = jnp.broadcast_to(jnp.arange(num_states)[:, None], (num_states, n))
+    obs = jax.nn.one_hot(env.observation(grid), env.num_observations, dtype=jnp.float32)
+    table = params["params"].get("agent_embedding")
+    embed = 0 if table is None else int(table["embedding"].shape[1])
+    width = int(params["params"]["Dense_0"]["kernel"].shape[1])
+    logits = apply(Actor(width, n, embed, True, spec.num_actions), params, obs,
+                   jnp.arange(n))  # [S, n, A]
+    return jnp.transpose(logits, (1, 0, 2))

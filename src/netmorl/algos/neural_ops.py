@@ -1,5 +1,6 @@
 """Pure array operations of neural GT-MOAC (docs/neural.md): the λ-return targets (N.4), the
-target critic's Polyak step (N.5a), and merging the step and episode axes for the networks."""
+target critic's Polyak step (N.5a), the batch's mean policy entropy (N.8e), merging the step
+and episode axes for the networks, and the per-objective preference and reward factors."""
 
 from __future__ import annotations
 
@@ -7,8 +8,12 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["lambda_returns", "merge_steps", "polyak"]
+from netmorl.envs.observed import ObservedSpec
+
+__all__ = ["batch_entropy", "lambda_returns", "merge_steps", "objective_preference",
+           "objective_scale", "polyak"]
 
 
 def lambda_returns(rewards_bar: jax.Array, values: jax.Array, gamma: jax.Array,
@@ -47,3 +52,41 @@ def polyak(target: Any, online: Any, tau: float) -> Any:
     """The target critic's step (N.5a): ``w̄ ← (1 − τ) w̄ + τ w``, leaf by leaf."""
     return jax.tree_util.tree_map(lambda old, new: (1.0 - tau) * old + tau * new,
                                   target, online)
+
+
+def batch_entropy(entropy: jax.Array, alive: jax.Array, batch_size: int) -> jax.Array:
+    """``H̄ = (1/(Bn)) Σ_{t,b,i} alive_{t,b,i} H(π(·|o_i(t)))`` (N.8e): the policy's entropy
+    summed over the steps an agent is alive, averaged over episodes and agents.
+
+    Args:
+        entropy: ``[R, n]`` the entropies of the rows' policies (any leading shape with
+            ``n`` last); alive: the same shape, 0/1; batch_size: ``B``.
+    """
+    return jnp.sum(entropy * alive) / (batch_size * entropy.shape[-1])
+
+
+def objective_preference(spec: ObservedSpec, preference: tuple[float, ...] | None
+                         ) -> np.ndarray:
+    """``[M]`` the fixed-mode λ: ``preference`` normalised, or uniform for None; a length
+    other than M refused."""
+    m = spec.num_objectives
+    if preference is None:
+        return np.full(m, 1.0 / m)
+    if len(preference) != m:
+        raise ValueError(f"preference {list(preference)} has {len(preference)} entries "
+                         f"but the environment has M={m} objectives {list(spec.objectives)}")
+    pref = np.asarray(preference, np.float64)
+    return pref / pref.sum()
+
+
+def objective_scale(spec: ObservedSpec, reward_scale: tuple[float, ...] | None
+                    ) -> np.ndarray | None:
+    """``[M]`` factors c_m of (N.0), or None; a length other than M refused."""
+    if reward_scale is None:
+        return None
+    m = spec.num_objectives
+    if len(reward_scale) != m:
+        raise ValueError(f"reward_scale {list(reward_scale)} has {len(reward_scale)} "
+                         f"entries but the environment has M={m} objectives "
+                         f"{list(spec.objectives)}")
+    return np.asarray(reward_scale, np.float32)

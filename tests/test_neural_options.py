@@ -1,0 +1,147 @@
+"""Neural GT-MOAC's split-batch Gram (N.7s) and entropy bonus (N.8e), each against its
+formula written out here (docs/neural.md)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+from netmorl import graphs
+from netmorl.algos import neural
+from netmorl.algos import neural_nets as nets
+from netmorl.envs.observed import ActionSpace, ObservedSpec, Rollout
+from netmorl.mo import min_norm_weights
+
+
+def spec_of(n: int = 4) -> ObservedSpec:
+    return ObservedSpec(n=n, graph=graphs.line(n), objectives=("a", "b"), horizon=4,
+                        gamma=np.array([0.9, 1.0]), obs_dim=3,
+                        action_space=ActionSpace.discrete(2))
+
+
+def random_rollout(spec: ObservedSpec, batch: int, key: jax.Array) -> Rollout:
+    keys = jax.random.split(key, 4)
+    horizon, n, m = spec.horizon, spec.n, spec.num_objectives
+    codes = jax.random.randint(keys[0], (horizon + 1, batch, n), 0, spec.obs_dim)
+    return Rollout(obs=jax.nn.one_hot(codes, spec.obs_dim, dtype=jnp.float32),
+                   actions=jax.random.randint(keys[1], (horizon, batch, n), 0,
+                                              spec.action_space.size),
+                   rewards=jax.random.normal(keys[2], (horizon, batch, n, m)),
+                   alive=jax.random.uniform(keys[3], (horizon, batch, n)) < 0.8)
+
+
+def log_policy(pieces, flat, unravel, obs, n):
+    return jnp.log(jax.nn.softmax(nets.apply(pieces.actor, unravel(flat), obs, jnp.arange(n))))
+
+
+def objective_gradients(pieces, state, after, batch, spec, episodes):
+    """``[M, P]`` (N.6) over the episodes ``episodes`` of the batch (their mean), under the
+    refitted critic, one objective at a time."""
+    horizon, n = spec.horizon, spec.n
+    obs = batch.obs[:-1]
+    t = jnp.broadcast_to(jnp.arange(horizon)[:, None, None], obs.shape[:-1])
+    own, others, hops, mask = neural.critic_inputs(pieces.tables, obs)
+    q = nets.apply(pieces.critic, after.critic, own, others, hops, mask,
+                   nets.time_code(t, horizon, "one-hot"), jnp.arange(n))
+    probs = jax.nn.softmax(nets.apply(pieces.actor, state.actor, obs, jnp.arange(n)), -1)
+    advantage = nets.at_action(q, batch.actions) - jnp.einsum("...nma,...na->...nm", q, probs)
+    flat, unravel = ravel_pytree(state.actor)
+    taken = jax.nn.one_hot(batch.actions, spec.action_space.size)
+    rows = []
+    for m, gamma in enumerate(spec.gamma):
+        coef = advantage[..., m] * gamma ** jnp.arange(horizon)[:, None, None] * batch.alive
+        rows.append(jax.grad(lambda f, c=coef: jnp.sum(
+            (log_policy(pieces, f, unravel, obs, n) * taken * c[..., None])[:, episodes])
+            / len(episodes))(flat))
+    return np.stack(rows)
+
+
+def psd_cross_gram(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``Π_PSD(½ (A Bᵀ + B Aᵀ))`` by an eigendecomposition in float64."""
+    cross = a.astype(np.float64) @ b.astype(np.float64).T
+    values, vectors = np.linalg.eigh(0.5 * (cross + cross.T))
+    return (vectors * np.maximum(values, 0.0)) @ vectors.T
+
+
+def test_split_gram_weights_the_halves_and_steps_along_the_whole_batch():
+    # (N.7s): λ' = (1 − η) λ + η minnorm(Π_PSD(½(F_A F_Bᵀ + F_B F_Aᵀ))), F_A and F_B the
+    # gradients of episodes 0…2 and 3…5; the plain step is lr · Σ_m λ'_m g^m of all 7.
+    spec = spec_of()
+    cfg = neural.preset("default", batch_size=7, critic_passes=8, critic_lr=0.05, hidden=8,
+                        gram="split",
+                        actor_optimizer="sgd", actor_lr=0.5, max_grad_norm=1e6,
+                        lambda_momentum=0.6)
+    pieces = neural.learner(spec, cfg)
+    state = pieces.init(jax.random.key(0))
+    state = state._replace(lam=jnp.broadcast_to(jnp.array([0.2, 0.8]), state.lam.shape))
+    batch = random_rollout(spec, cfg.batch_size, jax.random.key(3))
+    # Conflicting objectives (b ≈ −a), so that the min-norm weights are inside the simplex.
+    rewards = batch.rewards
+    batch = batch._replace(rewards=jnp.stack([rewards[..., 0],
+                                              0.5 * rewards[..., 1] - rewards[..., 0]], -1))
+    after, _ = jax.jit(pieces.learn)(state, batch, jax.random.key(2))
+    half_a = objective_gradients(pieces, state, after, batch, spec, [0, 1, 2])
+    half_b = objective_gradients(pieces, state, after, batch, spec, [3, 4, 5])
+    whole = objective_gradients(pieces, state, after, batch, spec, list(range(7)))
+    gram = psd_cross_gram(half_a, half_b)
+    lam = 0.4 * np.array([0.2, 0.8]) + 0.6 * np.asarray(min_norm_weights(jnp.asarray(gram)))
+    np.testing.assert_allclose(after.lam, np.broadcast_to(lam, (spec.n, 2)), rtol=1e-4,
+                               atol=1e-6)
+    moved = ravel_pytree(after.actor)[0] - ravel_pytree(state.actor)[0]
+    np.testing.assert_allclose(moved, 0.5 * (lam @ whole), rtol=2e-4, atol=1e-7)
+    # The batch Gram gives other weights on the same data (the check is informative).
+    plain = neural.learner(spec, neural.preset("default", **{
+        **{f: getattr(cfg, f) for f in ("batch_size", "critic_passes", "critic_lr", "hidden",
+                                        "actor_optimizer", "actor_lr", "max_grad_norm",
+                                        "lambda_momentum")}}))
+    other, _ = jax.jit(plain.learn)(state, batch, jax.random.key(2))
+    assert float(jnp.max(jnp.abs(other.lam - after.lam))) > 1e-3
+    assert 0.01 < float(after.lam[0, 0]) - 0.4 * 0.2 < 0.59  # λ̂ inside the simplex
+
+
+def test_entropy_bonus_adds_beta_times_the_gradient_of_the_batch_entropy():
+    # (N.8e): θ' − θ = lr (Σ_m λ_m g^m + β ∇_θ H̄), H̄ = (1/(Bn)) Σ alive · (−Σ_a π log π).
+    spec = spec_of()
+    beta, lr = 0.3, 0.5
+    cfg = neural.preset("default", batch_size=3, critic_passes=1, hidden=8,
+                        actor_optimizer="sgd", actor_lr=lr, max_grad_norm=1e6,
+                        lambda_mode="fixed", preference=(1.0, 3.0), entropy_coef=beta)
+    pieces = neural.learner(spec, cfg)
+    state = pieces.init(jax.random.key(0))
+    # A non-uniform first policy: at θ = 0's uniform policy ∇H̄ = 0 and the check says nothing.
+    state = state._replace(actor=jax.tree_util.tree_map(
+        lambda x: x + 0.5 * jax.random.normal(jax.random.key(7), x.shape), state.actor))
+    batch = random_rollout(spec, cfg.batch_size, jax.random.key(1))
+    after, _ = jax.jit(pieces.learn)(state, batch, jax.random.key(2))
+    flat, unravel = ravel_pytree(state.actor)
+    obs = batch.obs[:-1]
+
+    def entropy(f):
+        log_p = log_policy(pieces, f, unravel, obs, spec.n)
+        per_agent = -jnp.sum(jnp.exp(log_p) * log_p, axis=-1)  # [H, B, n]
+        return jnp.sum(per_agent * batch.alive) / (cfg.batch_size * spec.n)
+
+    bonus = np.asarray(jax.grad(entropy)(flat))
+    assert np.linalg.norm(bonus) > 1e-3
+    grads = objective_gradients(pieces, state, after, batch, spec, [0, 1, 2])
+    moved = ravel_pytree(after.actor)[0] - flat
+    np.testing.assert_allclose(moved, lr * (np.array([0.25, 0.75]) @ grads + beta * bonus),
+                               rtol=2e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize(("field", "value"), [("entropy_coef", -0.1),
+                                              ("entropy_coef", float("inf")),
+                                              ("gram", "halves")])
+def test_bad_option_values_raise_one_line_errors_naming_them(field, value):
+    with pytest.raises(ValueError) as err:
+        neural.preset("default", **{field: value})
+    assert field in str(err.value) and "\n" not in str(err.value)
+
+
+def test_split_gram_needs_central_weights_and_two_episodes():
+    for bad in ({"lambda_mode": "consensus"}, {"batch_size": 1}):
+        with pytest.raises(ValueError, match="gram 'split'"):
+            neural.preset("default", gram="split", **bad)
