@@ -7,7 +7,10 @@ exact J, its gap to the shipped reference front, the mean entropy of its local p
 ``(1/(nS)) Σ_{i,s} H(π_i(·|s))`` and the chunk's mean Pareto weights λ and TD error:
 
     python -m benchmarks.neural_exact_trace --network 5-5-5-3 --seeds 0 3 5 8 \\
-        --iterations 300 --every 20 --json benchmarks/results/neural-exact-trace.json
+        --iterations 240 --every 10 --json benchmarks/results/neural-exact-trace.json
+    python -m benchmarks.neural_exact_trace --table benchmarks/results/neural-exact-trace.json
+
+(the second prints docs/neural.md's table of the first's JSON and runs nothing).
 """
 
 from __future__ import annotations
@@ -71,6 +74,24 @@ def trace(algorithm: Any, env: Any, cfg: Any, keys: jax.Array, iterations: int, 
     return records
 
 
+#: The iterations the docs' table shows.
+TABLE_ITERATIONS = (0, 20, 50, 100, 150, 240)
+
+
+def trace_table(results: dict[str, Any]) -> str:
+    """The markdown table of docs/neural.md: per algorithm and seed, the exact gap and the
+    mean entropy at :data:`TABLE_ITERATIONS`, and the final J."""
+    lines = ["| learner | seed | " + " | ".join(f"gap, H at {t}" for t in TABLE_ITERATIONS)
+             + " | final J |", "|---|---|" + "---|" * len(TABLE_ITERATIONS) + "---|"]
+    for name, records in results["traces"].items():
+        for seed, rows in zip(results["seeds"], records, strict=True):
+            at = {row["iteration"]: row for row in rows}
+            cells = [f"{at[t]['gap']:+.3f}, {at[t]['entropy']:.2f}" for t in TABLE_ITERATIONS]
+            final = ", ".join(f"{x:.2f}" for x in rows[-1]["J"])
+            lines.append(f"| {name} | {seed} | " + " | ".join(cells) + f" | ({final}) |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--network", default="5-5-5-3")
@@ -83,8 +104,14 @@ def main(argv: list[str] | None = None) -> None:
                         metavar="FIELD=VALUE", help="a neural config override")
     parser.add_argument("--algorithms", nargs="+", default=["neural", "gtmoac"],
                         choices=["neural", "gtmoac"])
-    parser.add_argument("--json", type=Path, required=True)
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--table", type=Path, help="print the table of this JSON, run nothing")
     args = parser.parse_args(argv)
+    if args.table is not None:
+        print(trace_table(json.loads(args.table.read_text())))
+        return
+    if args.json is None:
+        parser.error("--json is required unless --table is given")
     env = netmorl.make("robot-paths-v0", network=args.network)
     evaluator = exact.evaluator(env)
     front = find_reference("robot-paths-v0", env.kwargs)

@@ -103,14 +103,16 @@ def test_split_gram_weights_the_halves_and_steps_along_the_whole_batch():
 
 
 def test_entropy_bonus_adds_beta_times_the_gradient_of_the_batch_entropy():
-    # (N.8e): θ' − θ = lr (Σ_m λ_m g^m + β ∇_θ H̄), H̄ = (1/(Bn)) Σ alive · (−Σ_a π log π).
+    # (N.8e): θ' − θ = lr (Σ_m λ_m g^m + β ρ^t ∇_θ H̄), H̄ = (1/(Bn)) Σ alive · H(π), at the
+    # iteration t = 3.
     spec = spec_of()
-    beta, lr = 0.3, 0.5
+    beta, rho, lr = 0.3, 0.5, 0.5
     cfg = neural.preset("default", batch_size=3, critic_passes=1, hidden=8,
                         actor_optimizer="sgd", actor_lr=lr, max_grad_norm=1e6,
-                        lambda_mode="fixed", preference=(1.0, 3.0), entropy_coef=beta)
+                        lambda_mode="fixed", preference=(1.0, 3.0), entropy_coef=beta,
+                        entropy_decay=rho)
     pieces = neural.learner(spec, cfg)
-    state = pieces.init(jax.random.key(0))
+    state = pieces.init(jax.random.key(0))._replace(step=jnp.asarray(3, jnp.int32))
     # A non-uniform first policy: at θ = 0's uniform policy ∇H̄ = 0 and the check says nothing.
     state = state._replace(actor=jax.tree_util.tree_map(
         lambda x: x + 0.5 * jax.random.normal(jax.random.key(7), x.shape), state.actor))
@@ -128,12 +130,13 @@ def test_entropy_bonus_adds_beta_times_the_gradient_of_the_batch_entropy():
     assert np.linalg.norm(bonus) > 1e-3
     grads = objective_gradients(pieces, state, after, batch, spec, [0, 1, 2])
     moved = ravel_pytree(after.actor)[0] - flat
-    np.testing.assert_allclose(moved, lr * (np.array([0.25, 0.75]) @ grads + beta * bonus),
+    np.testing.assert_allclose(moved, lr * (np.array([0.25, 0.75]) @ grads + beta * rho**3 * bonus),
                                rtol=2e-4, atol=1e-6)
 
 
 @pytest.mark.parametrize(("field", "value"), [("entropy_coef", -0.1),
                                               ("entropy_coef", float("inf")),
+                                              ("entropy_decay", 0.0), ("entropy_decay", 1.5),
                                               ("gram", "halves")])
 def test_bad_option_values_raise_one_line_errors_naming_them(field, value):
     with pytest.raises(ValueError) as err:
@@ -145,3 +148,30 @@ def test_split_gram_needs_central_weights_and_two_episodes():
     for bad in ({"lambda_mode": "consensus"}, {"batch_size": 1}):
         with pytest.raises(ValueError, match="gram 'split'"):
             neural.preset("default", gram="split", **bad)
+
+
+def test_trace_mean_entropy_against_closed_forms():
+    from benchmarks.neural_exact_trace import mean_entropy
+
+    # Uniform rows have entropy log A; a row with logits (0, log 3) has π = (1/4, 3/4).
+    uniform = np.zeros((2, 5, 4))
+    assert mean_entropy(uniform) == pytest.approx(np.log(4))
+    two = np.zeros((1, 2, 2))
+    two[0, 1] = [0.0, np.log(3.0)]
+    expected = 0.5 * (np.log(2) - (0.25 * np.log(0.25) + 0.75 * np.log(0.75)))
+    assert mean_entropy(two) == pytest.approx(expected, rel=1e-12)
+    assert mean_entropy(np.array([[[0.0, 800.0]]])) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_docs_trace_table_is_generated_from_the_trace_json():
+    import json
+    from pathlib import Path
+
+    from benchmarks.neural_exact_trace import trace_table
+
+    root = Path(__file__).resolve().parent.parent
+    page = (root / "docs" / "neural.md").read_text()
+    block = page.split("<!-- neural-exact-trace -->\n", 1)[1].split(
+        "<!-- /neural-exact-trace -->", 1)[0].strip()
+    results = json.loads((root / "benchmarks/results/neural-exact-trace.json").read_text())
+    assert block == trace_table(results)

@@ -120,8 +120,12 @@ class Config:
         "gradients; ``split`` ⟨g_A^m, g_B^m'⟩ of the batch's two halves (N.7s; central λ only)."
     )
     entropy_coef: float = documented(
-        0.0, "β ≥ 0, weight of the entropy bonus β ∇H̄ added to the actor's direction (N.8e); "
-        "0 is none."
+        0.0, "β ≥ 0, weight of the entropy bonus β ρ^t ∇H̄ added to the actor's direction "
+        "(N.8e) at iteration t; 0 is none."
+    )
+    entropy_decay: float = documented(
+        1.0, "ρ ∈ (0, 1], per-iteration factor of the entropy bonus's weight β ρ^t (N.8e); 1 "
+        "keeps it constant."
     )
     lambda_momentum: float = documented(
         0.1, "η_λ ∈ (0, 1], momentum of the min-norm weights (1 is plain MGDA)."
@@ -157,10 +161,11 @@ class Config:
             raise ValueError(f"target_update must lie in (0, 1], got {self.target_update!r}")
         if not is_real(self.lambda_momentum) or not 0.0 < self.lambda_momentum <= 1.0:
             raise ValueError(f"lambda_momentum must lie in (0, 1], got {self.lambda_momentum!r}")
-        if not is_real(self.entropy_coef) or not (np.isfinite(self.entropy_coef)
-                                                  and self.entropy_coef >= 0):
-            raise ValueError(f"entropy_coef must be a finite number >= 0, got "
-                             f"{self.entropy_coef!r}")
+        beta = self.entropy_coef
+        if not is_real(beta) or not (np.isfinite(beta) and beta >= 0):
+            raise ValueError(f"entropy_coef must be a finite number >= 0, got {beta!r}")
+        if not is_real(self.entropy_decay) or not 0.0 < self.entropy_decay <= 1.0:
+            raise ValueError(f"entropy_decay must lie in (0, 1], got {self.entropy_decay!r}")
         if not isinstance(self.baseline, bool):
             raise ValueError(f"baseline must be a bool, got {self.baseline!r}")
         check_choices(self)  # time_input, actor_optimizer, gram, lambda_mode
@@ -443,8 +448,8 @@ def learner(spec: ObservedSpec, cfg: Config) -> Learner:
             bonus = jax.grad(lambda p: batch_entropy(nets.distribution(
                 actor_outputs(actor, p, obs[:-1], agents), discrete).entropy(),
                 merge_steps(alive[..., 0], 1), batch_size))(state.actor)
-            direction = jax.tree_util.tree_map(lambda d, e: d + cfg.entropy_coef * e,
-                                               direction, bonus)
+            beta = cfg.entropy_coef * cfg.entropy_decay ** state.step.astype(jnp.float32)
+            direction = jax.tree_util.tree_map(lambda d, e: d + beta * e, direction, bonus)
         updates, actor_opt = tx_actor.update(jax.tree_util.tree_map(jnp.negative, direction),
                                              state.actor_opt, state.actor)
         actor_params = optax.apply_updates(state.actor, updates)
