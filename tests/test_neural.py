@@ -41,7 +41,8 @@ def spec_of(n: int, obs_dim: int = 3, actions: int = 2) -> ObservedSpec:
      ("lambda_momentum", 0.0), ("lambda_mode", "vote"), ("time_input", "clock"),
      ("baseline", 1), ("preference", (1.0, -1.0)), ("consensus_rounds", -1),
      ("actor_optimizer", "rmsprop"), ("target_update", 0.0), ("target_update", 1.5),
-     ("reward_scale", (1.0, 0.0)), ("reward_scale", (float("inf"),)), ("reward_scale", ())],
+     ("reward_scale", (1.0, 0.0)), ("reward_scale", (float("inf"),)), ("reward_scale", ()),
+     ("reward_scale", "mean")],
 )
 def test_bad_config_values_raise_one_line_errors_naming_them(field, value):
     with pytest.raises(ValueError) as err:
@@ -314,6 +315,66 @@ def test_reward_scale_learns_from_scaled_rewards_and_reports_the_env_units():
     assert not np.allclose(ravel_pytree(other.critic)[0], ravel_pytree(after.critic)[0])
     with pytest.raises(ValueError, match=r"reward_scale .* M=2"):
         neural.learner(spec, neural.preset("default", reward_scale=(1.0, 2.0, 3.0)))
+
+
+def test_auto_reward_scale_against_its_formula():
+    # (N.0a): c_m = 1/σ_m, σ_m the standard deviation over the steps at which an agent acted,
+    # by a loop over those entries; 1 for an objective constant over the batch or no data.
+    key = jax.random.key(5)
+    rewards = 3.0 * jax.random.normal(key, (4, 2, 3, 3)) + 7.0
+    rewards = rewards.at[..., 2].set(-4.0)  # constant: σ = 0
+    alive = jax.random.uniform(jax.random.key(6), (4, 2, 3)) < 0.6
+    got = np.asarray(neural.auto_reward_scale(rewards, alive))
+    r, a = np.asarray(rewards, np.float64), np.asarray(alive)
+    for m in range(2):
+        values = [r[t, b, i, m] for t, b, i in np.ndindex(*a.shape) if a[t, b, i]]
+        np.testing.assert_allclose(got[m], 1.0 / np.std(values), rtol=1e-5)
+    assert got[2] == 1.0 and got.dtype == np.float32
+    np.testing.assert_array_equal(neural.auto_reward_scale(rewards, alive & False), 1.0)
+
+
+@pytest.mark.slow
+def test_auto_reward_scale_is_fixed_by_the_first_batch_and_undoes_a_rescale():
+    # "auto" learns as the explicit factors it computes from the first batch, holds them
+    # afterwards, and so learns the same from rewards with one objective times k.
+    spec = spec_of(4)
+    base = dict(batch_size=3, critic_passes=2, hidden=8)
+    auto = neural.learner(spec, neural.preset("default", reward_scale="auto", **base))
+    state = auto.init(jax.random.key(0))
+    first, second = (random_rollout(spec, 3, jax.random.key(k)) for k in (1, 2))
+    second = second._replace(rewards=5.0 * second.rewards)  # other statistics
+    learn = jax.jit(auto.learn)
+    after, metrics = learn(state, first, jax.random.key(3))
+    factors = np.asarray(neural.auto_reward_scale(first.rewards, first.alive))
+    np.testing.assert_array_equal(after.reward_scale, factors)
+    np.testing.assert_array_equal(metrics["reward_scale"], factors)
+    explicit = neural.learner(spec, neural.preset("default", reward_scale=tuple(
+        float(c) for c in factors), **base))
+    expected, _ = jax.jit(explicit.learn)(state._replace(reward_scale=None), first,
+                                          jax.random.key(3))
+    np.testing.assert_allclose(ravel_pytree(after.actor)[0], ravel_pytree(expected.actor)[0],
+                               rtol=1e-5, atol=1e-7)
+    later, _ = learn(after, second, jax.random.key(4))
+    np.testing.assert_array_equal(later.reward_scale, factors)  # held, not refitted
+
+    k = jnp.asarray([1e3, 1.0], jnp.float32)
+    times_k = [b._replace(rewards=b.rewards * k) for b in (first, second)]
+    after_k, metrics_k = learn(state, times_k[0], jax.random.key(3))
+    later_k, _ = learn(after_k, times_k[1], jax.random.key(4))
+    np.testing.assert_allclose(np.asarray(after_k.reward_scale) * np.asarray(k), factors,
+                               rtol=1e-5)
+    for ours, theirs in ((later_k.actor, later.actor), (later_k.critic, later.critic)):
+        np.testing.assert_allclose(ravel_pytree(ours)[0], ravel_pytree(theirs)[0],
+                                   rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(later_k.lam, later.lam, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(metrics_k["J_sample"], np.asarray(metrics["J_sample"]) *
+                               np.asarray(k), rtol=1e-5)  # reported in the env's units
+    # Without "auto" the rescale changes what is learnt (the check above is not vacuous).
+    plain = jax.jit(neural.learner(spec, neural.preset("default", **base)).learn)
+    plain_state = state._replace(reward_scale=None)
+    one, _ = plain(plain_state, first, jax.random.key(3))
+    one_k, _ = plain(plain_state, times_k[0], jax.random.key(3))
+    assert not np.allclose(ravel_pytree(one.critic)[0], ravel_pytree(one_k.critic)[0])
 
 
 def test_plain_actor_step_and_target_critic_against_their_formulas():

@@ -40,7 +40,14 @@ from jax.flatten_util import ravel_pytree
 from netmorl.algos import neural_nets as nets
 from netmorl.algos import runner
 from netmorl.algos.communication import communication
-from netmorl.algos.neural_ops import lambda_returns, merge_steps, polyak
+from netmorl.algos.neural_ops import (
+    actor_outputs,
+    auto_reward_scale,
+    lambda_returns,
+    merge_steps,
+    policy_surrogate,
+    polyak,
+)
 from netmorl.algos.registry import Algorithm, Update, check_int, check_preference, is_real
 from netmorl.algos.truncated_reward import truncated_rewards
 from netmorl.algos.weighting import (
@@ -56,7 +63,7 @@ from netmorl.rollout import discounted_returns
 
 __all__ = [
     "ALGORITHM", "PRESETS", "Config", "CriticRows", "Learner", "State", "Tables",
-    "actor_outputs", "bind", "communication_counts", "critic_inputs", "init",
+    "actor_outputs", "auto_reward_scale", "bind", "communication_counts", "critic_inputs", "init",
     "lambda_returns", "learner", "make_tables", "make_train", "make_train_seeds",
     "make_update", "merge_steps", "parameter_count", "policy_surrogate", "polyak", "preset",
     "rollout", "tabulate", "train",
@@ -118,10 +125,12 @@ class Config:
         "None is uniform.",
         implies={"lambda_mode": "fixed"},
     )
-    reward_scale: tuple[float, ...] | None = documented(
+    reward_scale: tuple[float, ...] | Literal["auto"] | None = documented(
         None, "Per-objective factors c_m of the rewards the critic and the actor learn from "
-        "(N.0), for objectives in very different units; J and every reported objective stay "
-        "in the environment's units. None is 1 for every objective.",
+        "(N.0), for objectives in very different units; \"auto\": c_m = 1/σ_m, σ_m the standard "
+        "deviation of objective m's rewards in the first iteration's batch, held for the run "
+        "(N.0a). J and every reported objective stay in the environment's units. None is 1 "
+        "for every objective.",
     )
 
     def __post_init__(self) -> None:
@@ -145,13 +154,12 @@ class Config:
             raise ValueError(f"baseline must be a bool, got {self.baseline!r}")
         check_choices(self)  # time_input, actor_optimizer, lambda_mode
         check_preference(self.preference)
-        if self.reward_scale is not None:
-            scale = self.reward_scale
-            if (not isinstance(scale, tuple) or not scale or not all(is_real(c) for c in scale)
-                    or not all(np.isfinite(c) and c > 0 for c in scale)):
-                raise ValueError(
-                    f"reward_scale must be a non-empty tuple of finite numbers > 0, got "
-                    f"{scale!r}")
+        scale = self.reward_scale
+        if scale is not None and scale != "auto" and (
+                not isinstance(scale, tuple) or not scale or not all(is_real(c) for c in scale)
+                or not all(np.isfinite(c) and c > 0 for c in scale)):
+            raise ValueError(f"reward_scale must be 'auto' or a non-empty tuple of finite "
+                             f"numbers > 0, got {scale!r}")
 
     @property
     def reward_radius(self) -> int:
@@ -174,7 +182,8 @@ PRESETS: dict[str, Config] = {
 # ---- state -----------------------------------------------------------------------------------
 class State(NamedTuple):
     """Learner state: parameter pytrees and their optimiser states, λ ``[n, M]``, the step,
-    and the target critic's parameters (None unless ``target_update < 1``)."""
+    the target critic's parameters (None unless ``target_update < 1``) and the ``[M]``
+    factors of ``reward_scale="auto"`` (N.0a; None otherwise, ones before the first batch)."""
 
     actor: Any
     critic: Any
@@ -183,6 +192,7 @@ class State(NamedTuple):
     lam: jax.Array
     step: jax.Array
     target_critic: Any = None
+    reward_scale: Any = None
 
 
 class Tables(NamedTuple):
@@ -218,8 +228,9 @@ def _preference(spec: ObservedSpec, cfg: Config) -> np.ndarray:
 
 
 def _reward_scale(spec: ObservedSpec, cfg: Config) -> np.ndarray | None:
-    """``[M]`` factors of (N.0), or None; a length other than M refused."""
-    if cfg.reward_scale is None:
+    """``[M]`` fixed factors of (N.0), or None (also for "auto", whose factors the state
+    holds); a length other than M refused."""
+    if cfg.reward_scale is None or cfg.reward_scale == "auto":
         return None
     m = spec.num_objectives
     if len(cfg.reward_scale) != m:
@@ -286,34 +297,12 @@ def critic_inputs(tables: Tables, obs: jax.Array) -> tuple[jax.Array, jax.Array,
     return obs, jnp.take(obs, tables.others, axis=-2), tables.hops, tables.others_mask
 
 
-def policy_surrogate(actor: nets.Actor, discrete: bool, params: Any, obs: jax.Array,
-                     actions: jax.Array, coef: jax.Array, agent: jax.Array | None = None
-                     ) -> jax.Array:
-    """``L^m(θ) = (1/B) Σ_{t,b,i} coef[t,b,i,m] log π_θ(a_i | o_i)`` (N.6): ``[M]``, whose
-    gradient in θ is the actor gradient when ``coef = γ_m^t alive (Q̂ − b)``.
-
-    obs ``[H, B, n, d]``, actions ``[H, B, n(, k)]``, coef ``[H, B, n, M]``; agent: ``[n]``
-    the agents' ids (default ``0 … n−1``).
-    """
-    agent = jnp.arange(obs.shape[-2]) if agent is None else agent
-    dist = nets.distribution(actor_outputs(actor, params, obs, agent), discrete)
-    log_prob = dist.log_prob(merge_steps(actions, 1 if discrete else 2))  # [R, n]
-    return jnp.einsum("rn,rnm->m", log_prob, merge_steps(coef, 2)) / obs.shape[1]
-
-
-def actor_outputs(actor: nets.Actor, params: Any, obs: jax.Array, agent: jax.Array) -> Any:
-    """The actor on ``obs [..., n, d]`` with the leading axes merged (:func:`merge_steps`):
-    logits ``[R, n, A]`` or ``(mean, log_std)`` each ``[R, n, k]``, ``R`` the product of the
-    leading axes."""
-    return nets.apply(actor, params, merge_steps(obs, 2), agent)
-
-
 def learner(spec: ObservedSpec, cfg: Config) -> Learner:
     """The neural GT-MOAC :class:`Learner` of ``spec`` under ``cfg`` (every piece pure)."""
     if not isinstance(cfg, Config):
         raise ValueError(f"cfg must be a neural.Config, got {type(cfg).__name__}")
     _preference(spec, cfg)
-    scale = _reward_scale(spec, cfg)
+    scale, auto = _reward_scale(spec, cfg), cfg.reward_scale == "auto"
     n, m, horizon = spec.n, spec.num_objectives, spec.horizon
     space = spec.action_space
     discrete = space.is_discrete
@@ -342,7 +331,8 @@ def learner(spec: ObservedSpec, cfg: Config) -> Learner:
                      tx_critic.init(critic_params),
                      jnp.broadcast_to(jnp.asarray(lam0, jnp.float32), (n, m)),
                      jnp.zeros((), jnp.int32),
-                     critic_params if cfg.target_update < 1.0 else None)
+                     critic_params if cfg.target_update < 1.0 else None,
+                     jnp.ones(m, jnp.float32) if auto else None)
 
     def act(actor_params: Any, obs: jax.Array, key: jax.Array) -> jax.Array:
         dist = nets.distribution(actor_outputs(actor, actor_params, obs, agents), discrete)
@@ -391,8 +381,12 @@ def learner(spec: ObservedSpec, cfg: Config) -> Learner:
         actions = merge_steps(batch.actions, trail)  # [H·B, n(, k)]
         steps_t = jnp.broadcast_to(jnp.arange(horizon + 1)[:, None], obs.shape[:2])
         rows = critic_rows(tab, obs[:-1], steps_t[:-1])  # t = 0 … H−1, gathered once
-        # (N.0): the rewards learnt from, c_m r_i^m (J_sample below stays in the env's units).
-        learnt = batch.rewards if scale is None else batch.rewards * jnp.asarray(scale)
+        # (N.0): the rewards learnt from, c_m r_i^m (J_sample below stays in the env's units);
+        # (N.0a): "auto" fixes c from the first batch (step 0) and holds it.
+        factors = (jnp.where(state.step == 0, auto_reward_scale(batch.rewards, batch.alive),
+                             state.reward_scale) if auto else
+                   None if scale is None else jnp.asarray(scale))
+        learnt = batch.rewards if factors is None else batch.rewards * factors
         rewards_bar = truncated_rewards(learnt, tab.reward_index, tab.reward_mask)
         value_key, advantage_key = jax.random.split(key)
         # π(·|o) of the iteration's actor: the expected-SARSA values (N.5) and the baseline.
@@ -450,11 +444,12 @@ def learner(spec: ObservedSpec, cfg: Config) -> Learner:
             "lambda_consensus_error": consensus_error(lam, state.lam, lam_central, cfg),
             "td_error": rms[-1],
             "agent_steps": jnp.asarray(batch_size * horizon * n, jnp.int32),
+            **({"reward_scale": factors} if auto else {}),
         }
         target = (None if state.target_critic is None else
                   polyak(state.target_critic, critic_params, cfg.target_update))
         return State(actor_params, critic_params, actor_opt, critic_opt, lam,
-                     state.step + 1, target), metrics
+                     state.step + 1, target, factors if auto else None), metrics
 
     def _pareto_direction(tab: Tables, state: State, obs: jax.Array, actions: jax.Array,
                           coef: jax.Array) -> tuple[jax.Array, Any, jax.Array, jax.Array]:

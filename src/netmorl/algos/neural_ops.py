@@ -1,5 +1,6 @@
-"""Pure array operations of neural GT-MOAC (docs/neural.md): the λ-return targets (N.4), the
-target critic's Polyak step (N.5a), and merging the step and episode axes for the networks."""
+"""Pure array operations of neural GT-MOAC (docs/neural.md): the automatic reward factors
+(N.0a), the λ-return targets (N.4), the target critic's Polyak step (N.5a), the actor's
+surrogate (N.6), and merging the step and episode axes for the networks."""
 
 from __future__ import annotations
 
@@ -8,7 +9,31 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-__all__ = ["lambda_returns", "merge_steps", "polyak"]
+from netmorl.algos import neural_nets as nets
+
+__all__ = ["actor_outputs", "auto_reward_scale", "lambda_returns", "merge_steps",
+           "policy_surrogate", "polyak"]
+
+
+def auto_reward_scale(rewards: jax.Array, alive: jax.Array) -> jax.Array:
+    """``reward_scale="auto"``'s factors (N.0a): ``c_m = 1 / σ_m``, ``σ_m`` the standard
+    deviation of ``r_i^m(t)`` over the batch's steps at which agent i acted,
+
+        σ_m² = Σ_{t,b,i} alive (r − μ_m)² / Σ alive,  μ_m = Σ alive r / Σ alive,
+
+    and ``c_m = 1`` where ``σ_m = 0`` (an objective constant over the batch) or no agent acted.
+
+    Args:
+        rewards: ``[H, B, n, M]``; alive: ``[H, B, n]`` bool.
+
+    Returns:
+        ``[M]`` float32 factors.
+    """
+    weight = jnp.asarray(alive, jnp.float32)[..., None]
+    count = jnp.maximum(weight.sum(axis=(0, 1, 2)), 1.0)
+    mean = (weight * rewards).sum(axis=(0, 1, 2)) / count
+    sigma = jnp.sqrt((weight * (rewards - mean) ** 2).sum(axis=(0, 1, 2)) / count)
+    return jnp.where(sigma > 0, 1.0 / jnp.where(sigma > 0, sigma, 1.0), 1.0).astype(jnp.float32)
 
 
 def lambda_returns(rewards_bar: jax.Array, values: jax.Array, gamma: jax.Array,
@@ -47,3 +72,25 @@ def polyak(target: Any, online: Any, tau: float) -> Any:
     """The target critic's step (N.5a): ``w̄ ← (1 − τ) w̄ + τ w``, leaf by leaf."""
     return jax.tree_util.tree_map(lambda old, new: (1.0 - tau) * old + tau * new,
                                   target, online)
+
+
+def policy_surrogate(actor: nets.Actor, discrete: bool, params: Any, obs: jax.Array,
+                     actions: jax.Array, coef: jax.Array, agent: jax.Array | None = None
+                     ) -> jax.Array:
+    """``L^m(θ) = (1/B) Σ_{t,b,i} coef[t,b,i,m] log π_θ(a_i | o_i)`` (N.6): ``[M]``, whose
+    gradient in θ is the actor gradient when ``coef = γ_m^t alive (Q̂ − b)``.
+
+    obs ``[H, B, n, d]``, actions ``[H, B, n(, k)]``, coef ``[H, B, n, M]``; agent: ``[n]``
+    the agents' ids (default ``0 … n−1``).
+    """
+    agent = jnp.arange(obs.shape[-2]) if agent is None else agent
+    dist = nets.distribution(actor_outputs(actor, params, obs, agent), discrete)
+    log_prob = dist.log_prob(merge_steps(actions, 1 if discrete else 2))  # [R, n]
+    return jnp.einsum("rn,rnm->m", log_prob, merge_steps(coef, 2)) / obs.shape[1]
+
+
+def actor_outputs(actor: nets.Actor, params: Any, obs: jax.Array, agent: jax.Array) -> Any:
+    """The actor on ``obs [..., n, d]`` with the leading axes merged (:func:`merge_steps`):
+    logits ``[R, n, A]`` or ``(mean, log_std)`` each ``[R, n, k]``, ``R`` the product of the
+    leading axes."""
+    return nets.apply(actor, params, merge_steps(obs, 2), agent)
