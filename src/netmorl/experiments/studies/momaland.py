@@ -44,8 +44,8 @@ from netmorl.algos import host_runner
 from netmorl.mo import expected_utility, hypervolume, utility_weights
 from netmorl.rollout import discounted_returns
 
-__all__ = ["OBSERVATION_BOUNDS", "PROBLEMS", "BoundedObservations", "Budget", "budget_of",
-           "momappo_adapter", "momappo_inputs", "momappo_policy", "reproduce_momaland",
+__all__ = ["NEURAL_OVERRIDES", "OBSERVATION_BOUNDS", "PROBLEMS", "BoundedObservations", "Budget",
+           "budget_of", "momappo_adapter", "momappo_inputs", "momappo_policy", "reproduce_momaland",
            "team_values", "zero_action_policy"]
 
 GAMMA = 0.99
@@ -68,6 +68,13 @@ PROBLEMS: dict[str, tuple[str, dict[str, Any], tuple[float, ...] | None, str]] =
 #: (``tests/test_study_momaland.py``), so the clip changes nothing a walker sees there and leaves
 #: normalised inputs ``o / 5`` inside ``[−1, 1]``.
 OBSERVATION_BOUNDS: dict[str, float] = {"multiwalker": 5.0}
+
+#: Problem name → neural config fields its neural rows set beyond the budget's (κ, κ_r, B,
+#: width). The drones' two objectives have returns about 100-fold apart (a point like
+#: (−2.5, 743)), so their rows learn with the factors of ``reward_scale="auto"``
+#: (docs/neural.md (N.0a)); multiwalker's rows keep the defaults.
+NEURAL_OVERRIDES: dict[str, dict[str, Any]] = {"surround": {"reward_scale": "auto"},
+                                                "escort": {"reward_scale": "auto"}}
 
 
 @dataclass(frozen=True)
@@ -266,7 +273,7 @@ def _neural_row(name: str, label: str, kappa: int, budget: Budget, seed: int, ou
 
     env_id = PROBLEMS[name][0]
     overrides = {"kappa": kappa, "reward_hop": kappa, "batch_size": budget.batch_size,
-                 "hidden": budget.hidden}
+                 "hidden": budget.hidden, **NEURAL_OVERRIDES.get(name, {})}
     spec = RunSpec(env_id=env_id, env_kwargs=_env_kwargs(name, budget), algo="neural",
                    overrides=overrides, iterations=budget.iterations, seed=seed)
     started = time.perf_counter()
@@ -367,6 +374,7 @@ def reproduce_momaland(out: Path | str, *, quick: bool = False, log: Any = print
             payload = {"budget": asdict(budget), "quick": quick, "gamma": GAMMA, "rows": rows,
                        "summary": summarize(rows), "finished": (seed, name) == last,
                        "reference_points": {k: v[2] for k, v in PROBLEMS.items()},
+                       "neural_overrides": {k: NEURAL_OVERRIDES.get(k, {}) for k in PROBLEMS},
                        "wall_time_s": time.perf_counter() - begin}
             _write(out / "momaland.json", json.dumps(payload, indent=1))
             _write(report, report_text(payload))
@@ -456,6 +464,9 @@ def report_text(payload: dict[str, Any]) -> str:
         "", "Reference points: " + ", ".join(
             f"{k}: {v} ({PROBLEMS[k][3]})" for k, v in payload["reference_points"].items()),
         "where none is shipped the HV column is empty (EUM needs no reference point).",
+        "Neural config beyond the budget: " + "; ".join(
+            f"{k}: " + (", ".join(f"{f}={v}" for f, v in fields.items()) or "defaults")
+            for k, fields in payload.get("neural_overrides", {}).items()) + ".",
         "On a complete graph (surround, escort: 4 drones) the κ = n − 1 ball is the κ = 1 "
         "ball, so the centralized variant is that run and is not listed twice.",
         "The two reference rows learn nothing (0 agent-steps): the uniform random policy on "
