@@ -1,6 +1,7 @@
-"""Pure array operations of neural GT-MOAC (docs/neural.md): the λ-return targets (N.4), the
-target critic's Polyak step (N.5a), the batch's mean policy entropy (N.8e), merging the step
-and episode axes for the networks, and the per-objective preference and reward factors."""
+"""Pure array operations of neural GT-MOAC (docs/neural.md): the automatic reward factors
+(N.0a), the λ-return targets (N.4), the target critic's Polyak step (N.5a), the actor's
+surrogate (N.6), the batch's mean policy entropy (N.8e), merging the step and episode axes
+for the networks, and the per-objective preference and reward factors."""
 
 from __future__ import annotations
 
@@ -10,10 +11,33 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from netmorl.algos import neural_nets as nets
 from netmorl.envs.observed import ObservedSpec
 
-__all__ = ["batch_entropy", "lambda_returns", "merge_steps", "objective_preference",
-           "objective_scale", "polyak"]
+__all__ = ["actor_outputs", "auto_reward_scale", "batch_entropy", "lambda_returns",
+           "merge_steps", "objective_preference", "objective_scale", "policy_surrogate",
+           "polyak"]
+
+
+def auto_reward_scale(rewards: jax.Array, alive: jax.Array) -> jax.Array:
+    """``reward_scale="auto"``'s factors (N.0a): ``c_m = 1 / σ_m``, ``σ_m`` the standard
+    deviation of ``r_i^m(t)`` over the batch's steps at which agent i acted,
+
+        σ_m² = Σ_{t,b,i} alive (r − μ_m)² / Σ alive,  μ_m = Σ alive r / Σ alive,
+
+    and ``c_m = 1`` where ``σ_m = 0`` (an objective constant over the batch) or no agent acted.
+
+    Args:
+        rewards: ``[H, B, n, M]``; alive: ``[H, B, n]`` bool.
+
+    Returns:
+        ``[M]`` float32 factors.
+    """
+    weight = jnp.asarray(alive, jnp.float32)[..., None]
+    count = jnp.maximum(weight.sum(axis=(0, 1, 2)), 1.0)
+    mean = (weight * rewards).sum(axis=(0, 1, 2)) / count
+    sigma = jnp.sqrt((weight * (rewards - mean) ** 2).sum(axis=(0, 1, 2)) / count)
+    return jnp.where(sigma > 0, 1.0 / jnp.where(sigma > 0, sigma, 1.0), 1.0).astype(jnp.float32)
 
 
 def lambda_returns(rewards_bar: jax.Array, values: jax.Array, gamma: jax.Array,
@@ -79,10 +103,11 @@ def objective_preference(spec: ObservedSpec, preference: tuple[float, ...] | Non
     return pref / pref.sum()
 
 
-def objective_scale(spec: ObservedSpec, reward_scale: tuple[float, ...] | None
+def objective_scale(spec: ObservedSpec, reward_scale: tuple[float, ...] | str | None
                     ) -> np.ndarray | None:
-    """``[M]`` factors c_m of (N.0), or None; a length other than M refused."""
-    if reward_scale is None:
+    """``[M]`` fixed factors c_m of (N.0), or None (also for ``"auto"``, whose factors (N.0a)
+    the state holds); a length other than M refused."""
+    if reward_scale is None or reward_scale == "auto":
         return None
     m = spec.num_objectives
     if len(reward_scale) != m:
@@ -90,3 +115,25 @@ def objective_scale(spec: ObservedSpec, reward_scale: tuple[float, ...] | None
                          f"entries but the environment has M={m} objectives "
                          f"{list(spec.objectives)}")
     return np.asarray(reward_scale, np.float32)
+
+
+def policy_surrogate(actor: nets.Actor, discrete: bool, params: Any, obs: jax.Array,
+                     actions: jax.Array, coef: jax.Array, agent: jax.Array | None = None
+                     ) -> jax.Array:
+    """``L^m(θ) = (1/B) Σ_{t,b,i} coef[t,b,i,m] log π_θ(a_i | o_i)`` (N.6): ``[M]``, whose
+    gradient in θ is the actor gradient when ``coef = γ_m^t alive (Q̂ − b)``.
+
+    obs ``[H, B, n, d]``, actions ``[H, B, n(, k)]``, coef ``[H, B, n, M]``; agent: ``[n]``
+    the agents' ids (default ``0 … n−1``).
+    """
+    agent = jnp.arange(obs.shape[-2]) if agent is None else agent
+    dist = nets.distribution(actor_outputs(actor, params, obs, agent), discrete)
+    log_prob = dist.log_prob(merge_steps(actions, 1 if discrete else 2))  # [R, n]
+    return jnp.einsum("rn,rnm->m", log_prob, merge_steps(coef, 2)) / obs.shape[1]
+
+
+def actor_outputs(actor: nets.Actor, params: Any, obs: jax.Array, agent: jax.Array) -> Any:
+    """The actor on ``obs [..., n, d]`` with the leading axes merged (:func:`merge_steps`):
+    logits ``[R, n, A]`` or ``(mean, log_std)`` each ``[R, n, k]``, ``R`` the product of the
+    leading axes."""
+    return nets.apply(actor, params, merge_steps(obs, 2), agent)
