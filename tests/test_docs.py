@@ -364,12 +364,15 @@ def test_readme_truncation_prose_numbers_are_the_studies_numbers() -> None:
     kappa_json = (ROOT / "benchmarks/results/kappa-samples.json").read_text()
     kappa = kappa_json + table(json.loads(kappa_json)["rows"])
     sampled = (ROOT / "docs/truncation.md").read_text()
+    from benchmarks.kappa_limit import table as limit_table
+    limit_json = (ROOT / "benchmarks/results/kappa-limit.json").read_text()
+    limits = limit_json + limit_table(json.loads(limit_json)["rows"]) + kappa
     #: (words that open the paragraph, its source).
     sources = [("`netmorl reproduce truncation", truncation), ("The error any exact", truncation),
                ("`hashed-t` stores", sampled), ("The `local` critic", truncation),
                ("Sampled estimates", sampled), ("In training at", truncation),
                ("The rows with a critic shrink", truncation), ("**κ at finite", kappa),
-               ("Gap differences", kappa)]
+               ("Gap differences", kappa), ("The exact limits", limits)]
     paragraphs = [p.strip().removeprefix("- ") for p in re.split(r"\n\s*\n|\n- ", section)]
     paragraphs = [p for p in paragraphs if p]
     checked = 0
