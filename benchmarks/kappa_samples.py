@@ -141,6 +141,20 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def seed_table(rows: list[dict[str, Any]]) -> str:
+    """Markdown: one line per row and seed (seeds in run order), its gap, margin and
+    hypervolume; "—" where the network has no reference front."""
+    lines = ["| network | variant | B | κ | seed | gap to front | margin | hypervolume |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        for k, hv in enumerate(r["hypervolume"]):
+            gap = "—" if r["gap"] is None else f"{r['gap'][k]:.3f}"
+            margin = "—" if r["margin"] is None else f"{r['margin'][k]:.3f}"
+            lines.append(f"| {r['network']} | {r['variant']} | {r['batch_size']} | {r['kappa']} "
+                         f"| {k} | {gap} | {margin} | {hv:.3f} |")
+    return "\n".join(lines)
+
+
 def merged(paths: list[Path]) -> list[dict[str, Any]]:
     """The rows of several JSON files, grouped by network in the order networks first appear
     (within a network, in file order)."""
@@ -183,6 +197,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--table-from", type=Path, nargs="+", default=None,
                         help="print the table of these JSON files' rows (merged) and run "
                              "nothing")
+    parser.add_argument("--per-seed", action="store_true",
+                        help="with --table-from: one line per seed instead of medians")
     parser.add_argument("--refresh", type=Path, default=None,
                         help="recompute this JSON's gaps and margins against the fronts found "
                              "now, rewrite it, and run nothing")
@@ -199,7 +215,7 @@ def main(argv: list[str] | None = None) -> None:
         print(table(rows))
         return
     if args.table_from is not None:
-        print(table(merged(args.table_from)))
+        print((seed_table if args.per_seed else table)(merged(args.table_from)))
         return
     rows = []
     thetas: dict[str, np.ndarray] = {}

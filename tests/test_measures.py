@@ -328,3 +328,24 @@ def test_extension_keeps_the_front_and_polished_points_dominate_their_runs(tiny_
     assert again.extensions == grown.extensions
     with pytest.raises(ValueError, match="record_every"):
         ref.Extension(iterations=25, record_every=10)
+
+
+def test_kappa_seed_table_has_every_seed_and_matches_the_median_table() -> None:
+    """``kappa_samples --per-seed``: one line per (row, seed), whose values' medians are the
+    median table's (checked on the committed κ curve)."""
+    from pathlib import Path
+
+    from benchmarks.kappa_samples import seed_table, table
+
+    rows = json.loads((Path(__file__).parents[1] / "benchmarks/results/kappa-samples.json")
+                      .read_text())["rows"]
+    lines = seed_table(rows).splitlines()[2:]
+    assert len(lines) == sum(len(r["hypervolume"]) for r in rows)
+    medians = table(rows).splitlines()[2:]
+    start = 0
+    for r, median_line in zip(rows, medians, strict=True):
+        cells = [line.strip("|").split("|") for line in lines[start:start + r["seeds"]]]
+        start += r["seeds"]
+        assert [int(c[4]) for c in cells] == list(range(r["seeds"]))
+        hv = float(median_line.strip("|").split("|")[6].split("[")[0])
+        assert abs(np.median([float(c[7]) for c in cells]) - hv) <= 1e-3
