@@ -175,3 +175,29 @@ def test_docs_trace_table_is_generated_from_the_trace_json():
         "<!-- /neural-exact-trace -->", 1)[0].strip()
     results = json.loads((root / "benchmarks/results/neural-exact-trace.json").read_text())
     assert block == trace_table(results)
+
+
+@pytest.mark.parametrize("log_std", [0.0, -1.5])
+def test_box_actor_starts_centred_with_scale_exp_init_log_std(log_std):
+    # (N.0g): μ_θ ≡ 0 and ℓ = ℓ_0 at the start, so the draws are N(0, e^{2ℓ_0} I).
+    spec = ObservedSpec(n=3, graph=graphs.line(3), objectives=("a", "b"), horizon=4,
+                        gamma=np.array([0.9, 0.9]), obs_dim=5,
+                        action_space=ActionSpace.box(np.full(2, -1.0), np.full(2, 1.0)))
+    pieces = neural.learner(spec, neural.preset("default", hidden=8, init_log_std=log_std))
+    state = pieces.init(jax.random.key(0))
+    np.testing.assert_array_equal(np.asarray(state.actor["params"]["log_std"]), [log_std] * 2)
+    obs = jax.random.normal(jax.random.key(1), (4000, 3, 5))
+    draws = np.asarray(jax.jit(pieces.act)(state.actor, obs, jax.random.key(2)))
+    assert draws.shape == (4000, 3, 2)
+    sigma = np.exp(log_std)
+    # Mean and sd of the 12 000 draws of each entry, within 5 standard errors.
+    np.testing.assert_allclose(draws.reshape(-1, 2).mean(0), 0.0,
+                               atol=5 * sigma / np.sqrt(12000))
+    np.testing.assert_allclose(draws.reshape(-1, 2).std(0), sigma, rtol=5 / np.sqrt(2 * 12000))
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), "low"])
+def test_bad_init_log_std_raises_one_line_error_naming_it(value):
+    with pytest.raises(ValueError) as err:
+        neural.preset("default", init_log_std=value)
+    assert "init_log_std" in str(err.value) and "\n" not in str(err.value)

@@ -97,6 +97,9 @@ class Config:
         "one-hot", "How the critic sees the step t (finite horizon: Q depends on t): a one-hot "
         "of t, t/H, or not at all.",
     )
+    init_log_std: float = documented(
+        0.0, "log σ₀, the initial log-std of every action entry of a Box actor (N.0g): the "
+        "first policy is N(0, σ₀² I); ignored for Discrete actions.")
     critic_lr: float = documented(3e-3, "Adam step of the critic.")
     actor_lr: float = documented(1e-2, "Step of the actor (Adam's, or the plain step's).")
     actor_optimizer: Literal["adam", "sgd"] = documented(
@@ -160,6 +163,8 @@ class Config:
             value = getattr(self, name)
             if not is_real(value) or not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not is_real(self.init_log_std) or not np.isfinite(self.init_log_std):
+            raise ValueError(f"init_log_std must be a finite number, got {self.init_log_std!r}")
         if not is_real(self.td_lambda) or not 0.0 <= self.td_lambda <= 1.0:
             raise ValueError(f"td_lambda must lie in [0, 1], got {self.td_lambda!r}")
         if not is_real(self.target_update) or not 0.0 < self.target_update <= 1.0:
@@ -309,7 +314,8 @@ def learner(spec: ObservedSpec, cfg: Config) -> Learner:
     n, m, horizon = spec.n, spec.num_objectives, spec.horizon
     space = spec.action_space
     discrete = space.is_discrete
-    actor = nets.Actor(cfg.hidden, n, cfg.agent_embedding, discrete, space.size)
+    actor = nets.Actor(cfg.hidden, n, cfg.agent_embedding, discrete, space.size,
+                       cfg.init_log_std)
     critic = nets.Critic(cfg.hidden, n, cfg.agent_embedding, cfg.kappa, m, discrete,
                          space.size)
     gamma = jnp.asarray(spec.gamma, jnp.float32)

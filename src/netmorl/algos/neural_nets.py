@@ -20,13 +20,15 @@ __all__ = ["Actor", "Critic", "apply", "at_action", "distribution", "hop_distanc
 class Actor(nn.Module):
     """π(a_i | o_i): ``obs [..., d]``, ``agent [...]`` → logits ``[..., A]`` (discrete) or
     ``(mean [..., k], log_std [..., k])`` (box). The output layer starts at zero, so the
-    initial policy is uniform (discrete) or centred with unit scale (box), like θ = 0."""
+    initial policy is uniform (discrete) or centred with scale ``exp(init_log_std)`` (box;
+    unit scale by default), like θ = 0."""
 
     hidden: int
     num_agents: int
     embedding: int
     discrete: bool
     action_size: int
+    init_log_std: float = 0.0
 
     @nn.compact
     def __call__(self, obs: jax.Array, agent: jax.Array) -> Any:
@@ -36,7 +38,8 @@ class Actor(nn.Module):
         out = nn.Dense(self.action_size, kernel_init=nn.initializers.zeros)(x)
         if self.discrete:
             return out
-        log_std = self.param("log_std", nn.initializers.zeros, (self.action_size,))
+        log_std = self.param("log_std", nn.initializers.constant(self.init_log_std),
+                             (self.action_size,))
         return out, jnp.broadcast_to(log_std, out.shape)
 
 
