@@ -44,9 +44,9 @@ from netmorl.algos import host_runner
 from netmorl.mo import expected_utility, hypervolume, utility_weights
 from netmorl.rollout import discounted_returns
 
-__all__ = ["NEURAL_OVERRIDES", "OBSERVATION_BOUNDS", "PROBLEMS", "BoundedObservations", "Budget",
-           "budget_of", "momappo_adapter", "momappo_inputs", "momappo_policy", "reproduce_momaland",
-           "team_values", "zero_action_policy"]
+__all__ = ["DRONE_SETTING", "NEURAL_OVERRIDES", "OBSERVATION_BOUNDS", "PROBLEMS",
+           "BoundedObservations", "Budget", "budget_of", "momappo_adapter", "momappo_inputs",
+           "momappo_policy", "reproduce_momaland", "team_values", "zero_action_policy"]
 
 GAMMA = 0.99
 _CONTINUOUS = "momaland.learning.cooperative_momappo.continuous_momappo"
@@ -72,9 +72,19 @@ OBSERVATION_BOUNDS: dict[str, float] = {"multiwalker": 5.0}
 #: Problem name → neural config fields its neural rows set beyond the budget's (κ, κ_r, B,
 #: width). The drones' two objectives have returns about 100-fold apart (a point like
 #: (−2.5, 743)), so their rows learn with the factors of ``reward_scale="auto"``
-#: (docs/neural.md (N.0a)); multiwalker's rows keep the defaults.
-NEURAL_OVERRIDES: dict[str, dict[str, Any]] = {"surround": {"reward_scale": "auto"},
-                                                "escort": {"reward_scale": "auto"}}
+#: (docs/neural.md (N.0a)). A drone that drifts crashes (into the ground, the target or
+#: another drone) and ends the episode, so holding still (the zero action) beats the
+#: uniform policy and the default unit-scale Gaussian start (clipped to the box, it moves
+#: more than the uniform policy) scores below both; the drones' rows start at
+#: ``init_log_std = −1.5`` (σ₀ ≈ 0.22, docs/neural.md (N.0g)) and take plain gradient steps
+#: of the clipped min-norm direction (``actor_optimizer="sgd"``, step 0.01), since Adam's
+#: per-coordinate steps of full size turn the first noisy directions into a drift of the
+#: mean action. ``benchmarks/momaland_diagnosis.py`` compares these settings (docs/study.md).
+#: Multiwalker's rows keep the defaults.
+DRONE_SETTING: dict[str, Any] = {"reward_scale": "auto", "init_log_std": -1.5,
+                                 "actor_optimizer": "sgd", "actor_lr": 0.01}
+NEURAL_OVERRIDES: dict[str, dict[str, Any]] = {"surround": DRONE_SETTING,
+                                                "escort": DRONE_SETTING}
 
 
 @dataclass(frozen=True)
