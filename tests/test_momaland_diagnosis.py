@@ -12,8 +12,8 @@ import pytest
 from benchmarks import momaland_diagnosis as diag
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULTS = [ROOT / "benchmarks" / "results" / name for name in (
-    "momaland-diagnosis-surround.json", "momaland-diagnosis-escort.json")]
+RESULTS = [ROOT / "benchmarks" / "results" / f"momaland-diagnosis-{name}.json" for name in (
+    "surround", "escort", "sgd-surround", "sgd-escort")]
 
 
 def test_reward_statistics_are_those_of_the_alive_entries():
