@@ -443,7 +443,9 @@ def summary_table(payload: dict[str, Any]) -> list[str]:
 
 def report_text(payload: dict[str, Any]) -> str:
     """``report.md`` from the study's JSON payload."""
-    budget = payload["budget"]
+    # As the JSON holds it (a tuple there is a list), so the report written during a run is
+    # the one written from its JSON.
+    budget = {k: list(v) if isinstance(v, tuple) else v for k, v in payload["budget"].items()}
     lines = [
         "# MOMAland's MOMAPPO beside the neural GT-MOAC",
         "",
