@@ -420,3 +420,15 @@ def test_committed_summary_is_the_committed_reports_run(study: str) -> None:
                        if line.startswith(f"| {method['label']} | "))
             values = [c.split(";")[0].strip() for c in row.strip("|").split("|")[1:]]
             assert values[: 1 + len(cells)] == [str(len(J)), *cells], row
+
+
+def test_readme_momaland_numbers_are_the_reports() -> None:
+    """Every decimal number of the README's MOMAland paragraph is one of the committed
+    momaland report's (as rounded), bar the settings it names."""
+    readme = (ROOT / "README.md").read_text()
+    paragraph = readme.split("MOMAland's own benchmark side by side", 1)[1].split("\n\n", 1)[0]
+    report = (ROOT / "docs/study/momaland/report.md").read_text()
+    written = [w for w in _decimals_in(paragraph) if w not in ("-1.5", "1.5", "0.01")]
+    assert len(written) >= 7
+    for number in written:
+        assert _rounds_to(number, report), number
