@@ -12,9 +12,20 @@ on each batch, side by side in the κ-ball map's layout:
   its own fit and takes the rest from ``w⁰``. The blocks that read states only are free:
   the state baseline (G.10) removes them from the advantage.
 
+  With ``contrast`` the prior is on the κ-ball critic's *action contrasts* (C.2c): in each
+  context of a block that reads ``a_i`` (the block's cell without ``a_i``, e.g.
+  ``(s_j, s_i, t)`` of a ``pairwise-t`` block) that the batch visits, the differences
+  ``w − w⁰`` of its ``A`` actions are pulled towards their mean, not towards 0. A contrast
+  seen ``N`` times keeps about ``N / (N + ρ)`` of its own fit; the context's mean, like the
+  blocks that read states only, is free: the state baseline removes whatever does not depend
+  on ``a_i``. (The ``ridge`` pull towards ``w⁰`` shrinks the neighbours' values, which a
+  ``-t`` or ``pairwise`` map keeps in blocks that read ``a_i``, by a factor that depends on
+  each action's visits: a spurious advantage, docs/gtmoac.md.)
+
 The actor (G.9) reads ``w⁰ + β (w − w⁰)``: ``β = 1`` (``ridge``) or, per objective, the share
 of the squared norm of the gradient difference that the two halves of the batch agree on
-(C.3, ``blend``): the κ = 0 gradient used as a control variate for the κ-ball one.
+(C.3, ``blend``): the κ = 0 gradient used as a control variate for the κ-ball one;
+``contrast`` takes ``β = 1``.
 
 ``ρ = 0`` with ``β = 1`` is the plain κ-ball critic, the same numbers; ``ρ → ∞`` (or
 ``β = 0``) gives the κ = 0 learner's gradient. The critic array holds both, ``[D, n, 2M]``:
@@ -36,8 +47,9 @@ from netmorl.algos.actor import actor_gradients
 from netmorl.algos.registry import is_real
 from netmorl.kernels.feature_rows import step_columns
 
-__all__ = ["SHRINK_MAPS", "action_weights", "blend_coefficients", "check_config", "learn_step",
-           "own_map", "own_slots", "ridge_td_update", "split_rewards"]
+__all__ = ["SHRINK_MAPS", "action_weights", "blend_coefficients", "check_config", "context_spread",
+           "context_starts", "context_sums", "contrast_td_update", "learn_step", "own_map",
+           "own_slots", "ridge_td_update", "split_rewards"]
 
 #: Base maps with blocks that read the agent's own state only (``joint`` and ``hashed`` have
 #: one block over the whole neighbourhood: no κ = 0 critic inside them).
@@ -140,6 +152,107 @@ def ridge_td_update(
     return weights, sq[-1]
 
 
+def context_starts(fmap: features.FeatureMap, states: jax.Array,
+                   actions: jax.Array) -> jax.Array:
+    """``[D, n]`` float32, 1 on the ``a_i = 0`` weight of every context the batch visits, else
+    0. A context is a cell of a block that reads ``a_i`` with ``a_i`` left out: its ``A``
+    weights are ``d … d + A − 1`` (``a_i`` is every such block's innermost index, and the
+    blocks and their time copies are whole multiples of ``A`` wide), so it is visited when
+    the batch's index at ``a_i = 0`` lands on ``d``. States ``[H (+ 1), B, n]``, actions
+    ``[H, B, n]`` (only their shape is read)."""
+    reads_action = jnp.asarray(fmap.action_stride, bool)[None, :]
+    acting = dataclasses.replace(fmap, mask=jnp.asarray(fmap.mask) & reads_action)
+    first = jnp.zeros_like(actions)
+    idx = features.batch_indices(acting, states, first)
+    marked = (td.visit_counts(acting, states, first, idx) > 0).astype(jnp.float32)
+    horizon, n = actions.shape[0], actions.shape[-1]
+    for f in step_columns(fmap):  # the step block's counts ignore the mask: never an action
+        start = jnp.asarray(fmap.offset)[0, int(f)]
+        marked = jax.lax.dynamic_update_slice(marked, jnp.zeros((horizon, n)), (start, 0))
+    return marked
+
+
+def context_sums(values: jax.Array, width: int) -> jax.Array:
+    """``s[d] = Σ_{a < width} values[d + a]`` along the first axis (zero past its end): at a
+    context's first weight, the sum over its ``width = A`` actions. ``[D, ...]`` → ``[D, ...]``."""
+    size = values.shape[0]
+    padded = jnp.concatenate([values, jnp.zeros((width - 1,) + values.shape[1:],
+                                                values.dtype)])
+    return sum((padded[a:a + size] for a in range(1, width)), padded[:size])
+
+
+def context_spread(values: jax.Array, width: int) -> jax.Array:
+    """``y[d] = Σ_{a < width} values[d − a]`` along the first axis: a value held at each
+    context's first weight copied to its ``width = A`` weights (contexts do not overlap).
+    ``[D, ...]`` → ``[D, ...]``."""
+    size = values.shape[0]
+    padded = jnp.concatenate([jnp.zeros((width - 1,) + values.shape[1:], values.dtype),
+                              values])
+    last = width - 1
+    return sum((padded[last - a:last - a + size] for a in range(1, width)),
+               padded[last:last + size])
+
+
+def contrast_td_update(
+    weights: jax.Array,
+    anchor: jax.Array,
+    fmap: features.FeatureMap,
+    idx: jax.Array,
+    counts: jax.Array,
+    rewards: jax.Array,
+    gamma: jax.Array,
+    lr: float,
+    passes: int,
+    prior: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """``passes`` ridge TD(0) steps towards ``anchor`` on the action contrasts (C.2c), each a
+    TD step then the exact proximal step of the prior. In a context ``k`` with prior ``ρ_k``
+    and ``x = w − anchor``, the prior is ``½ ρ_k Σ_{a} (x_a − x̄_k)²`` (``x̄_k`` the mean over
+    the context's ``A`` weights), and the step is
+
+        y = w + α_w P ⊙ Σ_{b,t} δ φ,    c = α_w P ρ_k,    u = y − anchor,
+        m_k = Σ_a u_a / (1 + c_a)  /  Σ_a 1 / (1 + c_a),
+        w ← anchor + (u + c ⊙ m_k) / (1 + c),
+
+    each difference pulled towards the context's weighted mean, which the step leaves where
+    it is (``m_k`` is also the mean of the new differences). ``P`` is the plain
+    preconditioner (:func:`netmorl.algos.td.preconditioner`); weights outside penalised
+    contexts take the plain step. The fixed point solves ``Σ_{b,t} δ φ = ρ_k (x − x̄_k)`` on
+    each penalised context; ``ρ = 0`` is plain TD, ``ρ → ∞`` sets every penalised context to
+    ``anchor`` plus a constant at every pass.
+
+    Args:
+        weights, anchor: ``[D, n, M]``; idx: ``[H, B, F', n]`` the batch's
+            :func:`~netmorl.algos.features.batch_indices`; counts: ``[D, n]`` its
+            :func:`~netmorl.algos.td.visit_counts`; rewards: ``[H, B, n, M]``; gamma ``[M]``.
+        lr: α_w; passes: ≥ 1; prior: ``[D, n]`` ρ_k ≥ 0 in visits at each context's first
+            weight (:func:`context_starts` times ρ), 0 on every other weight.
+
+    Returns:
+        ``(weights, Σ δ² [M])`` of the last pass, measured before its step.
+    """
+    width = fmap.num_actions
+    scale = td.preconditioner(fmap, counts)
+    per_weight = context_spread(jnp.asarray(prior, jnp.float32), width)  # ρ_k of d's context
+    pull = (lr * scale * per_weight)[..., None]  # c
+    keep = 1.0 / (1.0 + pull)
+    shares = context_sums(keep, width)  # Σ_a 1 / (1 + c_a), at the first weights
+    penalised = per_weight[..., None] > 0
+    starts = jnp.asarray(prior)[..., None] > 0
+
+    def one_pass(w: jax.Array, _: None) -> tuple[jax.Array, jax.Array]:
+        direction, sq = td.td_direction(w, fmap, idx, rewards, gamma, scale)
+        y = w + lr * direction
+        diff = y - anchor
+        mean = jnp.where(starts, context_sums(diff * keep, width)
+                         / jnp.where(starts, shares, 1.0), 0.0)
+        shrunk = anchor + (diff + pull * context_spread(mean, width)) * keep
+        return jnp.where(penalised, shrunk, y), sq
+
+    weights, sq = jax.lax.scan(one_pass, weights, None, length=passes)
+    return weights, sq[-1]
+
+
 def blend_coefficients(half_a: jax.Array, half_b: jax.Array) -> jax.Array:
     """``β_m = clip(⟨d_A^m, d_B^m⟩ / ‖½ (d_A^m + d_B^m)‖², 0, 1)`` (C.3), 0 where the
     difference is 0: the two halves' gradient differences ``[M, ...]`` → ``[M]``."""
@@ -187,9 +300,14 @@ def learn_step(
     else:
         idx = features.batch_indices(fmap, states, actions)
         counts = td.visit_counts(fmap, states, actions, idx)
-        prior = cfg.shrink_prior * action_weights(fmap, states, actions, idx)
-        ball, sq = ridge_td_update(critic[..., num_obj:], anchor, fmap, idx, counts, bar, gamma,
-                                   cfg.critic_lr, cfg.critic_passes, prior)
+        if cfg.shrink == "contrast":
+            prior = cfg.shrink_prior * context_starts(fmap, states, actions)
+            update = contrast_td_update
+        else:
+            prior = cfg.shrink_prior * action_weights(fmap, states, actions, idx)
+            update = ridge_td_update
+        ball, sq = update(critic[..., num_obj:], anchor, fmap, idx, counts, bar, gamma,
+                          cfg.critic_lr, cfg.critic_passes, prior)
         td_rms = jnp.sqrt(sq / float(actions.size))
         grads = actor_gradients(theta, ball, fmap, states, actions, gamma, cfg.baseline, idx)
     actor_critic = ball

@@ -131,12 +131,13 @@ class Config:
         "batch", "The Gram matrix of the min-norm weights (G.12): ``batch`` from the batch's "
         "gradients (noise inflates each ⟨g^m, g^m⟩); ``split`` ⟨g_A^m, g_B^m'⟩ of the two "
         "halves of the batch (G.12s, docs/gtmoac.md; ``central`` λ only).")
-    shrink: Literal["off", "ridge", "blend"] = documented(
+    shrink: Literal["off", "ridge", "blend", "contrast"] = documented(
         "off", "Shrink the κ-ball critic towards the κ = 0 one (docs/gtmoac.md (C.1)–(C.3)): "
         "``ridge`` pulls its weights that read a_i towards the κ = 0 critic's by a prior of "
         "``shrink_prior`` visits; ``blend`` also scales, per objective, the gradient's "
         "difference from the κ = 0 one by the part of its norm the two halves of the batch "
-        "agree on.")
+        "agree on; ``contrast`` puts the prior on the action contrasts only (C.2c), leaving "
+        "each state context's mean free.")
     shrink_prior: float = documented(
         0.0, "ρ ≥ 0, the ridge prior of ``shrink`` in visits (C.2): a weight seen N times keeps "
         "about N / (N + ρ) of its own fit; 0 is the plain κ-ball critic.")
