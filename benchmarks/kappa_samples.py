@@ -65,6 +65,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "local-ridge-256-split": {"features": "local", "shrink": "ridge", "shrink_prior": 256.0,
                               "gram": "split"},
     "local-blend-split": {"features": "local", "shrink": "blend", "gram": "split"},
+    # The prior on the action contrasts only (docs/gtmoac.md (C.2c)): each state context's
+    # mean left free.
+    "local-contrast-64-split": {"features": "local", "shrink": "contrast",
+                                "shrink_prior": 64.0, "gram": "split"},
+    "pairwise-t-contrast-64-split": {"features": "pairwise-t", "shrink": "contrast",
+                                     "shrink_prior": 64.0, "gram": "split"},
 }
 
 

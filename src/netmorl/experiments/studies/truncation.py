@@ -75,7 +75,7 @@ class TruncationBudget:
         train_shrinks: ``gtmoac.Config.shrink`` values trained at ``train_batches`` with the
             split Gram and κ ≥ 1 (at κ = 0 the shrunk critic is the κ = 0 one): the κ-ball
             critic shrunk towards the κ = 0 one (docs/gtmoac.md (C.1)–(C.3)).
-        shrink_prior: ρ of the ``ridge`` runs, in visits (C.2).
+        shrink_prior: ρ of the ``ridge`` and ``contrast`` runs, in visits (C.2), (C.2c).
     """
 
     random_thetas: int
@@ -211,7 +211,7 @@ def _training_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
             if not _fits(env, kappa, name) or (shrink != "off" and kappa == 0):
                 continue
             start = time.perf_counter()
-            prior = budget.shrink_prior if shrink == "ridge" else 0.0
+            prior = budget.shrink_prior if shrink in ("ridge", "contrast") else 0.0
             cfg = gtmoac.preset("default", kappa=kappa, features=name, batch_size=batch,
                                 gram=gram, shrink=shrink, shrink_prior=prior)
             keys = jax.random.split(jax.random.key(0), budget.seeds)
@@ -320,10 +320,10 @@ def _table(grad_rows: Sequence[dict[str, Any]], case: str, theta: str) -> str:
 
 
 def _shrink(row: dict[str, Any]) -> str:
-    """The row's critic shrink (docs/gtmoac.md (C.1)–(C.3)): ``off``, ``blend`` or
-    ``ridge ρ=…``."""
+    """The row's critic shrink (docs/gtmoac.md (C.1)–(C.3)): ``off``, ``blend``,
+    ``ridge ρ=…`` or ``contrast ρ=…``."""
     shrink = row.get("shrink", "off")
-    return f"ridge ρ={row['shrink_prior']:g}" if shrink == "ridge" else shrink
+    return f"{shrink} ρ={row['shrink_prior']:g}" if shrink in ("ridge", "contrast") else shrink
 
 
 def _train_table(train_rows: Sequence[dict[str, Any]], case: str) -> str:
