@@ -245,11 +245,11 @@ def train(network: str, shrinks: list[str], prior: float, batches: list[int],
 
 def train_table(study: dict[str, Any], rows: list[dict[str, Any]]) -> str:
     """The truncation study's table (``training_summary``) of its split-Gram ``pairwise-t``
-    rows at B ≥ 64 on ``3-3-2`` (``study``: its ``truncation.json``), with ``rows`` (this
-    script's ``--train`` rows) beside them, ordered by B, κ and shrink."""
+    rows at B ≥ 64 on ``3-3-2``, κ = 0 included (``study``: its ``truncation.json``), with
+    ``rows`` (this script's ``--train`` rows) beside them, ordered by B, κ and shrink."""
     order = {"off": 0, "blend": 1, "ridge": 2, "contrast": 3}
     old = [r for r in study["training"] if r["case"] == "3-3-2" and r["features"] == "pairwise-t"
-           and r.get("gram") == "split" and r["batch_size"] >= 64 and r["kappa"] >= 1]
+           and r.get("gram") == "split" and r["batch_size"] >= 64]
     merged = sorted(old + rows, key=lambda r: (r["batch_size"], r["kappa"],
                                                order[r.get("shrink", "off")]))
     return training_summary({"training": merged})
