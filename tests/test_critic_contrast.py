@@ -304,3 +304,25 @@ def test_contrast_needs_a_map_with_own_blocks():
     with pytest.raises(ValueError, match="shrink 'contrast' needs features"):
         gtmoac.preset("default", kappa=1, features="joint-t", shrink="contrast",
                       shrink_prior=64.0)
+
+
+def test_the_ridge_diagnosis_measures_match_their_closed_forms():
+    """``benchmarks/ridge_contrast.py``: the advantage errors of a fit off by 0.5 on the rare
+    actions only, and the cosines of ``2 g`` and ``−g`` to ``g``."""
+    from benchmarks.ridge_contrast import RARE, _advantage_errors, _cosines
+
+    rng = np.random.default_rng(8)
+    target = rng.normal(size=(4, 5, 3, 4, 2))
+    pi = rng.dirichlet(np.full(4, 0.3), size=(4, 5, 3))
+    rare = pi < RARE
+    assert rare.any() and (~rare).any()
+    fit = target + 0.5 * rare[..., None]
+    error, rare_error = _advantage_errors(fit, target, pi)
+    power = np.sum(pi[..., None] * target**2, axis=(0, 1, 2, 3))
+    expected = np.sqrt(np.sum(pi * rare) * 0.25 / power)
+    np.testing.assert_allclose(error, expected, rtol=1e-12)
+    assert rare_error == pytest.approx(0.5)
+    assert _advantage_errors(target, target, np.full_like(pi, 0.25))[1] is None
+    g = rng.normal(size=(2, 3, 4, 5))
+    np.testing.assert_allclose(_cosines(2 * g, g), [1.0, 1.0])
+    np.testing.assert_allclose(_cosines(-g, g), [-1.0, -1.0])
