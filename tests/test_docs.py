@@ -243,14 +243,32 @@ def test_host_throughput_table_is_generated_from_the_benchmark_json() -> None:
 
 def test_gtmoac_shrink_table_is_generated_from_the_benchmark_json() -> None:
     """The κ table of the shrunk critic in docs/gtmoac.md is ``benchmarks/kappa_samples.py``'s
-    table of its two committed JSON files (``--table-from``) and its ``--ceiling`` line."""
+    table of its six committed JSON files (``--table-from``) and its ``--ceiling`` line."""
     from benchmarks.kappa_samples import ceiling_line, merged, table
 
     results = ROOT / "benchmarks/results"
-    rows = merged([results / "kappa-samples.json", results / "kappa-samples-shrink.json"])
+    rows = merged([results / f"kappa-samples{name}.json"
+                   for name in ("", "-shrink", "-contrast", "-contrast-pairwise-t-k0",
+                                "-contrast-pairwise-t", "-contrast-pairwise-t-k2")])
     page = (ROOT / "docs/gtmoac.md").read_text()
     block = page.split("<!-- kappa-shrink -->\n", 1)[1].split("<!-- /kappa-shrink -->", 1)[0]
     assert block.strip() == table(rows) + "\n\n" + ceiling_line(["5-5-5-3", "4-3-1"])
+
+
+def test_gtmoac_ridge_diagnosis_tables_are_generated_from_the_benchmark_json() -> None:
+    """docs/gtmoac.md's diagnosis of the ridge with ``pairwise-t`` is
+    ``benchmarks/ridge_contrast.py``'s ``--table-from`` of its committed diagnosis JSON, and
+    its training table the ``--train-table-from`` of the truncation study's JSON and its own."""
+    import json
+
+    from benchmarks.ridge_contrast import diagnosis_table, train_table
+
+    results = ROOT / "benchmarks/results"
+    rows = json.loads((results / "ridge-diagnosis.json").read_text())["rows"]
+    assert _page_block("docs/gtmoac.md", "ridge-diagnosis") == diagnosis_table(rows)
+    study = json.loads((ROOT / "docs/study/truncation/truncation.json").read_text())
+    ours = json.loads((results / "ridge-contrast-train.json").read_text())["rows"]
+    assert _page_block("docs/gtmoac.md", "ridge-contrast-train") == train_table(study, ours)
 
 
 def test_gtmoac_defaults_table_is_generated_from_the_benchmark_json() -> None:
