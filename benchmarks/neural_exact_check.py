@@ -12,10 +12,10 @@ objective. The seeds of one row train in one compiled program (vmapped).
     python -m benchmarks.neural_exact_check --networks 3-3-2 --seeds 3 --iterations 100
 
 Results are merged, by network and (algorithm, κ), into ``--json`` (default
-``benchmarks/results/neural-exact-check.json``), and the table is printed, with the table of
-the runs of other settings (``VARIANT_JSONS``) beside the preset's; ``--merge A.json B.json``
-merges the rows of runs written elsewhere (runs in parallel) and runs nothing (``--merge``
-alone prints the tables).
+``benchmarks/results/neural-exact-check.json``), and the table is printed, with the tables
+of the runs of other settings (``VARIANT_JSONS``, ``REGULARISER_JSONS``) beside the
+preset's; ``--merge A.json B.json`` merges the rows of runs written elsewhere (runs in
+parallel) and runs nothing (``--merge`` alone prints the tables).
 """
 
 from __future__ import annotations
@@ -143,6 +143,14 @@ VARIANT_JSONS = tuple(DEFAULT_JSON.parent / f"neural-exact-check-{name}.json"
                       for name in ("actor-lr", "sgd", "target", "td0", "iterations", "critic",
                                     "width", "width-critic"))
 
+#: The runs of the split Gram (N.7s) and the entropy bonus (N.8e) on ``5-5-5-3`` at κ = 1,
+#: each a ``--json`` of its own: docs/neural.md's second table of other settings.
+REGULARISER_JSONS = tuple(DEFAULT_JSON.parent / f"neural-exact-check-{name}.json"
+                          for name in ("split", "entropy-0.001", "entropy-0.003",
+                                       "entropy-0.01", "entropy-0.03", "entropy-0.1",
+                                       "entropy-0.03-decay", "entropy-0.1-decay",
+                                       "split-entropy", "width-split", "width-entropy"))
+
 
 def variant_table(results: dict[str, Any], variants: list[dict[str, Any]]) -> str:
     """The markdown table of docs/neural.md's other settings: each neural row of
@@ -209,7 +217,7 @@ def main(argv: list[str] | None = None) -> None:
                              "their stored J against the fronts found now, and run nothing")
     args = parser.parse_args(argv)
     if args.refresh:
-        for path in (args.json, *VARIANT_JSONS):
+        for path in (args.json, *VARIANT_JSONS, *REGULARISER_JSONS):
             if path.exists():
                 path.write_text(json.dumps(refresh(json.loads(path.read_text())), indent=1)
                                 + "\n")
@@ -236,9 +244,11 @@ def main(argv: list[str] | None = None) -> None:
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(results, indent=1) + "\n")
     print(results["table"])
-    variants = [json.loads(path.read_text()) for path in VARIANT_JSONS if path.exists()]
-    if variants and args.json == DEFAULT_JSON:
-        print(variant_table(results, variants))
+    if args.json == DEFAULT_JSON:
+        for paths in (VARIANT_JSONS, REGULARISER_JSONS):
+            variants = [json.loads(path.read_text()) for path in paths if path.exists()]
+            if variants:
+                print(variant_table(results, variants))
 
 
 if __name__ == "__main__":
