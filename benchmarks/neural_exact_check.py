@@ -144,13 +144,15 @@ VARIANT_JSONS = tuple(DEFAULT_JSON.parent / f"neural-exact-check-{name}.json"
                                     "width", "width-critic"))
 
 #: The runs of the split Gram (N.7s) and the entropy bonus (N.8e) on ``5-5-5-3`` at κ = 1,
-#: each a ``--json`` of its own, and the preset over 20 other seeds (the seed noise beside
-#: them): docs/neural.md's second table of other settings.
+#: each a ``--json`` of its own, and the preset and ``hidden=64`` over 20 seeds (the first 10
+#: keys of ``split(key(0), 20)`` are the check's 10): the seed noise beside them;
+#: docs/neural.md's second table of other settings.
 REGULARISER_JSONS = tuple(DEFAULT_JSON.parent / f"neural-exact-check-{name}.json"
-                          for name in ("seeds-20", "split", "entropy-1e-06", "entropy-0.001",
-                                       "entropy-0.003", "entropy-0.01", "entropy-0.03",
-                                       "entropy-0.1", "entropy-0.03-decay", "entropy-0.1-decay",
-                                       "split-entropy", "width-split", "width-entropy"))
+                          for name in ("seeds-20", "width-seeds-20", "split", "entropy-1e-06",
+                                       "entropy-0.001", "entropy-0.003", "entropy-0.01",
+                                       "entropy-0.03", "entropy-0.1", "entropy-0.03-decay",
+                                       "entropy-0.1-decay", "split-entropy", "width-split",
+                                       "width-entropy"))
 
 
 def variant_table(results: dict[str, Any], variants: list[dict[str, Any]]) -> str:

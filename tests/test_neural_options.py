@@ -175,3 +175,39 @@ def test_docs_trace_table_is_generated_from_the_trace_json():
         "<!-- /neural-exact-trace -->", 1)[0].strip()
     results = json.loads((root / "benchmarks/results/neural-exact-trace.json").read_text())
     assert block == trace_table(results)
+
+
+def test_docs_regulariser_table_is_generated_from_the_benchmark_jsons():
+    """docs/neural.md's table of the split Gram and entropy-bonus runs is the benchmark's
+    ``variant_table`` of their committed JSONs, beside the preset's row."""
+    import json
+    from pathlib import Path
+
+    from benchmarks.neural_exact_check import DEFAULT_JSON, REGULARISER_JSONS, variant_table
+
+    page = (Path(__file__).resolve().parent.parent / "docs" / "neural.md").read_text()
+    block = page.split("<!-- neural-exact-check-regularisers -->\n", 1)[1].split(
+        "<!-- /neural-exact-check-regularisers -->", 1)[0].strip()
+    variants = [json.loads(path.read_text()) for path in REGULARISER_JSONS]
+    for path, variant in zip(REGULARISER_JSONS, variants, strict=True):  # the check's budget
+        (row,) = variant["networks"]["5-5-5-3"]["rows"]
+        seeds = 20 if path.name.endswith("seeds-20.json") else 10
+        assert row["kappa"] == 1 and row["iterations"] == 150 and row["runs"] == seeds
+        assert row["within"] == sum(seed["gap"] <= 0.02 for seed in row["seeds"])
+    assert block == variant_table(json.loads(DEFAULT_JSON.read_text()), variants)
+
+
+def test_docs_entropy_trace_table_is_generated_from_its_json():
+    import json
+    from pathlib import Path
+
+    from benchmarks.neural_exact_trace import trace_table
+
+    root = Path(__file__).resolve().parent.parent
+    page = (root / "docs" / "neural.md").read_text()
+    block = page.split("<!-- neural-exact-trace-entropy -->\n", 1)[1].split(
+        "<!-- /neural-exact-trace-entropy -->", 1)[0].strip()
+    results = json.loads(
+        (root / "benchmarks/results/neural-exact-trace-entropy.json").read_text())
+    assert results["overrides"] == {"entropy_coef": 0.03, "entropy_decay": 0.97}
+    assert block == trace_table(results)
