@@ -152,7 +152,7 @@ REGULARISER_JSONS = tuple(DEFAULT_JSON.parent / f"neural-exact-check-{name}.json
                                        "entropy-0.001", "entropy-0.003", "entropy-0.01",
                                        "entropy-0.03", "entropy-0.1", "entropy-0.03-decay",
                                        "entropy-0.1-decay", "split-entropy", "width-split",
-                                       "width-entropy"))
+                                       "width-entropy", "batch-32", "split-batch-32"))
 
 
 def variant_table(results: dict[str, Any], variants: list[dict[str, Any]]) -> str:
