@@ -74,7 +74,7 @@ class TruncationBudget:
             (the old min-norm weights) and ``split`` (the split-batch Gram, docs/gtmoac.md).
         train_shrinks: ``gtmoac.Config.shrink`` values trained at ``train_batches`` with the
             split Gram and κ ≥ 1 (at κ = 0 the shrunk critic is the κ = 0 one): the κ-ball
-            critic shrunk towards the κ = 0 one (docs/gtmoac.md (C.1)–(C.3)).
+            critic shrunk towards the κ = 0 one (docs/gtmoac.md (C.1)–(C.3), (C.2c)).
         shrink_prior: ρ of the ``ridge`` and ``contrast`` runs, in visits (C.2), (C.2c).
     """
 
@@ -89,7 +89,7 @@ class TruncationBudget:
     train_map: str
     train_batches: tuple[int, ...] = (64, 256)
     train_grams: tuple[str, ...] = ("batch", "split")
-    train_shrinks: tuple[str, ...] = ("ridge", "blend")
+    train_shrinks: tuple[str, ...] = ("ridge", "contrast", "blend")
     shrink_prior: float = 64.0
 
 
