@@ -365,7 +365,7 @@ def test_readme_truncation_prose_numbers_are_the_studies_numbers() -> None:
     """Every decimal number in the prose of the README's truncation section (outside the
     generated tables) is a number of the source its paragraph cites, as rounded: the
     truncation study's JSON, report and training table; docs/truncation.md's sampled-gradient
-    table; the κ-at-finite-samples benchmark's JSON and table."""
+    table; the κ-at-finite-samples benchmark's JSON and tables (the contrast prior's too)."""
     import json
 
     from benchmarks.kappa_samples import table
@@ -381,6 +381,10 @@ def test_readme_truncation_prose_numbers_are_the_studies_numbers() -> None:
                   + training_summary(json.loads(truncation_json)))
     kappa_json = (ROOT / "benchmarks/results/kappa-samples.json").read_text()
     kappa = kappa_json + table(json.loads(kappa_json)["rows"])
+    contrast = [r for name in ("kappa-samples-contrast-pairwise-t",
+                               "kappa-samples-contrast-pairwise-t-k2")
+                for r in json.loads((ROOT / f"benchmarks/results/{name}.json").read_text())["rows"]]
+    kappa_which = table(json.loads(kappa_json)["rows"]) + table(contrast)
     sampled = (ROOT / "docs/truncation.md").read_text()
     from benchmarks.kappa_limit import table as limit_table
     limit_json = (ROOT / "benchmarks/results/kappa-limit.json").read_text()
@@ -390,7 +394,7 @@ def test_readme_truncation_prose_numbers_are_the_studies_numbers() -> None:
                ("`hashed-t` stores", sampled), ("The `local` critic", truncation),
                ("Sampled estimates", sampled), ("In training at", truncation),
                ("The rows with a critic shrink", truncation), ("**κ at finite", kappa),
-               ("Gap differences", kappa), ("The exact limits", limits)]
+               ("Gap differences", kappa_which), ("The exact limits", limits)]
     paragraphs = [p.strip().removeprefix("- ") for p in re.split(r"\n\s*\n|\n- ", section)]
     paragraphs = [p for p in paragraphs if p]
     checked = 0

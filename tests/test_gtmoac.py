@@ -646,3 +646,14 @@ def test_make_update_matches_the_pure_update_and_donates(env_id):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(metrics["J_sample"], expected_metrics["J_sample"], rtol=1e-6)
     assert copy.critic.is_deleted()
+
+
+def test_contrast_preset_is_the_measured_kappa_setting():
+    """The ``contrast`` preset at κ = 1 is the ``pairwise-t-contrast-64-split`` row of the
+    κ curves at B = 64 that docs/gtmoac.md recommends (benchmarks/kappa_samples.py)."""
+    from benchmarks.kappa_samples import VARIANTS
+
+    measured = gtmoac.preset("default", kappa=1, batch_size=64,
+                             **VARIANTS["pairwise-t-contrast-64-split"])
+    assert gtmoac.preset("contrast") == measured
+    assert gtmoac.preset("contrast").kappa == 1

@@ -190,6 +190,11 @@ PRESETS: dict[str, Config] = {
     "paper": Config(baseline=False),
     "independent": Config(kappa=0, reward_hop=0),
     "scalarized": Config(lambda_mode="fixed"),
+    # κ = 1 at 64 episodes with the step-crossed pairwise critic, the contrast prior (C.2c)
+    # and the split Gram: the largest median hypervolume on 5-5-5-3 and 4-3-1 of every
+    # setting measured at that budget (docs/gtmoac.md, "The shrunk critic").
+    "contrast": Config(batch_size=64, features="pairwise-t", shrink="contrast",
+                       shrink_prior=64.0, gram="split"),
 }
 
 
