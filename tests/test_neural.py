@@ -66,7 +66,8 @@ def test_the_fast_preset_is_the_default_narrower_with_two_critic_passes():
 
     assert neural.PRESETS["default"] == neural.Config()
     fast = neural.PRESETS["fast"]
-    assert fast == dataclasses.replace(neural.Config(), hidden=32, critic_passes=2)
+    assert fast == dataclasses.replace(neural.Config(), hidden=32, critic_passes=2,
+                                       fusion_emitters="mlir")
     # the actor d → 32 → 32 → A with biases: d = 3, A = 2
     assert neural.parameter_count(spec_of(4), fast) == 3 * 32 + 32 + 32 * 32 + 32 + 32 * 2 + 2
 

@@ -175,3 +175,32 @@ def test_docs_trace_table_is_generated_from_the_trace_json():
         "<!-- /neural-exact-trace -->", 1)[0].strip()
     results = json.loads((root / "benchmarks/results/neural-exact-trace.json").read_text())
     assert block == trace_table(results)
+
+
+def test_fusion_emitters_choose_the_runners_compiler_options_and_keep_the_numbers():
+    """``fusion_emitters="mlir"`` compiles with XLA's default emitters (no options), ``"auto"``
+    with the runner's rule (the LLVM-IR ones on a small CPU program); two iterations under each
+    give the same parameters to float32 rounding, from the same seed."""
+    import netmorl
+    from netmorl.algos import runner
+
+    env = netmorl.make("cacc-v0", n=4, horizon=6)
+    auto = neural.preset("default", hidden=8, critic_passes=2, batch_size=2)
+    mlir = neural.preset("default", hidden=8, critic_passes=2, batch_size=2,
+                         fusion_emitters="mlir")
+    assert runner.compiler_options(env, mlir) is None
+    if jax.default_backend() == "cpu":
+        assert runner.compiler_options(env, auto) == {"xla_cpu_use_fusion_emitters": False}
+    assert neural.PRESETS["fast"].fusion_emitters == "mlir"
+    with pytest.raises(ValueError, match="fusion_emitters 'llvm'"):
+        neural.Config(fusion_emitters="llvm")  # type: ignore[arg-type]
+    finals = []
+    for cfg in (auto, mlir):
+        compiled = runner.Compiled(neural.ALGORITHM, env, cfg)
+        state = compiled.init(jax.random.key(0))
+        for i in range(2):
+            state, _ = compiled.step(state, jax.random.key(i + 1))
+        finals.append(ravel_pytree((state.actor, state.critic, state.lam))[0])
+    scale = float(jnp.max(jnp.abs(finals[0])))
+    assert float(jnp.max(jnp.abs(finals[0] - finals[1]))) <= 1e-5 * scale
+    assert not np.array_equal(finals[0], np.zeros_like(finals[0]))

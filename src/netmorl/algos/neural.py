@@ -141,6 +141,11 @@ class Config:
         "None is uniform.",
         implies={"lambda_mode": "fixed"},
     )
+    fusion_emitters: Literal["auto", "mlir"] = documented(
+        "auto", "XLA:CPU fusion emitters of the compiled programs: the runner's rule (LLVM-IR "
+        "up to 2^16 agent-steps per iteration, quicker to compile) or XLA's MLIR ones (faster "
+        "iterations on a CPU; equal to float32 rounding): docs/neural.md, Speed.",
+    )
     reward_scale: tuple[float, ...] | Literal["auto"] | None = documented(
         None, "Per-objective factors c_m of the rewards the critic and the actor learn from "
         "(N.0), for objectives in very different units; \"auto\": c_m = 1/σ_m, σ_m the standard "
@@ -173,7 +178,7 @@ class Config:
             raise ValueError(f"entropy_decay must lie in (0, 1], got {self.entropy_decay!r}")
         if not isinstance(self.baseline, bool):
             raise ValueError(f"baseline must be a bool, got {self.baseline!r}")
-        check_choices(self)  # time_input, actor_optimizer, gram, lambda_mode
+        check_choices(self)  # time_input, actor_optimizer, gram, lambda_mode, emitters
         if self.gram == "split" and (self.lambda_mode != "central" or self.batch_size < 2):
             raise ValueError(f"gram 'split' needs lambda_mode 'central' and batch_size >= 2, "
                              f"got {self.lambda_mode!r} and {self.batch_size}")
@@ -194,12 +199,12 @@ class Config:
 #: Named configurations. ``default``: κ = 1, shared parameters, central λ. ``exact-check``:
 #: with a per-agent embedding (robots that share a node but not a path can then act apart, as
 #: their tabular policies do), the setting of docs/neural.md's check against the exact front.
-#: ``independent``: κ = κ_r = 0. ``scalarized``: λ fixed to a preference. ``fast``: the
-#: default with a 32-wide actor and critic and 2 critic passes, for CPUs (about a ninth of the
-#: default's floating-point operations per agent-step: docs/neural.md, Speed).
+#: ``independent``: κ = κ_r = 0. ``scalarized``: λ fixed to a preference. ``fast``: for
+#: CPUs, 32 wide, 2 critic passes (a ninth of the default's operations per agent-step) and
+#: XLA's MLIR fusion emitters (docs/neural.md, Speed).
 PRESETS: dict[str, Config] = {
     "default": Config(),
-    "fast": Config(hidden=32, critic_passes=2),
+    "fast": Config(hidden=32, critic_passes=2, fusion_emitters="mlir"),
     "exact-check": Config(agent_embedding=8, hidden=32, critic_passes=4),
     "independent": Config(kappa=0, reward_hop=0),
     "scalarized": Config(lambda_mode="fixed"),

@@ -68,8 +68,9 @@ SMALL_PROGRAM_AGENT_STEPS = 2**16
 def compiler_options(env: NetworkedEnv, cfg: Any) -> dict[str, Any] | None:
     """XLA options for the compiled programs of ``cfg`` on ``env``: the older fusion
     emitters on a CPU at up to :data:`SMALL_PROGRAM_AGENT_STEPS` agent-steps per iteration
-    (``batch_size`` episodes of the config, 1 if it has none), else None (XLA's defaults)."""
-    if jax.default_backend() != "cpu":
+    (``batch_size`` episodes of the config, 1 if it has none), else None (XLA's defaults);
+    None also for a config whose ``fusion_emitters`` is ``"mlir"`` (neural GT-MOAC's)."""
+    if jax.default_backend() != "cpu" or getattr(cfg, "fusion_emitters", "auto") == "mlir":
         return None
     batch = getattr(cfg, "batch_size", 1)
     # An environment with continuous states has no tabular spec, only its observed one.
