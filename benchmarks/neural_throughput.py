@@ -9,7 +9,10 @@ at large n, the horizon shortened where one episode alone would pass it:
 :func:`horizon_for`); an iteration is rollout + critic passes + actor step, compiled as one loop of
 ``CHUNK`` iterations (:meth:`netmorl.algos.runner.Compiled.chunk`, what ``netmorl train``
 runs). The median over repeats of a chunk's seconds, divided by its agent-steps, is reported
-(compilation excluded: the first chunk is not timed).
+(compilation excluded: the first chunk is not timed), and beside it the median of its process
+CPU seconds (``time.process_time``, every thread's work): on a machine shared with other
+programs the wall time grows with their load, the CPU time much less; on 2 idle cores the
+agent-steps/s would lie between the agent-steps per CPU-second and twice that.
 
 MOMAPPO is MOMAland's own ``train`` (``discrete_momappo``, the ``peers`` extra, netmorl's
 defaults of :class:`netmorl.algos.momappo.Config`, linear scalarization with the paper's
@@ -17,7 +20,8 @@ weights) on ``env.parallel_env()`` of the 8-vehicle platoon: its rollout steps t
 Python, one jitted call per step. A run of ``2 + k`` updates is timed update by update (its
 critic calls mark where each starts); the first two updates (compilation) are left out and the
 median of the other ``k`` update times over ``steps_per_update · n`` agent-steps is its cost
-per agent-step (over every repeat's updates).
+per agent-step (over every repeat's updates), its CPU time likewise. ``targets`` in the JSON
+says, per preset, whether the speed targets are met (:func:`targets`).
 
     python -m benchmarks.neural_throughput --json benchmarks/results/neural-throughput.json
     python -m benchmarks.neural_throughput --quick          # n = 8, 100 only, fewer repeats
@@ -127,19 +131,22 @@ def neural_rate(n: int, repeats: int, horizon: int | None = None,
     state, _ = compiled.chunk(state, loop_key, 0, CHUNK, CHUNK)
     jax.block_until_ready(state)
     first_s = time.perf_counter() - started
-    seconds = []
+    seconds, cpu_seconds = [], []
     for r in range(repeats):
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         state, _ = compiled.chunk(state, loop_key, CHUNK * (r + 1), CHUNK, CHUNK)
         jax.block_until_ready(state)
         seconds.append(time.perf_counter() - started)
+        cpu_seconds.append(time.process_time() - cpu_started)
     steps = CHUNK * batch * horizon * n
     median = statistics.median(seconds)
     return {"preset": preset, "hidden": cfg.hidden, "critic_passes": cfg.critic_passes,
-            "n": n, "devices": devices, "horizon": horizon, "batch_size": batch,
-            "agent_steps_per_chunk": steps,
-            "chunk_iterations": CHUNK, "seconds": seconds, "first_chunk_s": first_s,
-            "agent_steps_per_s": steps / median, "ns_per_agent_step": 1e9 * median / steps,
+            "fusion_emitters": cfg.fusion_emitters, "n": n, "devices": devices,
+            "horizon": horizon, "batch_size": batch, "agent_steps_per_chunk": steps,
+            "chunk_iterations": CHUNK, "seconds": seconds, "cpu_seconds": cpu_seconds,
+            "first_chunk_s": first_s, "agent_steps_per_s": steps / median,
+            "agent_steps_per_cpu_s": steps / statistics.median(cpu_seconds),
+            "ns_per_agent_step": 1e9 * median / steps,
             "flops_per_agent_step": flops, "gflops_per_s": flops * steps / median / 1e9}
 
 
@@ -172,24 +179,31 @@ def momappo_rate(repeats: int, extra_updates: int, n: int = 8,
         def on_value_call(params: Any) -> None:
             if calls[0] % (cfg.steps_per_update + 1) == 0:
                 boundaries.append(time.perf_counter())
+                cpu_boundaries.append(time.process_time())
             calls[0] += 1
 
         with momappo_globals(momappo, args, view, actor, critic, lambda p: None,
                              on_value_call):
             out = momappo.train(args, view, weights, jax.random.key(seed))
         jax.block_until_ready(out["runner_state"][0])
+        cpu_diffs.extend(np.diff(cpu_boundaries[1:]) / (cfg.steps_per_update * n))
         return list(np.diff(boundaries[1:]))
 
+    cpu_boundaries: list[float] = []
+    cpu_diffs: list[float] = []
     try:
         diffs = []
         for r in range(repeats):
+            cpu_boundaries.clear()
             diffs += [s / (cfg.steps_per_update * n) for s in run(2 + extra_updates, r)]
     except Exception as err:  # noqa: BLE001 - a peer library's failure is a result here
         return {"n": n, "error": f"{type(err).__name__}: {' '.join(str(err).split())}"}
     median = statistics.median(diffs)
     return {"n": n, "horizon": horizon, "steps_per_update": cfg.steps_per_update,
             "extra_updates": extra_updates, "seconds_per_agent_step": diffs,
-            "agent_steps_per_s": 1.0 / median, "ns_per_agent_step": 1e9 * median}
+            "cpu_seconds_per_agent_step": [float(v) for v in cpu_diffs],
+            "agent_steps_per_s": 1.0 / median, "ns_per_agent_step": 1e9 * median,
+            "agent_steps_per_cpu_s": 1.0 / statistics.median(cpu_diffs)}
 
 
 def split_counts(n: int, devices: int) -> list[int]:
@@ -231,6 +245,7 @@ def run_benchmark(agents: tuple[int, ...], repeats: int, momappo_repeats: int,
     MOMAPPO."""
     import os
 
+    load_before = list(os.getloadavg())
     rows = []
     for name in presets:
         rows += [neural_rate(n, repeats, preset=name) for n in agents]
@@ -239,20 +254,48 @@ def run_benchmark(agents: tuple[int, ...], repeats: int, momappo_repeats: int,
     peer = momappo_rate(momappo_repeats, extra_updates)
     report: dict[str, Any] = {
         "cpu_model": cpu_model(), "cpu_count": os.cpu_count(),
-        "load_average": list(os.getloadavg()), "jax_backend": jax.default_backend(),
-        "jax_version": jax.__version__, "neural": rows, "momappo": peer,
+        "load_average": load_before, "load_average_after": list(os.getloadavg()),
+        "jax_backend": jax.default_backend(), "jax_version": jax.__version__,
+        "neural": rows, "momappo": peer,
     }
     ratios = speedups(rows, peer)
     if ratios:
         report["speedups_vs_momappo_n8"] = ratios
     if "default" in ratios:
         report["speedup_vs_momappo_n8"] = ratios["default"]
+    report["targets"] = targets(rows, ratios)
     return report
+
+
+#: The speed targets (docs/neural.md, Speed): agent-steps/s per MOMAPPO's at n = 8, and
+#: agent-steps/s at n = 100 on one device.
+SPEEDUP_TARGET = 100.0
+RATE_TARGET_N100 = 2e5
+
+
+def targets(rows: list[dict[str, Any]], ratios: dict[str, float]) -> dict[str, Any]:
+    """``{preset: {"speedup_vs_momappo_n8": {value, target, met}, "agent_steps_per_s_n100":
+    ...}}`` for each preset with the measurement (a target whose row is missing left out)."""
+    out: dict[str, Any] = {}
+    for name in dict.fromkeys(r["preset"] for r in rows):
+        entry: dict[str, Any] = {}
+        if name in ratios:
+            entry["speedup_vs_momappo_n8"] = {"value": ratios[name], "target": SPEEDUP_TARGET,
+                                              "met": ratios[name] >= SPEEDUP_TARGET}
+        at_100 = [r for r in rows if r["preset"] == name and r["n"] == 100
+                  and r["devices"] == 1]
+        if at_100:
+            rate = at_100[0]["agent_steps_per_s"]
+            entry["agent_steps_per_s_n100"] = {"value": rate, "target": RATE_TARGET_N100,
+                                               "met": rate >= RATE_TARGET_N100}
+        out[name] = entry
+    return out
 
 
 def print_report(report: dict[str, Any]) -> None:
     print(f"CPU: {report['cpu_model']} ({report['cpu_count']} cores seen, load average "
-          f"{', '.join(f'{v:.1f}' for v in report['load_average'])}), JAX "
+          f"{', '.join(f'{v:.1f}' for v in report['load_average'])} before, "
+          f"{', '.join(f'{v:.1f}' for v in report.get('load_average_after', []))} after), JAX "
           f"{report['jax_version']} on {report['jax_backend']}")
     print(f"{'learner':<16}{'preset':<9}{'n':>7}{'dev':>4}{'B':>4}{'H':>5}"
           f"{'agent-steps/s':>16}{'ns/agent-step':>15}")
@@ -270,25 +313,45 @@ def print_report(report: dict[str, Any]) -> None:
         print(f"neural GT-MOAC ({name}) / MOMAPPO per agent-step at n = 8: {ratio:.3g}x")
 
 
+def _cpu_rate(row: dict[str, Any]) -> str:
+    rate = row.get("agent_steps_per_cpu_s")
+    return "-" if rate is None else f"{rate:.3g}"
+
+
 def table(report: dict[str, Any]) -> str:
     """The markdown table of docs/neural.md (Speed) of a written report: a row per
     measurement, each one-device n = 8 row with its ratio to MOMAPPO's agent-steps/s."""
     ratios = report.get("speedups_vs_momappo_n8", {})
     lines = ["| learner | preset | n | devices | B | H | agent-steps/s | µs per agent-step "
-             "| flops per agent-step | GFlop/s | × MOMAPPO per agent-step |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "| agent-steps per CPU-second | flops per agent-step | GFlop/s "
+             "| × MOMAPPO per agent-step |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in report["neural"]:
         name = r.get("preset", "default")
         ratio = ratios.get(name) if r["n"] == 8 and r.get("devices", 1) == 1 else None
         lines.append(f"| neural GT-MOAC | {name} | {r['n']:,} | {r.get('devices', 1)} | "
                      f"{r['batch_size']} | {r['horizon']} | {r['agent_steps_per_s']:.3g} | "
-                     f"{r['ns_per_agent_step'] / 1e3:.3g} | {r['flops_per_agent_step']:.3g} | "
+                     f"{r['ns_per_agent_step'] / 1e3:.3g} | {_cpu_rate(r)} | "
+                     f"{r['flops_per_agent_step']:.3g} | "
                      f"{r['gflops_per_s']:.3g} | {'' if ratio is None else f'{ratio:.3g}'} |")
     peer = report["momappo"]
     if "agent_steps_per_s" in peer:
         lines.append(f"| MOMAPPO | - | {peer['n']} | 1 | 1 | {peer['horizon']} | "
                      f"{peer['agent_steps_per_s']:.3g} | {peer['ns_per_agent_step'] / 1e3:.3g}"
-                     " | - | - | 1 |")
+                     f" | {_cpu_rate(peer)} | - | - | 1 |")
+    goals = report.get("targets", {})
+    if goals:
+        lines += ["", "| preset | × MOMAPPO per agent-step at n = 8 (target ≥ 100) "
+                  "| agent-steps/s at n = 100 (target ≥ 2·10⁵) |", "|---|---:|---:|"]
+        for name, entry in goals.items():
+            cells = []
+            for key, digits in (("speedup_vs_momappo_n8", ".3g"),
+                                ("agent_steps_per_s_n100", ".3g")):
+                goal = entry.get(key)
+                cells.append("-" if goal is None else
+                             f"{goal['value']:{digits}} ({'met' if goal['met'] else 'not met'}:"
+                             f" {goal['value'] / goal['target']:.2f} of the target)")
+            lines.append(f"| {name} | {cells[0]} | {cells[1]} |")
     return "\n".join(lines)
 
 

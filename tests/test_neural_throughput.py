@@ -25,6 +25,22 @@ def test_a_tiny_measurement_reports_its_own_seconds():
     assert row["agent_steps_per_chunk"] == steps and len(row["seconds"]) == 3
     assert row["agent_steps_per_s"] == pytest.approx(steps / statistics.median(row["seconds"]))
     assert row["ns_per_agent_step"] == pytest.approx(1e9 / row["agent_steps_per_s"])
+    assert len(row["cpu_seconds"]) == 3 and row["fusion_emitters"] == "mlir"
+    assert row["agent_steps_per_cpu_s"] == pytest.approx(
+        steps / statistics.median(row["cpu_seconds"]))
+
+
+def test_targets_say_met_or_not_against_both_thresholds():
+    rows = [{"preset": p, "n": n, "devices": d, "agent_steps_per_s": s}
+            for p, n, d, s in (("default", 8, 1, 300.0), ("default", 100, 1, 1.5e5),
+                               ("fast", 100, 1, 2e5), ("fast", 100, 2, 9e5))]
+    goals = bench.targets(rows, {"default": 99.0, "fast": 100.0})
+    assert goals["default"]["speedup_vs_momappo_n8"] == {"value": 99.0, "target": 100.0,
+                                                         "met": False}
+    assert goals["default"]["agent_steps_per_s_n100"]["met"] is False
+    assert goals["fast"]["speedup_vs_momappo_n8"]["met"] is True
+    assert goals["fast"]["agent_steps_per_s_n100"] == {"value": 2e5, "target": 2e5, "met": True}
+    assert bench.targets(rows[:1], {}) == {"default": {}}
 
 
 def test_split_counts_are_the_doubling_counts_that_divide_n():
