@@ -14,7 +14,8 @@ The pieces, in the order of the iteration (discrete actions, central or fixed λ
 The pieces are compiled as the runner compiles the preset's programs
 (:func:`netmorl.algos.runner.compiler_options`: ``default`` with XLA:CPU's LLVM-IR fusion
 emitters at these sizes, ``fast`` with the MLIR ones). ``whole`` is the iteration as
-``netmorl train`` runs it (rollout + learn, one program), timed under both emitters; the
+``netmorl train`` runs it (rollout + learn, one program), timed under both emitters in
+turn, repeat by repeat; the
 pieces' sum differs from it by what one program saves or loses (fusion across the steps,
 fewer calls). :func:`compose` chains the pieces into the learner's step
 (tests/test_neural_profile.py checks it equals ``neural.learner(...).learn``), so the pieces
@@ -232,6 +233,23 @@ def _median_seconds(fn: Callable[..., Any], args: tuple[Any, ...], repeats: int,
     return statistics.median(seconds), seconds, first
 
 
+def _alternating(fn: Callable[..., Any], args: tuple[Any, ...], repeats: int
+                 ) -> dict[str, dict[str, Any]]:
+    """``fn`` compiled with each fusion emitter (LLVM-IR, MLIR), the two timed in turn repeat
+    by repeat (so a change of the machine's load falls on both): median seconds each."""
+    programs = {"llvm_ir": jax.jit(fn, compiler_options={"xla_cpu_use_fusion_emitters": False}),
+                "mlir": jax.jit(fn, compiler_options={"xla_cpu_use_fusion_emitters": True})}
+    for program in programs.values():
+        jax.block_until_ready(program(*args))
+    seconds: dict[str, list[float]] = {name: [] for name in programs}
+    for _ in range(repeats):
+        for name, program in programs.items():
+            started = time.perf_counter()
+            jax.block_until_ready(program(*args))
+            seconds[name].append(time.perf_counter() - started)
+    return {name: {"median_s": statistics.median(s), "seconds": s} for name, s in seconds.items()}
+
+
 def profile(n: int, preset: str, repeats: int, warm_iterations: int = 2) -> dict[str, Any]:
     """Median seconds of each piece and of the whole iteration at ``n`` vehicles
     (:func:`~benchmarks.neural_throughput.batch_for` episodes of
@@ -259,11 +277,7 @@ def profile(n: int, preset: str, repeats: int, warm_iterations: int = 2) -> dict
     for name in (*PIECES, "actor_jacobian_fused"):
         median, seconds, first = _median_seconds(fns[name], args[name], repeats, options)
         out[name] = {"median_s": median, "seconds": seconds, "first_call_s": first}
-    wholes = {}
-    for emitters, opts in (("llvm_ir", {"xla_cpu_use_fusion_emitters": False}),
-                           ("mlir", None)):
-        median, seconds, first = _median_seconds(whole, (state, key), repeats, opts)
-        wholes[emitters] = {"median_s": median, "seconds": seconds, "first_call_s": first}
+    wholes = _alternating(whole, (state, key), repeats)
     total = sum(out[name]["median_s"] for name in PIECES)
     steps = cfg.batch_size * horizon * n
     return {"preset": preset, "hidden": cfg.hidden, "critic_passes": cfg.critic_passes,

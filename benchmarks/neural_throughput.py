@@ -195,15 +195,15 @@ def momappo_rate(repeats: int, extra_updates: int, n: int = 8,
         diffs = []
         for r in range(repeats):
             cpu_boundaries.clear()
-            diffs += [s / (cfg.steps_per_update * n) for s in run(2 + extra_updates, r)]
+            diffs += [float(s) / (cfg.steps_per_update * n) for s in run(2 + extra_updates, r)]
     except Exception as err:  # noqa: BLE001 - a peer library's failure is a result here
         return {"n": n, "error": f"{type(err).__name__}: {' '.join(str(err).split())}"}
     median = statistics.median(diffs)
     return {"n": n, "horizon": horizon, "steps_per_update": cfg.steps_per_update,
             "extra_updates": extra_updates, "seconds_per_agent_step": diffs,
             "cpu_seconds_per_agent_step": [float(v) for v in cpu_diffs],
-            "agent_steps_per_s": 1.0 / median, "ns_per_agent_step": 1e9 * median,
-            "agent_steps_per_cpu_s": 1.0 / statistics.median(cpu_diffs)}
+            "agent_steps_per_s": float(1.0 / median), "ns_per_agent_step": float(1e9 * median),
+            "agent_steps_per_cpu_s": float(1.0 / statistics.median(cpu_diffs))}
 
 
 def split_counts(n: int, devices: int) -> list[int]:
@@ -233,7 +233,7 @@ def speedups(rows: list[dict[str, Any]], peer: dict[str, Any]) -> dict[str, floa
     was not measured)."""
     if "agent_steps_per_s" not in peer:
         return {}
-    return {r["preset"]: r["agent_steps_per_s"] / peer["agent_steps_per_s"]
+    return {r["preset"]: float(r["agent_steps_per_s"] / peer["agent_steps_per_s"])
             for r in rows if r["n"] == 8 and r["devices"] == 1}
 
 
@@ -281,13 +281,13 @@ def targets(rows: list[dict[str, Any]], ratios: dict[str, float]) -> dict[str, A
         entry: dict[str, Any] = {}
         if name in ratios:
             entry["speedup_vs_momappo_n8"] = {"value": ratios[name], "target": SPEEDUP_TARGET,
-                                              "met": ratios[name] >= SPEEDUP_TARGET}
+                                              "met": bool(ratios[name] >= SPEEDUP_TARGET)}
         at_100 = [r for r in rows if r["preset"] == name and r["n"] == 100
                   and r["devices"] == 1]
         if at_100:
-            rate = at_100[0]["agent_steps_per_s"]
+            rate = float(at_100[0]["agent_steps_per_s"])
             entry["agent_steps_per_s_n100"] = {"value": rate, "target": RATE_TARGET_N100,
-                                               "met": rate >= RATE_TARGET_N100}
+                                               "met": bool(rate >= RATE_TARGET_N100)}
         out[name] = entry
     return out
 

@@ -52,3 +52,16 @@ def test_studies_of_other_budgets_or_the_same_preset_are_refused(shipped):
         cacc_presets.table([shipped, longer])
     with pytest.raises(ValueError, match="twice"):
         cacc_presets.table([shipped, shipped])
+
+
+def test_docs_table_is_generated_from_the_committed_studies():
+    """docs/neural.md's block is :func:`cacc_presets.table` of the two committed quick
+    studies, and they are the same budget under the two presets."""
+    payloads = [json.loads((ROOT / "benchmarks" / "results" / f"cacc-quick-{name}.json")
+                           .read_text()) for name in ("default", "fast")]
+    assert [p["budget"]["preset"] for p in payloads] == ["default", "fast"]
+    assert [(p["budget"]["hidden"], p["budget"]["critic_passes"]) for p in payloads] == [
+        (64, 8), (32, 2)]
+    text = (ROOT / "docs" / "neural.md").read_text()
+    block = text.split("<!-- cacc-presets -->\n", 1)[1].split("<!-- /cacc-presets -->", 1)[0]
+    assert block.strip() == cacc_presets.table(payloads)
