@@ -12,11 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from netmorl.algos import neural_nets as nets
+from netmorl.algos.registry import is_real
 from netmorl.envs.observed import ObservedSpec
 
-__all__ = ["actor_outputs", "auto_reward_scale", "batch_entropy", "lambda_returns",
-           "merge_steps", "objective_preference", "objective_scale", "policy_surrogate",
-           "polyak"]
+__all__ = ["actor_outputs", "auto_reward_scale", "batch_entropy", "check_reward_scale",
+           "lambda_returns", "merge_steps", "objective_preference", "objective_scale",
+           "policy_surrogate", "polyak"]
 
 
 def auto_reward_scale(rewards: jax.Array, alive: jax.Array) -> jax.Array:
@@ -101,6 +102,17 @@ def objective_preference(spec: ObservedSpec, preference: tuple[float, ...] | Non
                          f"but the environment has M={m} objectives {list(spec.objectives)}")
     pref = np.asarray(preference, np.float64)
     return pref / pref.sum()
+
+
+def check_reward_scale(scale: Any) -> None:
+    """Refuse, in one line naming it, a ``reward_scale`` other than None, ``"auto"`` or a
+    non-empty tuple of finite numbers > 0."""
+    if scale is None or (isinstance(scale, str) and scale == "auto"):
+        return
+    if (not isinstance(scale, tuple) or not scale or not all(is_real(c) for c in scale)
+            or not all(np.isfinite(c) and c > 0 for c in scale)):
+        raise ValueError(f"reward_scale must be 'auto' or a non-empty tuple of finite "
+                         f"numbers > 0, got {scale!r}")
 
 
 def objective_scale(spec: ObservedSpec, reward_scale: tuple[float, ...] | str | None
