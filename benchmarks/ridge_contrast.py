@@ -250,8 +250,12 @@ def train_table(study: dict[str, Any], rows: list[dict[str, Any]]) -> str:
     order = {"off": 0, "blend": 1, "ridge": 2, "contrast": 3}
     old = [r for r in study["training"] if r["case"] == "3-3-2" and r["features"] == "pairwise-t"
            and r.get("gram") == "split" and r["batch_size"] >= 64]
-    merged = sorted(old + rows, key=lambda r: (r["batch_size"], r["kappa"],
-                                               order[r.get("shrink", "off")]))
+    # Where the study has a row of the same B, κ and shrink (its contrast rows are the same
+    # runs), the study's row stands for both.
+    seen = {(r["batch_size"], r["kappa"], r.get("shrink", "off")) for r in old}
+    new = [r for r in rows if (r["batch_size"], r["kappa"], r.get("shrink", "off")) not in seen]
+    merged = sorted(old + new, key=lambda r: (r["batch_size"], r["kappa"],
+                                              order[r.get("shrink", "off")]))
     return training_summary({"training": merged})
 
 

@@ -198,11 +198,11 @@ def test_reproduce_truncation_on_a_tiny_case(tmp_path, monkeypatch):
                for r in cheaper)
     # κ = 0 … 2 of local at B = 16, pairwise-t at 16 and at 8 with each Gram estimate, and
     # κ = 1, 2 at 8 with each critic shrink and the split Gram.
-    assert len(data["training"]) == 3 * 4 + 2 * 2 and all(len(r["distance"]) == 2
+    assert len(data["training"]) == 3 * 4 + 2 * 3 and all(len(r["distance"]) == 2
                                                           for r in data["training"])
     assert {(r["batch_size"], r["gram"], r["shrink"]) for r in data["training"]} == {
         (16, "batch", "off"), (8, "batch", "off"), (8, "split", "off"), (8, "split", "ridge"),
-        (8, "split", "blend")}
+        (8, "split", "contrast"), (8, "split", "blend")}
     assert {r["kappa"] for r in data["training"] if r["shrink"] != "off"} == {1, 2}
     for r in data["training"]:  # the line epidemic has no reference front: HV only
         assert r["front_gap"] is None and r["front_margin"] is None
