@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_critic_shrink import dense_phi, epidemic_sample
 
 import netmorl
 from netmorl.algos import critic_shrink, features, gtmoac, td
@@ -18,25 +19,7 @@ from netmorl.rollout import rollout
 
 @pytest.fixture(scope="module")
 def sample():
-    """200 episodes of epidemic-v0 with n = 3 under the uniform policy."""
-    env = netmorl.make("epidemic-v0", n=3, horizon=8)
-    traj = rollout(env, jnp.zeros((3, 2, 2)), jax.random.key(0), 200)
-    return env, traj
-
-
-def dense_phi(fmap, states, actions):
-    """``[H + 1, B, n, D]`` one-hot features from the affine indices, ``φ(H) = 0``."""
-    horizon, batch, n = actions.shape
-    phis = np.zeros((horizon + 1, batch, n, fmap.num_features))
-    mask = np.asarray(fmap.mask)
-    for t in range(horizon):
-        idx = np.asarray(features.feature_indices(fmap, jnp.asarray(states[t]), t,
-                                                  jnp.asarray(actions[t])))  # [B, n, F]
-        for b in range(batch):
-            for i in range(n):
-                for f in np.flatnonzero(mask[i]):
-                    phis[t, b, i, idx[b, i, f]] += 1.0
-    return phis
+    return epidemic_sample()
 
 
 def contrast_matrix(starts, width):

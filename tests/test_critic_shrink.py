@@ -15,12 +15,15 @@ from netmorl.algos.actor import actor_gradients
 from netmorl.rollout import rollout
 
 
+def epidemic_sample():
+    """200 episodes of epidemic-v0 with n = 3 under the uniform policy: ``(env, traj)``."""
+    env = netmorl.make("epidemic-v0", n=3, horizon=8)
+    return env, rollout(env, jnp.zeros((3, 2, 2)), jax.random.key(0), 200)
+
+
 @pytest.fixture(scope="module")
 def sample():
-    """200 episodes of epidemic-v0 with n = 3 under the uniform policy, and their indices."""
-    env = netmorl.make("epidemic-v0", n=3, horizon=8)
-    traj = rollout(env, jnp.zeros((3, 2, 2)), jax.random.key(0), 200)
-    return env, traj
+    return epidemic_sample()
 
 
 def dense_phi(fmap, states, actions):

@@ -454,3 +454,30 @@ def test_readme_momaland_numbers_are_the_reports() -> None:
     assert len(written) >= 7
     for number in written:
         assert _rounds_to(number, report), number
+
+
+def test_readme_neural_speed_numbers_are_the_benchmarks() -> None:
+    """The README's neural-learner speed paragraph states the committed throughput run's
+    rates at n = 100 and speed-ups over MOMAPPO at n = 8, as rounded there, and its verdicts."""
+    import json
+
+    import numpy as np
+
+    readme = (ROOT / "README.md").read_text()
+    paragraph = readme.split("**The neural learner.**", 1)[1].split("\n\n", 1)[0]
+    paragraph = " ".join(paragraph.split())
+    targets = json.loads((ROOT / "benchmarks/results/neural-throughput.json").read_text())[
+        "targets"]
+
+    def power(value: float) -> str:
+        exponent = int(np.floor(np.log10(value)))
+        return f"{value / 10 ** exponent:.2f}·10" + "⁰¹²³⁴⁵⁶⁷⁸⁹"[exponent]
+
+    fast, default = targets["fast"], targets["default"]
+    assert fast["speedup_vs_momappo_n8"]["met"] and fast["agent_steps_per_s_n100"]["met"]
+    assert not (default["speedup_vs_momappo_n8"]["met"]
+                or default["agent_steps_per_s_n100"]["met"])
+    assert (f"makes {power(fast['agent_steps_per_s_n100']['value'])} agent-steps/s at n = 100 "
+            f"and is {fast['speedup_vs_momappo_n8']['value']:.0f}× MOMAPPO") in paragraph
+    assert (f"makes {power(default['agent_steps_per_s_n100']['value'])} and "
+            f"{default['speedup_vs_momappo_n8']['value']:.1f}×, and meets neither") in paragraph

@@ -289,8 +289,10 @@ def _leaf(tree, path):
     return tree
 
 
-def random_rollout(spec: ObservedSpec, batch: int, key: jax.Array) -> Rollout:
-    """A Rollout of random one-hot observations, actions and rewards for ``spec``."""
+def random_rollout(spec: ObservedSpec, batch: int, key: jax.Array,
+                   alive: float = 0.9) -> Rollout:
+    """A Rollout of random one-hot observations, actions and rewards for ``spec``, each agent
+    alive at a step with probability ``alive``."""
     keys = jax.random.split(key, 4)
     horizon, n, m = spec.horizon, spec.n, spec.num_objectives
     codes = jax.random.randint(keys[0], (horizon + 1, batch, n), 0, spec.obs_dim)
@@ -298,7 +300,7 @@ def random_rollout(spec: ObservedSpec, batch: int, key: jax.Array) -> Rollout:
                    actions=jax.random.randint(keys[1], (horizon, batch, n), 0,
                                               spec.action_space.size),
                    rewards=jax.random.normal(keys[2], (horizon, batch, n, m)),
-                   alive=jax.random.uniform(keys[3], (horizon, batch, n)) < 0.9)
+                   alive=jax.random.uniform(keys[3], (horizon, batch, n)) < alive)
 
 
 @pytest.mark.slow

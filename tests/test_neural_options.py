@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
+from test_neural import random_rollout as neural_rollout
 
 from netmorl import graphs
 from netmorl.algos import neural
@@ -23,14 +24,8 @@ def spec_of(n: int = 4) -> ObservedSpec:
 
 
 def random_rollout(spec: ObservedSpec, batch: int, key: jax.Array) -> Rollout:
-    keys = jax.random.split(key, 4)
-    horizon, n, m = spec.horizon, spec.n, spec.num_objectives
-    codes = jax.random.randint(keys[0], (horizon + 1, batch, n), 0, spec.obs_dim)
-    return Rollout(obs=jax.nn.one_hot(codes, spec.obs_dim, dtype=jnp.float32),
-                   actions=jax.random.randint(keys[1], (horizon, batch, n), 0,
-                                              spec.action_space.size),
-                   rewards=jax.random.normal(keys[2], (horizon, batch, n, m)),
-                   alive=jax.random.uniform(keys[3], (horizon, batch, n)) < 0.8)
+    """test_neural's random rollout with agents alive at 80 % of the steps."""
+    return neural_rollout(spec, batch, key, alive=0.8)
 
 
 def log_policy(pieces, flat, unravel, obs, n):
