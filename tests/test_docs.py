@@ -481,3 +481,21 @@ def test_readme_neural_speed_numbers_are_the_benchmarks() -> None:
             f"and is {fast['speedup_vs_momappo_n8']['value']:.0f}× MOMAPPO") in paragraph
     assert (f"makes {power(default['agent_steps_per_s_n100']['value'])} and "
             f"{default['speedup_vs_momappo_n8']['value']:.1f}×, and meets neither") in paragraph
+
+
+def test_readme_neural_check_numbers_are_the_docs_tables() -> None:
+    """The README's sentence on the neural learner's exact check quotes docs/neural.md's
+    check tables (generated from the committed JSON and tested in test_neural_options)."""
+    readme = (ROOT / "README.md").read_text()
+    paragraph = readme.split("Checked against that laboratory on robot paths", 1)[1].split(
+        "\n\n", 1)[0]
+    tables = (_page_block("docs/neural.md", "neural-exact-check")
+              + _page_block("docs/neural.md", "neural-exact-check-regularisers"))
+    written = [w for w in _decimals_in(paragraph) if w != "0.02"]  # the target
+    assert len(written) == 3
+    for number in written:
+        assert f"+{number}" in tables, number
+    # The seed counts the sentence gives beside each median.
+    assert "| 3-3-2 | 1 | +0.0037 | 8/10 |" in tables and "8 of 10 seeds" in paragraph
+    assert "| 5-5-5-3 | 1 | +0.0494 | 3/10 |" in tables and "3 of 10" in paragraph
+    assert "| +0.1158 | 4/20 |" in tables and "4 of 20" in paragraph
