@@ -388,7 +388,7 @@ def test_readme_truncation_prose_numbers_are_the_studies_numbers() -> None:
     sampled = (ROOT / "docs/truncation.md").read_text()
     from benchmarks.kappa_limit import table as limit_table
     limit_json = (ROOT / "benchmarks/results/kappa-limit.json").read_text()
-    limits = limit_table(json.loads(limit_json)["rows"]) + table(json.loads(kappa_json)["rows"])
+    limits = limit_table(json.loads(limit_json)["rows"]) + kappa_which
     #: (words that open the paragraph, its source).
     sources = [("`netmorl reproduce truncation", truncation), ("The error any exact", truncation),
                ("`hashed-t` stores", sampled), ("The `local` critic", truncation),
