@@ -9,12 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_critic_shrink import dense_phi, epidemic_sample
+from test_critic_shrink import _robot_batch, dense_phi, epidemic_sample
 
 import netmorl
 from netmorl.algos import critic_shrink, features, gtmoac, td
 from netmorl.algos.actor import actor_gradients
-from netmorl.rollout import rollout
 
 
 @pytest.fixture(scope="module")
@@ -151,21 +150,6 @@ def test_infinite_prior_sets_the_contexts_to_the_anchor_plus_a_constant(sample):
     assert inside.sum() > 0 and (~inside).sum() > 0
     np.testing.assert_allclose(np.asarray(ours)[~inside], np.asarray(plain)[~inside],
                                atol=1e-6)
-
-
-def _robot_batch(cfg, env, episodes=16, seed=0):
-    """One batch of ``env`` at a random θ: ``(θ, states, actions, [r_i / n, r̄])``."""
-    spec = env.spec
-    tables = gtmoac.make_tables(env, cfg)
-    theta = jnp.asarray(0.5 * np.random.default_rng(seed).normal(
-        size=(spec.n, spec.num_states, spec.num_actions)), jnp.float32)
-
-    def stacked(r):
-        bar = gtmoac.truncated_rewards(r, tables.reward_index, tables.reward_mask)
-        return jnp.concatenate([r / r.shape[-2], bar], axis=-1)
-
-    traj = rollout(env, theta, jax.random.key(seed), episodes, stacked, compact=True)
-    return tables, theta, traj.states[:-1], traj.actions, traj.rewards
 
 
 @pytest.fixture(scope="module", params=["local", "pairwise-t"])
