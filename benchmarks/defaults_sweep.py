@@ -1,7 +1,8 @@
-"""Are GT-MOAC's non-κ defaults good choices? Each one moved alone, measured on the exact front.
+"""Are GT-MOAC's defaults good choices? Each field moved alone, measured on the exact front.
 
-For each network and setting (the ``default`` preset, or it with one field changed: the
-fields and values of :data:`SETTINGS`): train ``--seeds`` seeds from θ = 0 for
+For each network and setting (the ``plain`` preset, it with one field changed: the fields
+and values of :data:`SETTINGS`, or with several changed together: :data:`CANDIDATES`, whose
+``contrast`` is the ``default`` preset): train ``--seeds`` seeds from θ = 0 for
 ``--iterations`` iterations, evaluate every final policy exactly, and record per seed the
 exact ``J``, the gap to the shipped reference front and the Pareto-improvement margin
 (docs/measures.md (S.1), (S.2)), the hypervolume against ``J(θ = 0)``, whether ``J`` beats
@@ -11,11 +12,13 @@ table of medians; docs/gtmoac.md, "How the defaults were chosen", holds it.
 
     python -m benchmarks.defaults_sweep --networks 3-3-2 5-5-5-3 --seeds 10 --iterations 300 \
         --json benchmarks/results/defaults-sweep.json
-    python -m benchmarks.defaults_sweep --settings default actor_lr=4.0 --seeds 3
+    python -m benchmarks.defaults_sweep --settings plain actor_lr=4.0 --seeds 3
     python -m benchmarks.defaults_sweep --settings batch_size=32 --seeds 10 --iterations 150 \
         --json benchmarks/results/defaults-sweep-equal-episodes.json
     python -m benchmarks.defaults_sweep --table-from benchmarks/results/defaults-sweep.json \
         benchmarks/results/defaults-sweep-equal-episodes.json
+    python -m benchmarks.defaults_sweep --networks 3-3-2 5-5-5-3 4-3-1 --settings gram=split \
+        contrast --seeds 10 --json benchmarks/results/defaults-sweep-contrast.json
     python -m benchmarks.defaults_sweep --refresh benchmarks/results/defaults-sweep.json
 """
 
@@ -42,7 +45,7 @@ from netmorl.experiments.fronts.measures import (
 )
 from netmorl.experiments.fronts.reference import find_reference
 
-#: The swept fields, each with values on either side of its default (``critic_lr`` and
+#: The swept fields, each with values on either side of its ``plain`` value (``critic_lr`` and
 #: ``lambda_momentum`` cannot exceed 1; ``step_features`` is a bool).
 SETTINGS: dict[str, tuple[Any, ...]] = {
     "actor_lr": (1.0, 4.0),
@@ -53,31 +56,46 @@ SETTINGS: dict[str, tuple[Any, ...]] = {
     "lambda_momentum": (0.03, 1.0),
 }
 
+#: Candidate defaults that move several fields together: name → overrides of ``plain``.
+#: ``contrast`` is the ``contrast`` preset's critic (``pairwise-t`` features, the contrast
+#: prior, the split Gram) at 16 episodes per iteration, the ``default`` preset; ``contrast-b64``
+#: is the ``contrast`` preset (64 episodes).
+CANDIDATES: dict[str, dict[str, Any]] = {
+    "gram=split": {"gram": "split"},
+    "contrast": {"features": "pairwise-t", "shrink": "contrast", "shrink_prior": 64.0,
+                 "gram": "split"},
+    "contrast-b64": {"features": "pairwise-t", "shrink": "contrast", "shrink_prior": 64.0,
+                     "gram": "split", "batch_size": 64},
+}
+
 #: The iterations of every run of the sweep (``--iterations``' default).
 ITERATIONS = 300
 
-#: The measures a setting is compared with ``default`` on: name → +1 where larger is better,
+#: The measures a setting is compared with ``plain`` on: name → +1 where larger is better,
 #: −1 where smaller is.
 COMPARED: dict[str, int] = {"gap": -1, "margin": -1, "hypervolume": 1}
 
 
 def setting_names() -> list[str]:
-    """``default`` and every ``FIELD=VALUE`` of :data:`SETTINGS`, in order."""
-    return ["default"] + [f"{field}={value}" for field, values in SETTINGS.items()
-                          for value in values]
+    """``plain``, every ``FIELD=VALUE`` of :data:`SETTINGS` and every name of
+    :data:`CANDIDATES`, in order."""
+    return ["plain"] + [f"{field}={value}" for field, values in SETTINGS.items()
+                          for value in values] + list(CANDIDATES)
 
 
 def overrides(setting: str) -> dict[str, Any]:
-    """The ``gtmoac.preset("default", ...)`` overrides of a setting name: ``{}`` for
-    ``default``, ``{FIELD: VALUE}`` for ``FIELD=VALUE``.
+    """The ``gtmoac.preset("plain", ...)`` overrides of a setting name: ``{}`` for
+    ``plain``, ``{FIELD: VALUE}`` for ``FIELD=VALUE``, the fields of a candidate.
 
     Raises:
         ValueError: a name that :func:`setting_names` does not list.
     """
     if setting not in setting_names():
         raise ValueError(f"unknown setting {setting!r}; choose from {setting_names()}")
-    if setting == "default":
+    if setting == "plain":
         return {}
+    if setting in CANDIDATES:
+        return dict(CANDIDATES[setting])
     field, _, _ = setting.partition("=")
     value = next(v for v in SETTINGS[field] if f"{field}={v}" == setting)
     return {field: value}
@@ -92,7 +110,7 @@ def measure(network: str, setting: str, seeds: int, iterations: int) -> dict[str
     zero_theta = np.zeros(evaluator.shape)
     zero = np.asarray(evaluator.objectives(zero_theta), np.float64)
     ps_zero = evaluator.pareto_stationarity(zero_theta)
-    cfg = gtmoac.preset("default", **overrides(setting))
+    cfg = gtmoac.preset("plain", **overrides(setting))
     start = time.perf_counter()
     keys = jax.random.split(jax.random.key(0), seeds)
     states, _ = gtmoac.make_train_seeds(env, cfg, iterations, seeds)(keys)
@@ -116,32 +134,32 @@ def measure(network: str, setting: str, seeds: int, iterations: int) -> dict[str
     }
 
 
-def better_on(row: dict[str, Any], default: dict[str, Any]) -> list[str]:
+def better_on(row: dict[str, Any], base: dict[str, Any]) -> list[str]:
     """The measures of :data:`COMPARED` on which ``row``'s median over seeds is strictly
-    better than ``default``'s (unrounded; a measure either row lacks is never better)."""
+    better than ``base``'s (unrounded; a measure either row lacks is never better)."""
     out = []
     for name, sign in COMPARED.items():
-        if row[name] is None or default[name] is None:
+        if row[name] is None or base[name] is None:
             continue
-        if sign * (np.median(row[name]) - np.median(default[name])) > 0:
+        if sign * (np.median(row[name]) - np.median(base[name])) > 0:
             out.append(name)
     return out
 
 
-def _defaults(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    """network → its ``default`` row."""
-    return {r["network"]: r for r in rows if r["setting"] == "default"}
+def _bases(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """network → its ``plain`` row."""
+    return {r["network"]: r for r in rows if r["setting"] == "plain"}
 
 
 def winners(rows: list[dict[str, Any]]) -> list[str]:
-    """The :func:`label` of each setting whose median beats ``default``'s on every measure
+    """The :func:`label` of each setting whose median beats ``plain``'s on every measure
     of :data:`COMPARED` on every network that has both rows, in row order."""
-    defaults = _defaults(rows)
+    bases = _bases(rows)
     by_setting: dict[str, list[bool]] = {}
     for r in rows:
-        if r["setting"] == "default" or r["network"] not in defaults:
+        if r["setting"] == "plain" or r["network"] not in bases:
             continue
-        won = len(better_on(r, defaults[r["network"]])) == len(COMPARED)
+        won = len(better_on(r, bases[r["network"]])) == len(COMPARED)
         by_setting.setdefault(label(r), []).append(won)
     return [s for s, won in by_setting.items() if all(won)]
 
@@ -156,31 +174,31 @@ def label(row: dict[str, Any]) -> str:
 def table(rows: list[dict[str, Any]]) -> str:
     """Markdown: one line per row, medians [min–max] over seeds, the count of seeds better
     than θ = 0 on every objective, the median PS fall and the measures on which the row's
-    median beats its network's ``default`` (whatever their episodes per iteration B and
-    iterations); then, where there are ``default`` rows, a line naming :func:`winners`."""
+    median beats its network's ``plain`` row (whatever their episodes per iteration B and
+    iterations); then, where there are ``plain`` rows, a line naming :func:`winners`."""
     def cell(values: list[float] | None, digits: int) -> str:
         if values is None:
             return "—"
         return f"{np.median(values):.{digits}f} [{min(values):.{digits}f}–{max(values):.{digits}f}]"
 
-    defaults = _defaults(rows)
+    bases = _bases(rows)
     lines = ["| network | setting | B × iterations | gap to front | margin | hypervolume "
-             "| all better than θ = 0 | PS fall | median better than default on |",
+             "| all better than θ = 0 | PS fall | median better than `plain` on |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        if r["setting"] == "default" or r["network"] not in defaults:
+        if r["setting"] == "plain" or r["network"] not in bases:
             versus = ""
         else:
-            versus = ", ".join(better_on(r, defaults[r["network"]])) or "none"
+            versus = ", ".join(better_on(r, bases[r["network"]])) or "none"
         lines.append(f"| {r['network']} | `{r['setting']}` | {r['batch_size']} × "
                      f"{r['iterations']} | {cell(r['gap'], 4)} | "
                      f"{cell(r['margin'], 4)} | {cell(r['hypervolume'], 3)} | "
                      f"{sum(r['better_than_zero'])}/{r['seeds']} | "
                      f"{np.median(r['ps_fall']):.1e} | {versus} |")
-    if defaults:
+    if bases:
         won = ", ".join(f"`{s}`" for s in winners(rows)) or "none"
-        networks = ", ".join(f"`{n}`" for n in defaults)
-        lines += ["", f"Better than `default` on the median gap, margin and hypervolume on "
+        networks = ", ".join(f"`{n}`" for n in bases)
+        lines += ["", f"Better than `plain` on the median gap, margin and hypervolume on "
                       f"{networks}: {won}."]
     return "\n".join(lines)
 

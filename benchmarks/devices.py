@@ -63,7 +63,7 @@ def check(network: str, iterations: int, devices: int, kernels_too: bool = False
     env_id = overrides.pop("env", None)
     env = (RobotPaths(network=network) if env_id is None
            else netmorl.make(env_id, n=8, topology="ring"))
-    cfg = gtmoac.preset("default", **overrides)
+    cfg = gtmoac.preset("plain", **overrides)
     key = jax.random.PRNGKey(0)
     runs = {}
     for count in sorted({1, devices}):

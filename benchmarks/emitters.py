@@ -52,7 +52,7 @@ __all__ = ["EMITTERS", "PROBLEMS", "main", "measure", "same_numbers", "summarise
 #: The paper study's configurations that ``--same-numbers`` compares.
 PAPER_RUNS: tuple[tuple[str, str, str], ...] = tuple(
     (network, algorithm, preset) for network in ("3-3-2", "5-5-5-3")
-    for algorithm, preset in (("gtmoac", "default"), ("gtmoac", "paper"),
+    for algorithm, preset in (("gtmoac", "plain"), ("gtmoac", "paper"),
                               ("gtmoac", "independent"), ("moac", "default")))
 
 
@@ -70,7 +70,7 @@ def worker(kind: str, n: int, emitter: str, calls: int) -> dict[str, Any]:
     runner.SMALL_PROGRAM_AGENT_STEPS = 2**30 if emitter == "llvm_ir" else -1
     if kind == "chunk":
         env = netmorl.make("robot-paths-v0", network="3-3-2")
-        cfg = gtmoac.preset("default", batch_size=16)
+        cfg = gtmoac.preset("plain", batch_size=16)
         compiled = runner.Compiled(gtmoac.ALGORITHM, env, cfg)
         state = compiled.own(compiled.init(jax.random.key(0)))
 
@@ -80,7 +80,7 @@ def worker(kind: str, n: int, emitter: str, calls: int) -> dict[str, Any]:
             return rows
     else:
         env = netmorl.make("robot-paths-v0", network=robot_network(n))
-        cfg = gtmoac.preset("default", batch_size=8)
+        cfg = gtmoac.preset("plain", batch_size=8)
         state = gtmoac.init(jax.random.key(0), env, cfg)
         update = gtmoac.make_update(env, cfg, donate=True)
 

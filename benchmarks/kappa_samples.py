@@ -31,7 +31,7 @@ from netmorl.algos import features, gtmoac
 from netmorl.experiments.fronts.measures import front_gap, front_margin, point_hypervolume
 from netmorl.experiments.fronts.reference import find_reference
 
-#: Critic variants: name → ``gtmoac.preset("default", ...)`` overrides (κ is added per row).
+#: Critic variants: name → ``gtmoac.preset("plain", ...)`` overrides (κ is added per row).
 VARIANTS: dict[str, dict[str, Any]] = {
     "local": {"features": "local"},
     "pairwise-t": {"features": "pairwise-t"},
@@ -71,6 +71,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
                                 "shrink_prior": 64.0, "gram": "split"},
     "pairwise-t-contrast-64-split": {"features": "pairwise-t", "shrink": "contrast",
                                      "shrink_prior": 64.0, "gram": "split"},
+    "pairwise-t-contrast-256-split": {"features": "pairwise-t", "shrink": "contrast",
+                                      "shrink_prior": 256.0, "gram": "split"},
 }
 
 
@@ -80,8 +82,8 @@ def config(variant: str, kappa: int, batch: int) -> gtmoac.Config:
     overrides = dict(VARIANTS[variant])
     critic_kappa = overrides.pop("critic_kappa", None)
     if critic_kappa is None:
-        return gtmoac.preset("default", kappa=kappa, batch_size=batch, **overrides)
-    return gtmoac.preset("default", kappa=critic_kappa, reward_hop=kappa, batch_size=batch,
+        return gtmoac.preset("plain", kappa=kappa, batch_size=batch, **overrides)
+    return gtmoac.preset("plain", kappa=critic_kappa, reward_hop=kappa, batch_size=batch,
                          **overrides)
 
 

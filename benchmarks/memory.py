@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     phase("netmorl imported")
     env = RobotPaths(network=robot_network(args.agents))
     phase("environment built")
-    cfg = gtmoac.preset("default", batch_size=BATCH_SIZE)
+    cfg = gtmoac.preset("plain", batch_size=BATCH_SIZE)
     key = jax.random.key(0)
     state = jax.block_until_ready(gtmoac.init(key, env, cfg))
     phase("state initialised")

@@ -1,7 +1,7 @@
 """The neural GT-MOAC checked against the exact laboratory on robot paths (docs/neural.md).
 
 For each network and each κ = 0 … diameter, train the neural learner and, beside it, the
-tabular GT-MOAC (its ``default`` preset at the same κ) over the same seeds, tabulate the
+tabular GT-MOAC (its ``plain`` preset at the same κ) over the same seeds, tabulate the
 neural policy over local states (``neural.tabulate``), evaluate both exactly and report per
 seed the exact J, its gap to the shipped exact reference front
 (``netmorl.experiments.fronts.measures.front_gap``) and whether every objective beats θ = 0; per
@@ -84,11 +84,11 @@ def check_network(network: str, args: argparse.Namespace, overrides: dict[str, A
                     for k in range(args.seeds)])
                 iterations = args.iterations
             else:
-                cfg = gtmoac.preset("default", kappa=kappa)
+                cfg = gtmoac.preset("plain", kappa=kappa)
                 iterations = args.tabular_iterations
                 states = train_seeds(gtmoac.ALGORITHM, env, cfg, iterations, args.seeds)
                 thetas = np.asarray(states.theta)
-            preset = args.preset if name == "neural" else "default"
+            preset = args.preset if name == "neural" else "plain"
             row = {"algorithm": name, "kappa": kappa, "iterations": iterations,
                    "preset": preset, "overrides": overrides if name == "neural" else {},
                    "wall_s": round(time.perf_counter() - started, 1),

@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> None:
             records = trace(neural.ALGORITHM, env, cfg, keys, args.iterations, args.every,
                             lambda s: neural.tabulate(s, env), evaluator, front)
         else:
-            cfg = gtmoac.preset("default", kappa=args.kappa)
+            cfg = gtmoac.preset("plain", kappa=args.kappa)
             records = trace(gtmoac.ALGORITHM, env, cfg, keys, args.iterations, args.every,
                             lambda s: s.theta, evaluator, front)
         out["traces"][name] = records

@@ -124,7 +124,7 @@ def critic_layout(n: int, seed: int = 0, horizon: int | None = None,
     from netmorl.envs import RobotPaths
 
     spec = RobotPaths(network=robot_network(n)).spec
-    cfg = gtmoac.preset("default", batch_size=batch)
+    cfg = gtmoac.preset("plain", batch_size=batch)
     fmap = features.make_feature_map(spec, cfg.kappa, cfg.features, cfg.step_features)
     columns = features.sparse_columns(fmap)
     offsets_all = np.asarray(fmap.offset)[0]
@@ -335,7 +335,7 @@ def measure(n: int, repeats: int = 7, seed: int = 0,
     and the training ceilings they imply for the ``default`` preset with B = 8."""
     from netmorl.algos import gtmoac
 
-    cfg = gtmoac.preset("default", batch_size=BATCH_SIZE)
+    cfg = gtmoac.preset("plain", batch_size=BATCH_SIZE)
     layout = critic_layout(n, seed)
     horizon, batch, columns, _ = layout.rows.shape
     m = layout.values.shape[-1]

@@ -74,7 +74,7 @@ def retrained_policies(path: Path, network: str) -> np.ndarray:
     for row in payload["training"]:
         if row["case"] != network:
             continue
-        cfg = gtmoac.preset("default", kappa=row["kappa"], features=row["features"],
+        cfg = gtmoac.preset("plain", kappa=row["kappa"], features=row["features"],
                             batch_size=row["batch_size"])
         keys = jax.random.split(jax.random.key(0), row["seeds"])
         states, _ = gtmoac.make_train_seeds(env, cfg, row["iterations"], row["seeds"])(keys)

@@ -3,7 +3,7 @@
 
 ``--diagnose``: on robot paths ``3-3-2``, ``pairwise-t``, κ = 1, at two frozen policies
 (θ = 0, and the θ that 150 iterations of the unshrunk split-Gram learner reach from it), the
-critic is fitted as in training (``gtmoac.preset("default")``'s passes, warm-started from the
+critic is fitted as in training (``gtmoac.preset("plain")``'s passes, warm-started from the
 previous batch's fit, ``--warm`` batches, then ``--repeats`` measured ones) with no shrink,
 with ``ridge`` and with ``contrast`` at ρ = ``--prior``. Per measured batch: the cosine of
 each objective's actor gradient (G.9) to the exact truncated gradient
@@ -59,7 +59,7 @@ def _config(kappa: int, batch: int, shrink: str, prior: float) -> gtmoac.Config:
     at ρ = 0 (the plain κ-ball critic, the same numbers)."""
     if shrink == "off":
         shrink, prior = "ridge", 0.0
-    return gtmoac.preset("default", kappa=kappa, features="pairwise-t", batch_size=batch,
+    return gtmoac.preset("plain", kappa=kappa, features="pairwise-t", batch_size=batch,
                          gram="split", shrink=shrink, shrink_prior=prior)
 
 

@@ -53,7 +53,7 @@ def main() -> None:
     env = netmorl.make(env_id, **kwargs)
     spec = env.spec
     kappa = spec.graph.diameter()
-    cfg = gtmoac.preset("default", kappa=kappa, features=fmap, hash_bits=args.hash_bits)
+    cfg = gtmoac.preset("plain", kappa=kappa, features=fmap, hash_bits=args.hash_bits)
     theta = np.zeros((spec.n, spec.num_states, spec.num_actions))
     reference = exact.gradients(env, theta)
     print("| instance | map | κ | episodes | relative error | seconds | peak MB |")

@@ -106,7 +106,7 @@ def gtmoac_config() -> Any:
     """The measured configuration: the ``default`` preset with B = 8."""
     from netmorl.algos import gtmoac
 
-    return gtmoac.preset("default", batch_size=BATCH_SIZE)
+    return gtmoac.preset("plain", batch_size=BATCH_SIZE)
 
 
 def train_throughput(env: Any, settings: Settings, seed: int = 0) -> tuple[dict[str, Any], Any]:

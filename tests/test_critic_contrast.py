@@ -155,7 +155,7 @@ def test_infinite_prior_sets_the_contexts_to_the_anchor_plus_a_constant(sample):
 @pytest.fixture(scope="module", params=["local", "pairwise-t"])
 def robot_batch(request):
     env = netmorl.make("robot-paths-v0", network="2-2")
-    cfg = gtmoac.preset("default", kappa=1, batch_size=16, features=request.param)
+    cfg = gtmoac.preset("plain", kappa=1, batch_size=16, features=request.param)
     return (env, cfg, *_robot_batch(cfg, env))
 
 
@@ -168,7 +168,7 @@ def _step(fmap, gamma, shrunk, cfg):
 
 
 def _contrast(cfg, prior):
-    return gtmoac.preset("default", kappa=1, batch_size=16, features=cfg.features,
+    return gtmoac.preset("plain", kappa=1, batch_size=16, features=cfg.features,
                          shrink="contrast", shrink_prior=prior)
 
 
@@ -195,7 +195,7 @@ def test_infinite_prior_gives_the_kappa_zero_gradient(robot_batch):
     start = jnp.zeros((tables.fmap.num_features, env.spec.n, 2 * num_obj))
     _, _, grads, _ = _step(tables.fmap, gamma, _contrast(cfg, 1e12), cfg)(
         start, theta, states, actions, rewards)
-    cfg0 = gtmoac.preset("default", kappa=0, batch_size=16, features=cfg.features)
+    cfg0 = gtmoac.preset("plain", kappa=0, batch_size=16, features=cfg.features)
     fmap0 = gtmoac.make_tables(env, cfg0).fmap
     _, _, grads0 = jax.jit(lambda *b: gtmoac.learn_step(fmap0, *b, gamma, cfg0))(
         jnp.zeros((fmap0.num_features, env.spec.n, num_obj)), theta, states, actions,
@@ -226,7 +226,7 @@ def test_contrast_differs_from_ridge_on_pairwise_t():
     """At the same ρ the two priors give different gradients where neighbour blocks read
     ``a_i`` (``pairwise-t``), and the ``ridge`` option's numbers are unchanged by it."""
     env = netmorl.make("robot-paths-v0", network="2-2")
-    cfg = gtmoac.preset("default", kappa=1, batch_size=16, features="pairwise-t")
+    cfg = gtmoac.preset("plain", kappa=1, batch_size=16, features="pairwise-t")
     tables, theta, states, actions, rewards = _robot_batch(cfg, env)
     gamma = jnp.asarray(env.spec.gamma, jnp.float32)
     start = jnp.zeros((tables.fmap.num_features, env.spec.n, 2 * gamma.shape[0]))
@@ -269,7 +269,7 @@ def test_context_sums_and_spread_match_the_obvious_loops():
 
 def test_contrast_needs_a_map_with_own_blocks():
     with pytest.raises(ValueError, match="shrink 'contrast' needs features"):
-        gtmoac.preset("default", kappa=1, features="joint-t", shrink="contrast",
+        gtmoac.preset("plain", kappa=1, features="joint-t", shrink="contrast",
                       shrink_prior=64.0)
 
 

@@ -128,7 +128,7 @@ def _robot_batch(cfg, env, episodes=16, seed=0):
 @pytest.fixture(scope="module")
 def robot_batch():
     env = netmorl.make("robot-paths-v0", network="2-2")
-    cfg = gtmoac.preset("default", kappa=1, batch_size=16)
+    cfg = gtmoac.preset("plain", kappa=1, batch_size=16)
     return (env, cfg, *_robot_batch(cfg, env))
 
 
@@ -155,7 +155,7 @@ def test_zero_prior_is_the_plain_kappa_ball_critic(robot_batch):
     env, cfg, tables, theta, states, actions, rewards = robot_batch
     gamma = jnp.asarray(env.spec.gamma, jnp.float32)
     num_obj = gamma.shape[0]
-    shrunk = gtmoac.preset("default", kappa=1, batch_size=16, shrink="ridge")
+    shrunk = gtmoac.preset("plain", kappa=1, batch_size=16, shrink="ridge")
     start = jnp.zeros((tables.fmap.num_features, env.spec.n, 2 * num_obj))
     critic, _, grads, actor_critic = _shrunk_step(tables.fmap, gamma, shrunk, cfg)(
         start, theta, states, actions, rewards)
@@ -177,12 +177,12 @@ def test_infinite_prior_gives_the_kappa_zero_gradient(robot_batch, shrink):
     env, cfg, tables, theta, states, actions, rewards = robot_batch
     gamma = jnp.asarray(env.spec.gamma, jnp.float32)
     num_obj = gamma.shape[0]
-    shrunk = gtmoac.preset("default", kappa=1, batch_size=16, shrink=shrink,
+    shrunk = gtmoac.preset("plain", kappa=1, batch_size=16, shrink=shrink,
                            shrink_prior=1e12)
     start = jnp.zeros((tables.fmap.num_features, env.spec.n, 2 * num_obj))
     _, _, grads, _ = _shrunk_step(tables.fmap, gamma, shrunk, cfg)(start, theta, states,
                                                                     actions, rewards)
-    cfg0 = gtmoac.preset("default", kappa=0, batch_size=16)
+    cfg0 = gtmoac.preset("plain", kappa=0, batch_size=16)
     fmap0 = gtmoac.make_tables(env, cfg0).fmap
     _, _, grads0 = _plain_step(fmap0, gamma, cfg0)(
         jnp.zeros((fmap0.num_features, env.spec.n, num_obj)), theta, states, actions,
@@ -198,7 +198,7 @@ def test_blend_gradient_is_the_kappa_zero_one_plus_beta_times_the_difference(rob
     env, cfg, tables, theta, states, actions, rewards = robot_batch
     gamma = jnp.asarray(env.spec.gamma, jnp.float32)
     num_obj = gamma.shape[0]
-    shrunk = gtmoac.preset("default", kappa=1, batch_size=16, shrink="blend")
+    shrunk = gtmoac.preset("plain", kappa=1, batch_size=16, shrink="blend")
     start = jnp.zeros((tables.fmap.num_features, env.spec.n, 2 * num_obj))
     critic, _, grads, _ = _shrunk_step(tables.fmap, gamma, shrunk, cfg)(start, theta, states,
                                                                          actions, rewards)
@@ -290,7 +290,7 @@ def test_zero_prior_trains_the_plain_learner_bit_for_bit():
     keys = jax.random.split(jax.random.key(0), 2)
 
     def finals(**overrides):
-        cfg = gtmoac.preset("default", batch_size=8, kappa=1, **overrides)
+        cfg = gtmoac.preset("plain", batch_size=8, kappa=1, **overrides)
         states, _ = gtmoac.make_train_seeds(env, cfg, 5, 2)(keys)
         return np.asarray(states.theta)
 

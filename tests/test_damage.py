@@ -8,6 +8,7 @@ The runs are tiny MOAC runs on ``epidemic-v0`` (no exact evaluator to compile).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import os
@@ -185,6 +186,25 @@ def test_resume_refuses_an_edited_config_naming_the_field(block, field, value, f
     line = one_line_exit_2(invoke("train", "--resume", "--out", out, "--no-progress"))
     assert f"{block}.{field} is {value}" in line
     assert json.loads((out / CONFIG_FILE).read_text())[block][field] == value  # left as found
+
+
+def test_a_finished_run_of_another_config_is_not_finished(finished, tmp_path, monkeypatch):
+    """A preset whose fields changed since the run (the same spec, another config) leaves
+    the run unfinished, naming the field, and resuming it refuses: its results are never
+    taken for the changed preset's."""
+    from netmorl.algos import moac
+
+    spec, full, _ = finished
+    out = copy_tree(full, tmp_path / "old")
+    assert unfinished_reason(out, spec) is None
+    changed = dataclasses.replace(moac.PRESETS[spec.preset], actor_lr=0.25)
+    monkeypatch.setitem(moac.PRESETS, spec.preset, changed)
+    old = json.loads((out / CONFIG_FILE).read_text())["config"]["actor_lr"]
+    assert unfinished_reason(out, spec) == (
+        f"{CONFIG_FILE} has config.actor_lr {json.dumps(old)}, where the spec now gives 0.25")
+    assert unfinished_reason(out) is None  # without a spec: the files agree with each other
+    with pytest.raises(ValueError, match=re.escape(f"config.actor_lr is {json.dumps(old)}")):
+        run(spec, out, resume=True, progress=False)
 
 
 def test_resume_of_an_unedited_finished_run_changes_nothing(finished, tmp_path):

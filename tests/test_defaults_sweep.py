@@ -28,17 +28,26 @@ def _rows(name: str = "defaults-sweep") -> list[dict]:
 def test_every_setting_moves_one_field_off_its_default() -> None:
     defaults = gtmoac.Config()
     names = sweep.setting_names()
-    assert names[0] == "default" and sweep.overrides("default") == {}
+    assert names[0] == "plain" and sweep.overrides("plain") == {}
     assert len(names) == len(set(names))
-    for name in names[1:]:
+    for name in names[1:len(names) - len(sweep.CANDIDATES)]:
         change = sweep.overrides(name)
         assert len(change) == 1, name
         (field, value), = change.items()
         assert getattr(defaults, field) != value, name
-        moved = dataclasses.asdict(gtmoac.preset("default", **change))
+        moved = dataclasses.asdict(gtmoac.preset("plain", **change))
         assert {k for k, v in moved.items() if v != getattr(defaults, k)} == {field}, name
     assert set(sweep.SETTINGS) == {"actor_lr", "batch_size", "critic_lr", "critic_passes",
                                    "step_features", "lambda_momentum"}
+
+
+def test_the_candidates_are_the_presets_they_name() -> None:
+    assert list(sweep.CANDIDATES) == sweep.setting_names()[-len(sweep.CANDIDATES):]
+    assert gtmoac.preset("plain", **sweep.overrides("gram=split")) == gtmoac.preset(
+        "plain", gram="split")
+    assert gtmoac.preset("plain", **sweep.overrides("contrast")) == gtmoac.PRESETS["default"]
+    assert gtmoac.preset("plain", **sweep.overrides("contrast-b64")) == gtmoac.PRESETS[
+        "contrast"]
 
 
 def test_an_unknown_setting_is_rejected_by_name() -> None:
@@ -55,10 +64,10 @@ def _row(network: str, setting: str, gap: list, margin: list, hv: list,
 
 def test_a_setting_wins_only_on_every_measure_on_every_network() -> None:
     rows = [
-        _row("a", "default", [0.2, 0.3, 0.4], [0.5, 0.6, 0.7], [1.0, 1.1, 1.2]),
+        _row("a", "plain", [0.2, 0.3, 0.4], [0.5, 0.6, 0.7], [1.0, 1.1, 1.2]),
         _row("a", "x=1", [0.1, 0.2, 0.9], [0.4, 0.5, 0.6], [1.0, 1.2, 1.3]),  # better medians
         _row("a", "y=1", [0.1, 0.2, 0.9], [0.4, 0.6, 0.6], [1.0, 1.2, 1.3]),  # margin ties
-        _row("b", "default", [0.2], [0.5], [1.0]),
+        _row("b", "plain", [0.2], [0.5], [1.0]),
         _row("b", "x=1", [0.1], [0.4], [1.1]),
         _row("b", "y=1", [0.1], [0.4], [1.1]),
     ]
@@ -75,17 +84,22 @@ def test_a_setting_wins_only_on_every_measure_on_every_network() -> None:
     assert sweep.winners(rows) == ["x=1 at 9 iterations"]
     rows[-1] = _row("b", "x=1", [0.1], [0.4], [0.9], iterations=9)
     assert sweep.table(rows).endswith("on `a`, `b`: none.")
-    assert "on `a`" not in sweep.table(rows[1:3])  # no default row, no verdict
+    assert "on `a`" not in sweep.table(rows[1:3])  # no plain row, no verdict
 
 
 def test_committed_rows_hold_the_exact_measures_of_their_final_J() -> None:
     """Every stored number follows from the stored ``J``: the hypervolume and "better on
     every objective" against ``J(θ = 0)`` (itself exact), the gap and margin against the
     shipped front, the PS fall from the PS values."""
-    rows = _rows() + _rows("defaults-sweep-equal-episodes")
+    candidates = _rows("defaults-sweep-contrast") + _rows("defaults-sweep-contrast-equal-episodes")
+    rows = _rows() + _rows("defaults-sweep-equal-episodes") + candidates
+    singles = sweep.setting_names()[:len(sweep.setting_names()) - len(sweep.CANDIDATES)]
     assert {(r["network"], r["setting"]) for r in _rows()} == {
-        (n, s) for n in ("3-3-2", "5-5-5-3") for s in sweep.setting_names()}
-    for network in ("3-3-2", "5-5-5-3"):
+        (n, s) for n in ("3-3-2", "5-5-5-3") for s in singles}
+    assert {(r["network"], r["setting"]) for r in candidates} == {
+        (n, s) for n in ("3-3-2", "5-5-5-3", "4-3-1") for s in sweep.CANDIDATES} | {
+        ("4-3-1", "plain")}
+    for network in ("3-3-2", "5-5-5-3", "4-3-1"):
         env = netmorl.make("robot-paths-v0", network=network)
         evaluator = exact.evaluator(env)
         theta0 = np.zeros(evaluator.shape)
@@ -108,15 +122,27 @@ def test_committed_rows_hold_the_exact_measures_of_their_final_J() -> None:
                                        rtol=1e-12)
 
 
-def test_a_committed_seed_is_what_its_key_trains() -> None:
-    """Seed 0 of the ``3-3-2`` ``critic_passes=1`` row, retrained alone from its key and
-    evaluated exactly, gives the stored ``J`` and PS."""
-    row = next(r for r in _rows() if (r["network"], r["setting"]) == ("3-3-2",
-                                                                        "critic_passes=1"))
+@pytest.mark.parametrize("name, setting, alone", [
+    ("defaults-sweep", "critic_passes=1", True),
+    ("defaults-sweep-contrast", "contrast", False),
+])
+def test_a_committed_seed_is_what_its_key_trains(name: str, setting: str, alone: bool) -> None:
+    """Seed 0 of a ``3-3-2`` row (``contrast``: the ``default`` preset), retrained from its
+    key and evaluated exactly, gives the stored ``J`` and PS. ``alone``: by the unbatched
+    program; else beside seed 1 as the sweep batches seeds. The contrast prior's runs carry
+    the last-bit differences between the batched and unbatched programs' float32 sums
+    (2e-6 in θ after 30 iterations) to 0.04 in J after 300, so they are compared within the
+    batched program, where every seed count gives bit-identical seeds."""
+    row = next(r for r in _rows(name) if (r["network"], r["setting"]) == ("3-3-2", setting))
     env = netmorl.make("robot-paths-v0", network="3-3-2")
-    cfg = gtmoac.preset("default", **sweep.overrides(row["setting"]))
-    key = jax.random.split(jax.random.key(0), row["seeds"])[0]
-    state, _ = jax.jit(gtmoac.make_train(env, cfg, row["iterations"]))(key)
-    result = exact.evaluator(env).evaluate(np.asarray(state.theta, np.float64))
+    cfg = gtmoac.preset("plain", **sweep.overrides(row["setting"]))
+    keys = jax.random.split(jax.random.key(0), row["seeds"])
+    if alone:
+        state, _ = jax.jit(gtmoac.make_train(env, cfg, row["iterations"]))(keys[0])
+        theta = state.theta
+    else:
+        states, _ = gtmoac.make_train_seeds(env, cfg, row["iterations"], 2)(keys[:2])
+        theta = states.theta[0]
+    result = exact.evaluator(env).evaluate(np.asarray(theta, np.float64))
     np.testing.assert_allclose(result.objectives, row["J"][0], atol=1e-5)
     assert result.pareto_stationarity == pytest.approx(row["ps"][0], rel=1e-3)

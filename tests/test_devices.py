@@ -35,7 +35,7 @@ SPLIT_RUN = """
     from netmorl.algos import gtmoac, runner, sharding
     from netmorl.envs import RobotPaths
 
-    env, cfg = RobotPaths(network="4-3-1"), gtmoac.preset("default")  # n = 8 over 4 devices
+    env, cfg = RobotPaths(network="4-3-1"), gtmoac.preset("plain")  # n = 8 over 4 devices
     init_key, loop_key = jax.random.split(jax.random.PRNGKey(3))
     out = {"devices": jax.device_count()}
     for devices in (1, 4):
@@ -98,11 +98,13 @@ CLI_RUNS = """
         return 0, err.getvalue()
 
     base = ["train", "--network", "3-3-2", "--iterations", "ITERATIONS", "--eval-every", "3",
-            "--no-progress", "--out"]
+            "--no-progress", "--preset", "plain", "--out"]
     out = {}
     for devices in (1, 4):  # n = 6 on 4 devices: the state crosses whole, the work is split
         out[devices] = cli(*base, sys.argv[1] + f"/d{devices}", "--devices", str(devices))
     out["too_many"] = cli(*base, sys.argv[1] + "/d5", "--devices", "5")
+    # the default preset's split Gram and contrast prior run on one device
+    out["default"] = cli(*base[:-3], "--out", sys.argv[1] + "/dd", "--devices", "4")
     print(json.dumps(out))
 """.replace("ITERATIONS", str(ITERATIONS))
 
@@ -130,6 +132,10 @@ def test_cli_devices_four_matches_one_and_five_is_refused(tmp_path):
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and "--devices 5" in lines[0] and "(4 cpu devices" in lines[0], err
     assert not (tmp_path / "d5").exists()
+    code, err = out["default"]
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1 and "gram 'split' runs on one device" in lines[0], err
+    assert "'plain' preset" in lines[0] and not (tmp_path / "dd").exists()
 
 
 def test_bad_device_counts_are_one_line_errors():

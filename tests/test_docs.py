@@ -273,16 +273,18 @@ def test_gtmoac_ridge_diagnosis_tables_are_generated_from_the_benchmark_json() -
 
 def test_gtmoac_defaults_table_is_generated_from_the_benchmark_json() -> None:
     """The defaults sweep's table in docs/gtmoac.md is ``benchmarks/defaults_sweep.py``'s
-    table of its two committed JSON files (``--table-from``) and the ``--ceiling`` line of
+    table of its four committed JSON files (``--table-from``) and the ``--ceiling`` line of
     ``benchmarks/kappa_samples.py``."""
     from benchmarks.defaults_sweep import table
     from benchmarks.kappa_samples import ceiling_line, merged
 
     results = ROOT / "benchmarks/results"
-    rows = merged([results / "defaults-sweep.json", results / "defaults-sweep-equal-episodes.json"])
+    rows = merged([results / f"{name}.json" for name in (
+        "defaults-sweep", "defaults-sweep-equal-episodes", "defaults-sweep-contrast",
+        "defaults-sweep-contrast-equal-episodes")])
     page = (ROOT / "docs/gtmoac.md").read_text()
     block = page.split("<!-- defaults-sweep -->\n", 1)[1].split("<!-- /defaults-sweep -->", 1)[0]
-    assert block.strip() == table(rows) + "\n\n" + ceiling_line(["3-3-2", "5-5-5-3"])
+    assert block.strip() == table(rows) + "\n\n" + ceiling_line(["3-3-2", "5-5-5-3", "4-3-1"])
 
 
 def _page_block(page: str, name: str) -> str:
@@ -499,3 +501,18 @@ def test_readme_neural_check_numbers_are_the_docs_tables() -> None:
     assert "| 3-3-2 | 1 | +0.0037 | 8/10 |" in tables and "8 of 10 seeds" in paragraph
     assert "| 5-5-5-3 | 1 | +0.0494 | 3/10 |" in tables and "3 of 10" in paragraph
     assert "| +0.1158 | 4/20 |" in tables and "4 of 20" in paragraph
+
+
+def test_readme_scale_study_feature_counts_are_the_maps() -> None:
+    """The README's reason the scale study runs ``plain``: the weights per agent and
+    objective of the two presets' κ = 1 maps on its largest network (n = 400)."""
+    import netmorl
+    from netmorl.algos import features, gtmoac
+    from netmorl.experiments.studies.paper import scale_network
+
+    env = netmorl.make("robot-paths-v0", network=scale_network(400), robots_per_start=2)
+    sizes = [features.make_feature_map(env.spec, 1, cfg.features, cfg.step_features)
+             .num_features for cfg in (gtmoac.PRESETS["default"], gtmoac.PRESETS["plain"])]
+    readme = (ROOT / "README.md").read_text()
+    assert (f"({sizes[0]:,} weights per agent and objective at n = 400, where `local` has "
+            f"{sizes[1]})") in " ".join(readme.split())

@@ -60,7 +60,7 @@ def test_scaled_rewards_scale_the_critic_and_the_gradients() -> None:
     env = netmorl.make(ENV, **TWO)
     scale = np.array([0.3, 2.0])
     scaled = front.ScaledRewards(env, scale)
-    cfg = gtmoac.PRESETS["default"]
+    cfg = gtmoac.PRESETS["plain"]  # one critic column per objective
     key = jax.random.key(3)
     s0 = gtmoac.init(key, env, cfg)
     s1, m1 = gtmoac.make_update(env, cfg)(s0, key)

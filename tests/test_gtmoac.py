@@ -65,10 +65,16 @@ def test_config_rejects_bad_values_naming_them(field, value):
 
 
 def test_presets_are_as_documented():
-    d, p = gtmoac.PRESETS["default"], gtmoac.PRESETS["paper"]
-    assert (d.kappa, d.features, d.baseline, d.lambda_mode) == (1, "local", True, "central")
-    assert d.lambda_momentum < 1.0
-    assert p == gtmoac.Config(**{**d.__dict__, "baseline": False})
+    plain, p = gtmoac.PRESETS["plain"], gtmoac.PRESETS["paper"]
+    assert plain == gtmoac.Config()
+    assert (plain.kappa, plain.features, plain.baseline, plain.lambda_mode, plain.gram,
+            plain.shrink) == (1, "local", True, "central", "batch", "off")
+    assert plain.lambda_momentum < 1.0
+    assert p == gtmoac.Config(**{**plain.__dict__, "baseline": False})
+    d = gtmoac.PRESETS["default"]  # plain with the contrast critic (docs/gtmoac.md (C.2c))
+    assert d == gtmoac.Config(**{**plain.__dict__, "features": "pairwise-t",
+                                 "shrink": "contrast", "shrink_prior": 64.0, "gram": "split"})
+    assert gtmoac.PRESETS["contrast"] == gtmoac.Config(**{**d.__dict__, "batch_size": 64})
     ind = gtmoac.PRESETS["independent"]
     assert (ind.kappa, ind.reward_radius) == (0, 0)
     assert gtmoac.PRESETS["scalarized"].lambda_mode == "fixed"

@@ -276,7 +276,7 @@ def test_no_legend_covers_a_tick_label(fmt, tmp_path, monkeypatch) -> None:
         return real_save(fig, path, **kwargs)
 
     monkeypatch.setattr(figures, "save_figure", keep)
-    long = "GT-MOAC κ=1 (paper: no baseline)"
+    long = "GT-MOAC κ=1 (paper: plain, no baseline)"
     groups = {long: [_timed(24.0, 15.0, 0), _timed(7.0, 0.0, 1)],
               "exact central MGDA": [_timed(8.0, 0.0, 0)]}
     paths = plots.method_figures(groups, tmp_path, fmt=fmt, title="robot-paths-v0 3-3-2",

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import netmorl
 from netmorl.algos import gtmoac
 from netmorl.algos.split_gram import split_gram, split_gram_weights
 from netmorl.mo import min_norm_weights
@@ -59,9 +60,17 @@ def test_split_gram_weights_move_by_the_momentum():
 
 
 def test_split_gram_config_is_checked():
-    with pytest.raises(ValueError, match="gram 'split' needs lambda_mode 'central'"):
-        gtmoac.Config(gram="split", lambda_mode="fixed")
+    # the split Gram is central λ's: fixed λ has none, consensus averages the batch one
+    assert gtmoac.Config(gram="split").split_gram
+    for mode in ("fixed", "consensus"):
+        assert not gtmoac.Config(gram="split", lambda_mode=mode).split_gram
     with pytest.raises(ValueError, match="batch_size >= 2"):
         gtmoac.Config(gram="split", batch_size=1)
+    env = netmorl.make("robot-paths-v0", network="2-2")
+    key = jax.random.key(1)
+    states = [gtmoac.make_update(env, cfg)(gtmoac.init(key, env, cfg), key)[0]
+              for cfg in (gtmoac.Config(gram=g, lambda_mode="fixed", batch_size=4)
+                          for g in ("split", "batch"))]
+    np.testing.assert_array_equal(np.asarray(states[0].theta), np.asarray(states[1].theta))
     with pytest.raises(ValueError, match="unknown gram"):
         gtmoac.Config(gram="halves")

@@ -57,7 +57,8 @@ def test_paper_specs_are_the_study() -> None:
             assert spec.iterations == 5
             if spec.algo == "gtmoac":
                 assert spec.overrides == {"kappa": 1}
-        expected = {("gtmoac", "paper"): [0, 1, 2], ("gtmoac", "default"): [0, 1, 2],
+        expected = {("gtmoac", "paper"): [0, 1, 2], ("gtmoac", "plain"): [0, 1, 2],
+                    ("gtmoac", "default"): [0, 1, 2],
                     ("central", "default"): [0]}  # deterministic: one run
         if network == "5-5-5-3":
             expected[("moac", "default")] = [0, 1, 2]
@@ -268,10 +269,11 @@ def test_reproduce_paper_tiny(
     printed = capsys.readouterr().out
     assert "| method | runs |" in printed and "`2-1`" in printed and "`2-2-1`" in printed
     results = load_results(tmp_path)
-    assert len(results) == 3 + 4 and all(r["status"] == "ok" for r in results)
+    assert len(results) == 4 + 5 and all(r["status"] == "ok" for r in results)
+    gtmoacs = [study.GTMOAC_PAPER, study.GTMOAC_PLAIN, study.GTMOAC_DEFAULT]
     for network, labels in (
-        ("2-1", [study.GTMOAC_PAPER, study.GTMOAC_DEFAULT, study.CENTRAL]),
-        ("2-2-1", [study.GTMOAC_PAPER, study.GTMOAC_DEFAULT, study.CENTRAL, study.MOAC]),
+        ("2-1", [*gtmoacs, study.CENTRAL]),
+        ("2-2-1", [*gtmoacs, study.CENTRAL, study.MOAC]),
     ):
         rows = _table_rows(report, f"`{network}`")
         assert set(rows) == {"θ = 0 (uniform start)", *(m.label for m in labels)}

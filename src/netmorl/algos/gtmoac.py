@@ -130,7 +130,8 @@ class Config:
     gram: Literal["batch", "split"] = documented(
         "batch", "The Gram matrix of the min-norm weights (G.12): ``batch`` from the batch's "
         "gradients (noise inflates each ⟨g^m, g^m⟩); ``split`` ⟨g_A^m, g_B^m'⟩ of the two "
-        "halves of the batch (G.12s, docs/gtmoac.md; ``central`` λ only).")
+        "halves of the batch (G.12s, docs/gtmoac.md). ``split`` applies to ``central`` λ; "
+        "``fixed`` λ has no Gram and ``consensus`` averages the batch one, so both ignore it.")
     shrink: Literal["off", "ridge", "blend", "contrast"] = documented(
         "off", "Shrink the κ-ball critic towards the κ = 0 one (docs/gtmoac.md (C.1)–(C.3)): "
         "``ridge`` pulls its weights that read a_i towards the κ = 0 critic's by a prior of "
@@ -170,9 +171,14 @@ class Config:
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_preference(self.preference)
         critic_shrink.check_config(self)
-        if self.gram == "split" and (self.lambda_mode != "central" or self.batch_size < 2):
-            raise ValueError(f"gram 'split' needs lambda_mode 'central' and batch_size >= 2, "
-                             f"got {self.lambda_mode!r} and {self.batch_size}")
+        if self.split_gram and self.batch_size < 2:
+            raise ValueError(f"gram 'split' needs batch_size >= 2 (two halves), got "
+                             f"{self.batch_size}")
+
+    @property
+    def split_gram(self) -> bool:
+        """Whether λ comes from the split Gram (G.12s): ``gram="split"`` with central λ."""
+        return self.gram == "split" and self.lambda_mode == "central"
 
     @property
     def reward_radius(self) -> int:
@@ -180,19 +186,26 @@ class Config:
         return self.kappa if self.reward_hop is None else self.reward_hop
 
 
-#: Named configurations. ``default``: κ = 1, ``local`` features, state baseline, central λ with
-#: momentum. ``paper``: the study's setting, the same without the baseline; on robot paths its
-#: noisier gradient estimates drive λ to congestion alone (eq. (G.10)), so PS falls but time
-#: and energy end worse than at θ = 0. ``independent``: κ = κ_r = 0, independent learners.
-#: ``scalarized``: λ fixed to a preference (uniform unless given), linear scalarization.
+#: Named configurations. ``default``: κ = 1 with the step-crossed ``pairwise-t`` critic, the
+#: contrast prior (C.2c) of ρ = 64 visits towards the κ = 0 critic, the split Gram (G.12s),
+#: the state baseline and central λ with momentum: of the settings measured at 16 episodes per
+#: iteration on robot paths it is the one the gap, margin and hypervolume support
+#: (docs/gtmoac.md, "How the defaults were chosen"); it runs on one device. ``plain``: the
+#: :class:`Config` fields as they stand, the κ-ball critic of (G.6) with ``local`` features,
+#: the batch Gram and no prior; it runs with ``--devices`` too, and the speed and memory
+#: benchmarks measure it. ``paper``: the study's setting, ``plain`` without the baseline; on
+#: robot paths its noisier gradient estimates drive λ to congestion alone (eq. (G.10)), so PS
+#: falls but time and energy end worse than at θ = 0. ``independent``: ``plain`` at
+#: κ = κ_r = 0, independent learners. ``scalarized``: ``plain`` with λ fixed to a preference
+#: (uniform unless given), linear scalarization. ``contrast``: ``default`` at 64 episodes per
+#: iteration, the κ-curve rows of docs/truncation.md.
 PRESETS: dict[str, Config] = {
-    "default": Config(),
+    "default": Config(features="pairwise-t", shrink="contrast", shrink_prior=64.0,
+                      gram="split"),
+    "plain": Config(),
     "paper": Config(baseline=False),
     "independent": Config(kappa=0, reward_hop=0),
     "scalarized": Config(lambda_mode="fixed"),
-    # κ = 1 at 64 episodes with the step-crossed pairwise critic, the contrast prior (C.2c)
-    # and the split Gram: the largest median hypervolume on 5-5-5-3 and 4-3-1 of every
-    # setting measured at that budget (docs/gtmoac.md, "The shrunk critic").
     "contrast": Config(batch_size=64, features="pairwise-t", shrink="contrast",
                        shrink_prior=64.0, gram="split"),
 }
@@ -361,11 +374,12 @@ def _update_fn(
     """The pure (un-jitted) GT-MOAC iteration ``(tables, state, key) -> (state, metrics)``;
     see :func:`bind`. ``learn`` replaces :func:`learn_step` (steps 3 and 4)."""
     _check(env, cfg)
-    if learn is not None and cfg.gram == "split":
-        raise ValueError("gram 'split' runs on one device; use gram 'batch' with --devices")
+    if learn is not None and cfg.split_gram:
+        raise ValueError("gram 'split' runs on one device; use gram 'batch' (the 'plain' "
+                         "preset) with --devices")
     if learn is not None and cfg.shrink != "off":
-        raise ValueError(f"shrink {cfg.shrink!r} runs on one device; use shrink 'off' with "
-                         "--devices")
+        raise ValueError(f"shrink {cfg.shrink!r} runs on one device; use shrink 'off' (the "
+                         "'plain' preset) with --devices")
     spec = env.spec
     gamma = jnp.asarray(spec.gamma, jnp.float32)
     actor_step = cfg.actor_lr * spec.n
@@ -403,7 +417,7 @@ def _update_fn(
                 tables.fmap, state.critic, state.theta, states, actions, rewards_bar, gamma, cfg,
                 steps_3_4)
         consensus = (tables.neighbours, tables.weights)
-        if cfg.gram == "split":  # the halves' gradients under the critic of the whole batch
+        if cfg.split_gram:  # the halves' gradients under the critic of the whole batch
             half = cfg.batch_size // 2
             half_a, half_b = (actor_gradients(state.theta, actor_critic, tables.fmap,
                                               states[:, part], actions[:, part], gamma,

@@ -77,7 +77,7 @@ class Algorithm(NamedTuple):
         name: the registry name (``--algo``).
         title: the name in messages (``GT-MOAC``).
         Config: the frozen config dataclass.
-        PRESETS: named configurations; ``default`` is the :attr:`Config` defaults.
+        PRESETS: named configurations; ``default`` is what runs when no preset is named.
         init: ``init(key, env, cfg) -> State``; ``State`` a NamedTuple whose ``theta`` is the
             ``[n, S, A]`` policy logits (or whose policy :attr:`policy_table` tabulates).
         bind: ``bind(env, cfg) -> Update``: the pure iteration for ``env`` under ``cfg``.

@@ -562,6 +562,16 @@ def unfinished_reason(out_dir: str | Path, spec: RunSpec | None = None) -> str |
         return str(err) or type(err).__name__
     if spec is not None and saved != spec:
         return f"{CONFIG_FILE} is of another run ({saved.run_name()})"
+    if spec is not None:  # a preset that changed since the run: the same spec, another config
+        try:
+            wanted = json.loads(json.dumps(store.json_safe(dataclasses.asdict(spec.config()))))
+        except ValueError as err:
+            return str(err)
+        found = record_difference(config.get("config"), wanted, "config")
+        if found is not None:
+            field, was, now = found
+            return (f"{CONFIG_FILE} has {field} {json.dumps(was)}, where the spec now gives "
+                    f"{json.dumps(now)}")
     try:
         iteration, rows = _checkpoint_rows(path / CHECKPOINT_FILE, saved)
     except (FileNotFoundError, ValueError) as err:

@@ -203,13 +203,20 @@ def _converged(networks: Sequence[Network]) -> str:
 
 
 # ---- the paper study ------------------------------------------------------------------------
-def _default_bullet(net: Network) -> str:
-    method = _find(net, "gtmoac", "default")
+#: How the findings name each GT-MOAC preset of the paper study.
+SETTINGS: dict[str, str] = {
+    "default": "κ = 1, the `pairwise-t` critic with the contrast prior, the split Gram",
+    "plain": "κ = 1, the `local` critic, the batch Gram",
+}
+
+
+def _preset_bullet(net: Network, preset: str) -> str:
+    method = _find(net, "gtmoac", preset)
     central = _find(net, "central")
     assert method is not None
     objectives = net["objectives"]
-    text = (f"On `{net['network']}` ({net['n_agents']} robots), GT-MOAC `default` (κ = 1, "
-            f"state baseline) {_placement(method['seeds'], objectives)}; "
+    text = (f"On `{net['network']}` ({net['n_agents']} robots), GT-MOAC `{preset}` "
+            f"({SETTINGS[preset]}) {_placement(method['seeds'], objectives)}; "
             f"{_outcome(method['seeds'], objectives)}")
     if central is not None:
         text += (f" against exact central MGDA's {central['seeds'][0]['hypervolume']:.3f}; "
@@ -220,18 +227,18 @@ def _default_bullet(net: Network) -> str:
 def _paper_bullet(networks: Sequence[Network]) -> str:
     pairs = []
     for net in networks:
-        p, d = _find(net, "gtmoac", "paper"), _find(net, "gtmoac", "default")
+        p, d = _find(net, "gtmoac", "paper"), _find(net, "gtmoac", "plain")
         if p is not None and d is not None:
             pairs.append((net, p, d))
     ps = [(net["network"], np.mean([s["pareto_stationarity"] for s in p["seeds"]]),
            np.mean([s["pareto_stationarity"] for s in d["seeds"]]),
            net["pareto_stationarity_zero"]) for net, p, d in pairs]
     small = all(z is not None and a <= 1e-3 * z and a <= 10 * b for _, a, b, z in ps)
-    text = ("The `paper` preset (no baseline, as in the study) ends with a PS "
-            + ("within a factor 10 of the default's and under a thousandth of θ = 0's"
+    text = ("The `paper` preset (`plain` without the baseline, as in the study) ends with a PS "
+            + ("within a factor 10 of `plain`'s and under a thousandth of θ = 0's"
                if small else "of")
             + " (mean " + "; ".join(
-                f"{a:.1e} against the default's {b:.1e} on `{name}`" for name, a, b, _ in ps)
+                f"{a:.1e} against `plain`'s {b:.1e} on `{name}`" for name, a, b, _ in ps)
             + ")")
     worse = any(sum(all(s["better_than_zero"]) for s in p["seeds"])
                 < sum(all(s["better_than_zero"]) for s in d["seeds"]) for _, p, d in pairs)
@@ -313,9 +320,9 @@ def paper_findings(summary: Mapping[str, Any]) -> str:
                f"and its margin at most {ON_FRONT_MARGIN}, off it when its gap is larger; "
                f"medians hide single runs, so those off it are named. "
                f"{_converged(summary['networks'])}."]
-    bullets += [_default_bullet(net) for net in networks
-                if _find(net, "gtmoac", "default") is not None]
-    if any(_find(net, "gtmoac", "paper") for net in networks):
+    bullets += [_preset_bullet(net, preset) for net in networks for preset in SETTINGS
+                if _find(net, "gtmoac", preset) is not None]
+    if any(_find(net, "gtmoac", "paper") and _find(net, "gtmoac", "plain") for net in networks):
         bullets.append(_paper_bullet(networks))
     if any(_find(net, "central") for net in networks):
         bullets.append(_central_bullet(networks))
@@ -326,14 +333,16 @@ def paper_findings(summary: Mapping[str, Any]) -> str:
 
 # ---- the scale study ------------------------------------------------------------------------
 def scale_findings(summary: Mapping[str, Any]) -> str:
-    """The scale study's findings (GT-MOAC ``default`` against MOAC per n) in words."""
+    """The scale study's findings (GT-MOAC against MOAC per n) in words."""
     budget = summary["budget"]
     nets = summary["networks"]
     sizes = [net["n_agents"] for net in nets]
-    pairs = [(net, _find(net, "gtmoac", "default"), _find(net, "moac")) for net in nets]
+    pairs = [(net, _find(net, "gtmoac"), _find(net, "moac")) for net in nets]
+    assert pairs and pairs[0][1] is not None
+    ours = _name(pairs[0][1])
     episodes = _join(sorted({format(s["episodes_per_iteration"], ".0f") for _, d, m in pairs
                              for x in (d, m) if x is not None for s in x["seeds"]}))
-    lead = (f"`{summary['command']}` runs GT-MOAC `default` (κ = 1) against MOAC on "
+    lead = (f"`{summary['command']}` runs {ours} (κ = 1) against MOAC on "
             f"`L-L-L-L/2` networks with {_join([str(n) for n in sizes])} robots, both with "
             f"{episodes} episodes per iteration ({budget['seeds']} seeds × "
             f"{budget['iterations']} iterations, {summary['mode']} mode; "
@@ -347,8 +356,8 @@ def scale_findings(summary: Mapping[str, Any]) -> str:
         assert d is not None and m is not None
         groups.setdefault(_comparison(net, d, m)["verdict"], []).append(
             (net["n_agents"], _comparison(net, d, m)))
-    word = {"A": "GT-MOAC `default` is ahead of MOAC", "B": "MOAC is ahead of GT-MOAC `default`",
-            "mixed": "GT-MOAC `default` and MOAC are a trade-off"}
+    word = {"A": f"{ours} is ahead of MOAC", "B": f"MOAC is ahead of {ours}",
+            "mixed": f"{ours} and MOAC are a trade-off"}
     for verdict, rows in groups.items():
         where = "at every n" if len(rows) == len(nets) else (
             "at n = " + _join([str(n) for n, _ in rows]))

@@ -1,12 +1,13 @@
 """The paper's study, reproduced, and its extension to wide networks.
 
 :func:`reproduce_paper` — robot paths ``3-3-2`` (6 robots): GT-MOAC with κ = 1 in the
-``paper`` preset (no baseline, as the study) and the ``default`` preset (state baseline)
+``paper`` preset (``plain`` without the baseline, as the study), the ``plain`` preset (the
+``local`` critic with the state baseline) and the ``default`` preset (the contrast critic)
 against exact central MGDA; ``5-5-5-3`` (10 robots): the same plus MOAC. Every run starts from
 θ = 0; 10 seeds (3 with ``quick``). Exact central MGDA is deterministic (exact gradients, no
 sampling), so it runs once per network.
 
-:func:`reproduce_scale` — GT-MOAC (``default``) against MOAC on ``L-L-L-L/2`` networks with
+:func:`reproduce_scale` — GT-MOAC (``plain``) against MOAC on ``L-L-L-L/2`` networks with
 two robots per start node, n = 2L ∈ {20, 40, 100, 400}; exact (factorised) evaluation
 throughout; 5 seeds (2 with ``quick``).
 
@@ -150,8 +151,11 @@ class Method:
     deterministic: bool = False
 
 
-GTMOAC_PAPER = Method("GT-MOAC κ=1 (paper: no baseline)", "gtmoac", "paper", {"kappa": 1})
-GTMOAC_DEFAULT = Method("GT-MOAC κ=1 (default: baseline)", "gtmoac", "default", {"kappa": 1})
+GTMOAC_PAPER = Method("GT-MOAC κ=1 (paper: plain, no baseline)", "gtmoac", "paper", {"kappa": 1})
+GTMOAC_PLAIN = Method("GT-MOAC κ=1 (plain: local critic, baseline)", "gtmoac", "plain",
+                      {"kappa": 1})
+GTMOAC_DEFAULT = Method("GT-MOAC κ=1 (default: contrast critic)", "gtmoac", "default",
+                        {"kappa": 1})
 CENTRAL = Method("exact central MGDA", "central", deterministic=True)
 #: GT-MOAC's episodes per iteration in its ``default`` preset; MOAC samples as many in the
 #: studies, so that the two spend equal samples per iteration (the cost table shows it).
@@ -161,7 +165,7 @@ MOAC = Method("MOAC (centralized critic)", "moac", overrides={"batch_size": EQUA
 
 def paper_methods(network: str) -> tuple[Method, ...]:
     """The methods compared on a network of the paper's study."""
-    methods = (GTMOAC_PAPER, GTMOAC_DEFAULT, CENTRAL)
+    methods = (GTMOAC_PAPER, GTMOAC_PLAIN, GTMOAC_DEFAULT, CENTRAL)
     return (*methods, MOAC) if network in MOAC_NETWORKS else methods
 
 
@@ -200,8 +204,10 @@ def paper_specs(budget: Budget) -> dict[str, list[tuple[Method, RunSpec]]]:
 
 
 def scale_specs(budget: Budget) -> dict[str, list[tuple[Method, RunSpec]]]:
-    """``{network: [(method, spec), …]}`` of the scale study (GT-MOAC default vs MOAC)."""
-    methods = (Method("GT-MOAC κ=1 (default)", "gtmoac", "default", {"kappa": 1}), MOAC)
+    """``{network: [(method, spec), …]}`` of the scale study (GT-MOAC ``plain`` vs MOAC:
+    the ``default`` preset's ``pairwise-t`` critic has 77,760 weights per agent and objective
+    at n = 400 where ``plain``'s ``local`` one has 159)."""
+    methods = (Method("GT-MOAC κ=1 (plain)", "gtmoac", "plain", {"kappa": 1}), MOAC)
     return {scale_network(n): _specs(scale_network(n), methods, budget) for n in budget.robots}
 
 
@@ -486,8 +492,10 @@ def reproduce_paper(
         tables.append(table)
     text = (
         _header("GT-MOAC on robot paths: the paper's study", command, budget, mode)
-        + "GT-MOAC with κ = 1, in the `paper` preset (no baseline, as the study) and the "
-        "`default` preset (with the state baseline), against exact central MGDA (one "
+        + "GT-MOAC with κ = 1, in the `paper` preset (`plain` without the baseline, as the "
+        "study), the `plain` preset (the `local` critic with the state baseline) and the "
+        "`default` preset (the `pairwise-t` critic with the contrast prior and the split "
+        "Gram), against exact central MGDA (one "
         "Pareto-stationary point of the exact gradients from θ = 0, not an optimum) and, on "
         "5-5-5-3, MOAC (one centralized learner).\n\n"
         + _COLUMNS_NOTE
@@ -512,7 +520,7 @@ def reproduce_scale(
     echo: bool = True,
     fmt: str = "png",
 ) -> Path:
-    """GT-MOAC (``default``) against MOAC on ``L-L-L-L/2`` networks of n = 20 … 400 robots.
+    """GT-MOAC (``plain``) against MOAC on ``L-L-L-L/2`` networks of n = 20 … 400 robots.
 
     The same tables and plots as :func:`reproduce_paper` per network, plus the final exact
     objectives and the wall time per run against n (``plots/scale_*.png``).
@@ -546,7 +554,7 @@ def reproduce_scale(
                          for p in scale_figures)
     text = (
         _header("GT-MOAC against MOAC on wide networks", command, budget, mode)
-        + "Networks `L-L-L-L/2` with two robots per start node (n = 2L), GT-MOAC (`default`, "
+        + "Networks `L-L-L-L/2` with two robots per start node (n = 2L), GT-MOAC (`plain`, "
         "κ = 1: each robot's critic sees its start-neighbours' states) against MOAC (one "
         "critic on the global state, additive over robots). Exact (factorised) evaluation "
         "throughout.\n\n"

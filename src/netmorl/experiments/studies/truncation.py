@@ -158,7 +158,7 @@ def _gradient_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
         for kappa in range(diameter + 1):
             if not _fits(env, kappa, name):
                 continue
-            cfg = gtmoac.preset("default", kappa=kappa, features=name)
+            cfg = gtmoac.preset("plain", kappa=kappa, features=name)
             estimator = (gtmoac.make_gradient_estimator(env, cfg, budget.episodes)
                          if name in budget.sampled_maps and case in budget.sampled_cases
                          else None)
@@ -212,7 +212,7 @@ def _training_rows(env: NetworkedEnv, case: str, budget: TruncationBudget,
                 continue
             start = time.perf_counter()
             prior = budget.shrink_prior if shrink in ("ridge", "contrast") else 0.0
-            cfg = gtmoac.preset("default", kappa=kappa, features=name, batch_size=batch,
+            cfg = gtmoac.preset("plain", kappa=kappa, features=name, batch_size=batch,
                                 gram=gram, shrink=shrink, shrink_prior=prior)
             keys = jax.random.split(jax.random.key(0), budget.seeds)
             states, _ = gtmoac.make_train_seeds(env, cfg, budget.iterations, budget.seeds)(keys)
