@@ -38,9 +38,9 @@ def test_fixed_point_equals_the_dense_td_system(small_epidemic):
     κ = 1 the end agents have a padded slot); the chunk size changes nothing."""
     env = small_epidemic
     spec = env.spec
-    states, actions, rewards = _batch(env, gtmoac.preset("default", kappa=1), 40)
+    states, actions, rewards = _batch(env, gtmoac.preset("plain", kappa=1), 40)
     for name in critic_solve.TIME_CROSSED:
-        fmap = gtmoac._feature_map(env, gtmoac.preset("default", kappa=1, features=name,
+        fmap = gtmoac._feature_map(env, gtmoac.preset("plain", kappa=1, features=name,
                                                       hash_bits=3))
         solved = np.asarray(critic_solve.fixed_point(fmap, spec.num_states, states, actions,
                                                      rewards, spec.gamma, chunk=20))
@@ -81,7 +81,7 @@ def test_step_solve_gives_the_gradient_of_the_td_passes():
     TD passes run to a tight tolerance (the iteration the solve replaces)."""
     env = netmorl.make("robot-paths-v0", network="3-3-2")
     spec = env.spec
-    cfg = gtmoac.preset("default", kappa=2, features="pairwise-t")
+    cfg = gtmoac.preset("plain", kappa=2, features="pairwise-t")
     theta = np.random.default_rng(0).normal(size=(spec.n, spec.num_states, spec.num_actions))
     solved = gtmoac.estimate_gradients(jax.random.key(0), env, cfg, theta, 32)
     passes = gtmoac.estimate_gradients(jax.random.key(0), env, cfg, theta, 32, solve="td",
@@ -97,7 +97,7 @@ def test_sampled_error_at_the_diameter_falls_with_episodes():
     env = netmorl.make("epidemic-v0", n=5, topology="line")
     spec = env.spec
     theta = np.zeros((spec.n, spec.num_states, spec.num_actions))
-    cfg = gtmoac.preset("default", kappa=spec.graph.diameter(), features="hashed-t",
+    cfg = gtmoac.preset("plain", kappa=spec.graph.diameter(), features="hashed-t",
                         hash_bits=8)
     reference = exact.gradients(env, theta)
     errors = [float(tr.relative_error(gtmoac.estimate_gradients(jax.random.key(1), env, cfg,
@@ -112,7 +112,7 @@ def test_estimates_beyond_one_chunk_are_deterministic(small_epidemic, monkeypatc
     """Episodes sampled in several chunks (the last one short): same key, same numbers."""
     monkeypatch.setattr(critic_solve, "CHUNK_EPISODES", 64)
     env = small_epidemic
-    cfg = gtmoac.preset("default", kappa=1, features="joint-t")
+    cfg = gtmoac.preset("plain", kappa=1, features="joint-t")
     theta = np.zeros((env.spec.n, env.spec.num_states, env.spec.num_actions))
     estimate = gtmoac.make_gradient_estimator(env, cfg, 130)
     first = estimate(jax.random.key(2), theta)
@@ -122,11 +122,11 @@ def test_estimates_beyond_one_chunk_are_deterministic(small_epidemic, monkeypatc
 
 def test_bad_solve_and_map_are_refused(small_epidemic):
     env = small_epidemic
-    cfg = gtmoac.preset("default", features="pairwise-t")
+    cfg = gtmoac.preset("plain", features="pairwise-t")
     theta = np.zeros((env.spec.n, env.spec.num_states, env.spec.num_actions))
     with pytest.raises(ValueError, match="solve must be 'auto' or 'td', got 'exact'"):
         gtmoac.estimate_gradients(jax.random.key(0), env, cfg, theta, 8, solve="exact")
-    fmap = gtmoac._feature_map(env, gtmoac.preset("default", features="pairwise"))
+    fmap = gtmoac._feature_map(env, gtmoac.preset("plain", features="pairwise"))
     with pytest.raises(ValueError, match="time-crossed map"):
         critic_solve.cell_layout(fmap, env.spec.num_states, env.spec.horizon)
 
@@ -135,12 +135,12 @@ def test_cells_too_large_are_refused_and_estimates_fall_back_to_td(small_epidemi
                                                                    monkeypatch):
     env = small_epidemic
     spec = env.spec
-    fmap = gtmoac._feature_map(env, gtmoac.preset("default", kappa=1, features="pairwise-t"))
+    fmap = gtmoac._feature_map(env, gtmoac.preset("plain", kappa=1, features="pairwise-t"))
     assert critic_solve.solvable(fmap, spec.num_states, spec.horizon)
     monkeypatch.setattr(critic_solve, "MAX_GRAM_ENTRIES", 10)
     assert not critic_solve.solvable(fmap, spec.num_states, spec.horizon)
-    states, actions, rewards = _batch(env, gtmoac.preset("default", kappa=1), 4)
+    states, actions, rewards = _batch(env, gtmoac.preset("plain", kappa=1), 4)
     with pytest.raises(ValueError, match="Gram entries per step"):
         critic_solve.fixed_point(fmap, spec.num_states, states, actions, rewards, spec.gamma)
-    joint = gtmoac._feature_map(env, gtmoac.preset("default", kappa=1, features="joint-t"))
+    joint = gtmoac._feature_map(env, gtmoac.preset("plain", kappa=1, features="joint-t"))
     assert critic_solve.solvable(joint, spec.num_states, spec.horizon)  # one feature a cell

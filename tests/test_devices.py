@@ -54,6 +54,14 @@ SPLIT_RUN = """
     out["make_train"] = {"J": np.asarray(metrics["J_sample"]).tolist(),
                          "theta": sharding.gather(state.theta).tolist()}
     out["collectives"] = sharding.collectives(train.compile().as_text())
+    # the default preset's split Gram and contrast prior: the whole iteration, under GSPMD
+    default = gtmoac.preset("default")
+    for devices in (1, 4):
+        compiled = sharding.compile_sharded(gtmoac.ALGORITHM, env, default, devices)
+        state, rows = runner.train_loop(compiled, compiled.init(init_key), loop_key, ITERATIONS,
+                                        eval_every=3)
+        out[f"default-{devices}"] = {"J": [r["J_sample"] for r in rows if r["iteration"] >= 0],
+                                     "theta": np.asarray(state.theta).tolist()}
     uneven = RobotPaths(network="3-3-2")  # n = 6: not divisible by 4, held whole at the boundary
     shapes = jax.eval_shape(lambda: gtmoac.init(init_key, uneven, cfg))
     out["uneven"] = [str(s.spec) for s in sharding.state_shardings(shapes, mesh)]
@@ -72,6 +80,10 @@ def test_four_devices_give_the_one_device_numbers():
     np.testing.assert_allclose(four["J"], one["J"], rtol=0, atol=TOL)
     np.testing.assert_allclose(four["J_exact"], one["J_exact"], rtol=0, atol=TOL)
     np.testing.assert_allclose(four["theta"], one["theta"], rtol=0, atol=TOL)
+    for key in ("J", "theta"):
+        np.testing.assert_allclose(out["default-4"][key], out["default-1"][key], rtol=0,
+                                   atol=TOL)
+    assert np.abs(out["default-4"]["theta"]).max() > 0.1
     # the training moved θ: equal numbers are not two untouched zero states
     assert np.abs(np.asarray(one["theta"])).max() > 0.1
     # the pure train(key) over the mesh: the same keys, the same numbers
@@ -103,7 +115,7 @@ CLI_RUNS = """
     for devices in (1, 4):  # n = 6 on 4 devices: the state crosses whole, the work is split
         out[devices] = cli(*base, sys.argv[1] + f"/d{devices}", "--devices", str(devices))
     out["too_many"] = cli(*base, sys.argv[1] + "/d5", "--devices", "5")
-    # the default preset's split Gram and contrast prior run on one device
+    # the default preset: its split Gram and contrast prior run as one partitioned iteration
     out["default"] = cli(*base[:-3], "--out", sys.argv[1] + "/dd", "--devices", "4")
     print(json.dumps(out))
 """.replace("ITERATIONS", str(ITERATIONS))
@@ -132,10 +144,8 @@ def test_cli_devices_four_matches_one_and_five_is_refused(tmp_path):
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and "--devices 5" in lines[0] and "(4 cpu devices" in lines[0], err
     assert not (tmp_path / "d5").exists()
-    code, err = out["default"]
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert code == 2 and len(lines) == 1 and "gram 'split' runs on one device" in lines[0], err
-    assert "'plain' preset" in lines[0] and not (tmp_path / "dd").exists()
+    assert out["default"][0] == 0, out["default"]
+    assert json.loads((tmp_path / "dd" / "summary.json").read_text())["iterations"] == ITERATIONS
 
 
 def test_bad_device_counts_are_one_line_errors():
@@ -151,7 +161,7 @@ def test_one_device_is_the_plain_runner():
     from netmorl.envs import RobotPaths
 
     compiled = sharding.compile_sharded(gtmoac.ALGORITHM, RobotPaths(network="3-3-2"),
-                                        gtmoac.preset("default"), 1)
+                                        gtmoac.preset("plain"), 1)
     assert type(compiled) is runner.Compiled
 
 
@@ -186,7 +196,7 @@ DISTRIBUTED = """
     from netmorl.algos import gtmoac, sharding
     from netmorl.envs import RobotPaths
 
-    env, cfg = RobotPaths(network="4-3-1"), gtmoac.preset("default")
+    env, cfg = RobotPaths(network="4-3-1"), gtmoac.preset("plain")
     mesh = sharding.agent_mesh(4)  # 2 devices of each process
     state, metrics = sharding.make_train(gtmoac.ALGORITHM, env, cfg, ITERATIONS, mesh)(
         jax.random.PRNGKey(3))
@@ -221,7 +231,7 @@ def test_two_processes_over_jax_distributed_give_the_one_device_numbers():
         results.append(json.loads(stdout.strip().splitlines()[-1]))
 
     run = runner.make_train(gtmoac.ALGORITHM, RobotPaths(network="4-3-1"),
-                            gtmoac.preset("default"), ITERATIONS)
+                            gtmoac.preset("plain"), ITERATIONS)
     state, metrics = jax.jit(run)(jax.random.PRNGKey(3))
     for result in results:
         assert (result["devices"], result["local"]) == (4, 2)

@@ -31,12 +31,16 @@ def _comparison(a: str, b: str, eps_ab: float, eps_ba: float, a_dom: int, b_dom:
 
 def paper_summary() -> dict[str, Any]:
     """One network, two objectives: GT-MOAC default (one seed on the front, one off),
-    GT-MOAC paper (one at the front's edge, one off), exact central MGDA and MOAC (both on)."""
+    GT-MOAC plain (both on), GT-MOAC paper (one at the front's edge, one off), exact central
+    MGDA and MOAC (both on)."""
     T, F = True, False
     methods = [
         {"label": "D", "algo": "gtmoac", "preset": "default", "seeds": [
             _seed(0, 0.002, 0.010, F, [T, T], 1.0, 2e-8, [0.5, 0.5], 100.0, T),
             _seed(1, 0.200, 0.500, T, [T, F], 0.0, 4e-8, [0.3, 0.7], 100.0, F)]},
+        {"label": "L", "algo": "gtmoac", "preset": "plain", "seeds": [
+            _seed(0, 0.003, 0.010, F, [T, T], 0.9, 5e-8, [0.5, 0.5], 100.0, T),
+            _seed(1, 0.005, 0.030, F, [T, T], 0.7, 7e-8, [0.4, 0.6], 100.0, T)]},
         {"label": "P", "algo": "gtmoac", "preset": "paper", "seeds": [
             _seed(0, 0.000, 0.300, F, [F, T], 0.0, 1e-8, [0.0, 1.0], 100.0, T),
             _seed(1, 0.400, 0.900, T, [F, T], 0.0, 3e-8, [0.02, 0.98], 100.0, None)]},
@@ -50,6 +54,7 @@ def paper_summary() -> dict[str, Any]:
         _comparison("D", "P", 0.1, 0.8, 2, 0, 4, "A"),
         _comparison("D", "C", 0.3, 0.05, 0, 1, 2, "B"),
         _comparison("D", "M", 0.01, 0.2, 1, 0, 4, "A"),
+        _comparison("L", "C", 0.04, 0.06, 0, 0, 2, "mixed"),
         _comparison("P", "C", 0.9, 0.1, 0, 1, 2, "B"),
         _comparison("P", "M", 0.9, 0.3, 0, 0, 4, "mixed"),
         _comparison("C", "M", 0.02, 0.02, 0, 0, 2, "mixed"),
@@ -71,9 +76,10 @@ def _bullets(text: str) -> list[str]:
 PAPER_BULLETS = [
     "A seed counts as on the exact front when its gap is at most 0.01 and its margin at most "
     "0.05, off it when its gap is larger; medians hide single runs, so those off it are "
-    "named. 5 of 7 runs have converged by the report's criterion, 1 too short to tell.",
+    "named. 7 of 9 runs have converged by the report's criterion, 1 too short to tell.",
 
-    "On `2-1` (3 robots), GT-MOAC `default` (κ = 1, state baseline) does not always end on "
+    "On `2-1` (3 robots), GT-MOAC `default` (κ = 1, the `pairwise-t` critic with the contrast "
+    "prior, the split Gram) does not always end on "
     "the exact front (the report's strip plot shows its seeds split): median gap 0.101, "
     "worst 0.200; of its 2 seeds 1 (seed 1) ends 0.200 off the front (margin 0.500) and 1 on "
     "it; exact central MGDA's point dominates 1 of its 2 runs, 1 of 2 beats θ = 0 on every "
@@ -81,12 +87,20 @@ PAPER_BULLETS = [
     "against exact central MGDA's 1.500; by the set comparison exact central MGDA is ahead of "
     "it (ε 0.050 against 0.300; exact central MGDA dominates 1 of 2 seed pairs, it 0).",
 
-    "The `paper` preset (no baseline, as in the study) ends with a PS within a factor 10 of "
-    "the default's and under a thousandth of θ = 0's (mean 2.0e-08 against the default's "
-    "3.0e-08 on `2-1`), and the other measures show what PS hides: on `2-1` it never ends on "
-    "the exact front: median gap 0.200, worst 0.400; of its 2 seeds 1 (seed 1) ends 0.400 off "
-    "the front (margin 0.900) and 1 at its edge (gap ≤ 0.01 but margin 0.300: weakly "
-    "Pareto-optimal, yet worse than θ = 0 on time); exact central MGDA's point dominates 1 of "
+    "On `2-1` (3 robots), GT-MOAC `plain` (κ = 1, the `local` critic, the batch Gram) ends on "
+    "the exact front: every seed's gap is 0.003–0.005 and its margin 0.010–0.030; exact "
+    "central MGDA's point dominates none of its 2 runs, all 2 beat θ = 0 on every objective, "
+    "and its hypervolume is 0.800 ± 0.100 against exact central MGDA's 1.500; against exact "
+    "central MGDA the set comparison is a trade-off (ε 0.040 against 0.060, no seed pair "
+    "dominated either way).",
+
+    "The `paper` preset (`plain` without the baseline, as in the study) ends with a PS within "
+    "a factor 10 of `plain`'s and under a thousandth of θ = 0's (mean 2.0e-08 against "
+    "`plain`'s 6.0e-08 on `2-1`), and the other measures show what PS hides: on `2-1` it "
+    "never ends on the exact front: median gap 0.200, worst 0.400; of its 2 seeds 1 (seed 1) "
+    "ends 0.400 off the front (margin 0.900) and 1 at its edge (gap ≤ 0.01 but margin 0.300: "
+    "weakly Pareto-optimal, yet worse than θ = 0 on time); exact central MGDA's point dominates 1 "
+    "of "
     "its 2 runs, 0 of 2 beat θ = 0 on every objective (per objective: time 0, energy 2), and "
     "its hypervolume is 0.000 ± 0.000; its final λ (mean over seeds) is (0.01, 0.99), weight "
     "≥ 0.95 on energy.",
@@ -117,17 +131,18 @@ def test_paper_findings_follow_the_numbers() -> None:
                       better_than_zero=[True, True], hypervolume=1.2)
     bullets = _bullets(findings(summary))
     assert bullets[1].startswith(
-        "On `2-1` (3 robots), GT-MOAC `default` (κ = 1, state baseline) ends on the exact "
-        "front: every seed's gap is 0.002–0.004 and its margin 0.010–0.020; exact central "
-        "MGDA's point dominates none of its 2 runs, all 2 beat θ = 0 on every objective, and its "
+        "On `2-1` (3 robots), GT-MOAC `default` (κ = 1, the `pairwise-t` critic with the "
+        "contrast prior, the split Gram) ends on the exact front: every seed's gap is "
+        "0.002–0.004 and its margin 0.010–0.020; exact central MGDA's point dominates none of its "
+        "2 runs, all 2 beat θ = 0 on every objective, and its "
         "hypervolume is 1.100 ± 0.100 against")
-    assert bullets[3] == (
+    assert bullets[4] == (
         "Exact central MGDA is one Pareto-stationary point of the exact gradients from θ = 0, "
         "not an optimum: its own gap is 0.001 on `2-1` (margin 0.004); on `2-1` it dominates "
         "no seed of GT-MOAC `default`, and by the set comparison exact central MGDA is ahead "
         "there.")
     assert "and all 2 runs of GT-MOAC end on the front (worst gap 0.004): by this count the two " \
-           "are as reliable." in bullets[4]
+           "are as reliable." in bullets[5]
     # The comparison stored the other way round reads the same.
     swapped = copy.deepcopy(paper_summary())
     for c in swapped["networks"][0]["comparisons"]:

@@ -34,7 +34,7 @@ def test_reproduce_scale_tiny(tmp_path: Path) -> None:
         assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
         assert f"(plots/{name})" in report
     rows = _table_rows(report, "`2-2-2-1`")
-    assert set(rows) == {"θ = 0 (uniform start)", "GT-MOAC κ=1 (default)", study.MOAC.label}
+    assert set(rows) == {"θ = 0 (uniform start)", "GT-MOAC κ=1 (plain)", study.MOAC.label}
     # summary.json holds every run with its final J, and the findings read it.
     import json
 
@@ -49,3 +49,4 @@ def test_reproduce_scale_tiny(tmp_path: Path) -> None:
     for key, J in stored.items():
         assert J == pytest.approx([float(v) for v in final[key]])
     assert findings(summary).startswith("- `netmorl reproduce scale --out")
+    assert "GT-MOAC `plain` (κ = 1) against MOAC" in " ".join(findings(summary).split())

@@ -145,7 +145,7 @@ def test_estimate_gradients_is_noise_around_the_fixed_point(tiny_robots):
     env = tiny_robots
     theta = _theta(env, None)
     reference = exact.gradients(env, theta)
-    cfg = gtmoac.preset("default", kappa=2, features="pairwise-t")
+    cfg = gtmoac.preset("plain", kappa=2, features="pairwise-t")
     few = tr.relative_error(
         gtmoac.estimate_gradients(jax.random.key(0), env, cfg, theta, 256), reference).max()
     many = tr.relative_error(
@@ -158,7 +158,7 @@ def test_estimate_gradients_is_noise_around_the_fixed_point(tiny_robots):
 
 
 def test_estimate_gradients_rejects_bad_input(tiny_robots):
-    cfg = gtmoac.preset("default")
+    cfg = gtmoac.preset("plain")
     with pytest.raises(ValueError, match="episodes"):
         gtmoac.estimate_gradients(jax.random.key(0), tiny_robots, cfg, _theta(tiny_robots, 0), 0)
     with pytest.raises(ValueError, match="shape"):
@@ -282,7 +282,7 @@ def test_sampled_hashed_gradient_is_within_five_percent_at_the_diameter():
     env = netmorl.make("epidemic-v0", n=5, topology="line")
     spec = env.spec
     theta = np.zeros((spec.n, spec.num_states, spec.num_actions))
-    cfg = gtmoac.preset("default", kappa=spec.graph.diameter(), features="hashed-t",
+    cfg = gtmoac.preset("plain", kappa=spec.graph.diameter(), features="hashed-t",
                         hash_bits=8)
     est = gtmoac.estimate_gradients(jax.random.key(1), env, cfg, theta, 32768)
     assert float(tr.relative_error(est, exact.gradients(env, theta)).max()) < 0.05

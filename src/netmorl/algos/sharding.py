@@ -128,8 +128,12 @@ def _layout(algorithm: Algorithm, env: NetworkedEnv, cfg: Any, mesh: Mesh) -> tu
 
 def _iteration(algorithm: Algorithm, env: NetworkedEnv, cfg: Any, mesh: Mesh) -> Update:
     """The iteration to partition: :func:`split_update` (the critic and the actor per
-    shard) where N divides n, else the one-device iteration, left to GSPMD whole."""
-    if mesh.size > 1 and env.spec.n % mesh.size == 0:
+    shard) where N divides n and the config fits per shard, else the one-device iteration,
+    left to GSPMD whole. The split Gram (G.12s) and the shrunk critics (C.1)–(C.3), the
+    ``default`` preset's, read every agent's halves and both critics, so they take the
+    whole iteration."""
+    per_shard = not cfg.split_gram and cfg.shrink == "off"
+    if mesh.size > 1 and env.spec.n % mesh.size == 0 and per_shard:
         return split_update(env, cfg, mesh)
     return algorithm.bind(env, cfg)
 

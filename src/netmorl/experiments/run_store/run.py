@@ -569,8 +569,8 @@ def unfinished_reason(out_dir: str | Path, spec: RunSpec | None = None) -> str |
             return str(err)
         found = record_difference(config.get("config"), wanted, "config")
         if found is not None:
-            field, was, now = found
-            return (f"{CONFIG_FILE} has {field} {json.dumps(was)}, where the spec now gives "
+            where, was, now = found
+            return (f"{CONFIG_FILE} has {where} {json.dumps(was)}, where the spec now gives "
                     f"{json.dumps(now)}")
     try:
         iteration, rows = _checkpoint_rows(path / CHECKPOINT_FILE, saved)

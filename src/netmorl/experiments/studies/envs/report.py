@@ -305,11 +305,13 @@ def report_text(payload: dict[str, Any], planned: Sequence[Planned],
         "θ = 0 (its curve's first point shows it). Its policy is tabulated over local states, "
         "so its J is exact where the instance has an exact evaluator.",
         "",
-        "The methods: GT-MOAC (`default` preset, κ = 1, min-norm λ); independent learners "
-        "(GT-MOAC's `independent` preset: κ = κ_r = 0, each agent learns from its own state "
-        "and reward alone); fixed-weight scalarization (the `scalarized` preset: λ fixed to "
-        "uniform weights, κ = 1); MOAC (one learner on the global state, its critic linear in "
-        "per-agent one-hots, n·S weights per objective, so it runs on every instance here). "
+        "The methods: GT-MOAC (`default` preset, κ = 1, min-norm λ from the split Gram, the "
+        "`pairwise-t` critic with the contrast prior); independent learners (GT-MOAC's "
+        "`independent` preset: `plain` at κ = κ_r = 0, each agent learns from its own state "
+        "and reward alone); fixed-weight scalarization (the `scalarized` preset: `plain` "
+        "with λ fixed to uniform weights, κ = 1); MOAC (one learner on the global state, its "
+        "critic linear in per-agent one-hots, n·S weights per objective, so it runs on every "
+        "instance here). "
         "**Where each wins** is read off the tables: the best mean per objective, which "
         "method's mean objectives dominate another's, the fastest median run without "
         "compiling and the least wall time over all seeds, and the best mean J at a quarter "
