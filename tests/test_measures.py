@@ -267,12 +267,19 @@ BEYOND_TOLERANCE = 0.005
 
 def _committed_end_points(network):
     """Every exact final J of ``network`` that a committed study or benchmark JSON holds:
-    the truncation study's training runs, the κ curve of ``benchmarks/kappa_samples`` and the
+    the paper study's seeds, the environments study's robot-paths runs (exact J), the
+    truncation study's training runs, the κ curve of ``benchmarks/kappa_samples`` and the
     defaults sweep of ``benchmarks/defaults_sweep``."""
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     points = []
+    paper = json.loads((root / "docs/study/paper/summary.json").read_text())
+    points += [s["J"] for net in paper["networks"] if net["network"] == network
+               for m in net["methods"] for s in m["seeds"]]
+    envs = json.loads((root / "docs/study/envs/envs.json").read_text())
+    points += [r["J"] for r in envs["runs"] if r["env"] == "robot-paths-v0"
+               and r["env_kwargs"].get("network") == network and r["J_kind"] == "exact"]
     truncation = json.loads((root / "docs/study/truncation/truncation.json").read_text())
     points += [j for r in truncation["training"] if r["case"] == network for j in r["J"]]
     results = root / "benchmarks/results"
