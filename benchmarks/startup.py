@@ -7,13 +7,14 @@ Every number comes from fresh Python processes started as a user starts them
 * ``startup_import_s``: seconds of ``import netmorl`` inside a fresh process (beside it
   ``import_jax_s``, ``import jax`` measured the same way, and ``import_make_s``,
   ``import netmorl`` plus building the ``3-3-2`` robot-paths environment);
-* ``first_iteration_s``: ``netmorl train --network 3-3-2 --iterations 60`` with an empty
+* ``first_iteration_s``: ``netmorl train --preset plain --network 3-3-2 --iterations 60``
+  (the ``local`` critic the other speed benchmarks measure) with an empty
   persistent compilation cache, the seconds until iteration 0's result exists: the
   ``wall_time_s`` of the rows of its first chunk summed (tracing and compiling the update,
   running the chunk's 10 iterations and the exact evaluation ending it);
 * ``cached_first_iteration_s``: the same command again with the cache the first one filled;
 * ``whole_command_s``: ``{"cold": …, "warm": …}``, wall seconds of those two processes;
-* ``small_n_train_agent_steps_per_s``: steady training at n = 6, B = 16 (the ``default``
+* ``small_n_train_agent_steps_per_s``: steady training at n = 6, B = 16 (the ``plain``
   preset on ``3-3-2``): ``netmorl train --iterations 400 --eval-every 0`` with a warm cache,
   agent-steps of the iterations after the first chunk (50, the checkpoint period) over
   their summed ``wall_time_s``.
@@ -83,11 +84,12 @@ def import_seconds(statement: str, cache_home: Path) -> float:
 def train_process(out: Path, cache_home: Path, *, iterations: int = ITERATIONS,
                   global_args: Sequence[str] = (), train_args: Sequence[str] = (),
                   ) -> dict[str, Any]:
-    """Run ``python -m netmorl GLOBAL_ARGS train --network 3-3-2 --iterations N --out out
-    TRAIN_ARGS`` as a whole process with ``XDG_CACHE_HOME=cache_home``. Returns
+    """Run ``python -m netmorl GLOBAL_ARGS train --preset plain --network 3-3-2 --iterations N
+    --out out TRAIN_ARGS`` as a whole process with ``XDG_CACHE_HOME=cache_home``. Returns
     ``{"whole_s", "returncode", "stderr"}``."""
-    cmd = [sys.executable, "-m", "netmorl", *global_args, "train", "--network", NETWORK,
-           "--iterations", str(iterations), "--out", str(out), "--no-progress", *train_args]
+    cmd = [sys.executable, "-m", "netmorl", *global_args, "train", "--preset", "plain",
+           "--network", NETWORK, "--iterations", str(iterations), "--out", str(out),
+           "--no-progress", *train_args]
     started = time.perf_counter()
     done = subprocess.run(cmd, env=process_env(cache_home), capture_output=True, text=True,
                           timeout=1200, check=False)
