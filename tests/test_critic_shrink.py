@@ -309,5 +309,5 @@ def test_bad_shrink_settings_are_refused():
     with pytest.raises(ValueError, match="unknown shrink 'lasso'"):
         gtmoac.Config(shrink="lasso")
     env = netmorl.make("robot-paths-v0", network="2-2")
-    with pytest.raises(ValueError, match="shrink 'blend' runs on one device"):
+    with pytest.raises(ValueError, match="shrink 'blend' needs the whole iteration"):
         gtmoac._update_fn(env, gtmoac.Config(shrink="blend"), learn=gtmoac.learn_step)

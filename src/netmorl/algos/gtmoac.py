@@ -190,12 +190,13 @@ class Config:
 #: contrast prior (C.2c) of ρ = 64 visits towards the κ = 0 critic, the split Gram (G.12s),
 #: the state baseline and central λ with momentum: of the settings measured at 16 episodes per
 #: iteration on robot paths it is the one the gap, margin and hypervolume support
-#: (docs/gtmoac.md, "How the defaults were chosen"); it runs on one device. ``plain``: the
-#: :class:`Config` fields as they stand, the κ-ball critic of (G.6) with ``local`` features,
-#: the batch Gram and no prior; it runs with ``--devices`` too, and the speed and memory
-#: benchmarks measure it. ``paper``: the study's setting, ``plain`` without the baseline; on
-#: robot paths its noisier gradient estimates drive λ to congestion alone (eq. (G.10)), so PS
-#: falls but time and energy end worse than at θ = 0. ``independent``: ``plain`` at
+#: (docs/gtmoac.md, "How the defaults were chosen"); with ``--devices`` its whole iteration is
+#: partitioned by GSPMD. ``plain``: the :class:`Config` fields as they stand, the κ-ball
+#: critic of (G.6) with ``local`` features, the batch Gram and no prior; with ``--devices``
+#: its critic is fitted per shard, and the speed and memory benchmarks measure it.
+#: ``paper``: the study's setting, ``plain`` without the baseline; on robot paths its noisier
+#: gradient estimates drive λ to congestion alone (eq. (G.10)), so PS falls but time and
+#: energy end worse than at θ = 0. ``independent``: ``plain`` at
 #: κ = κ_r = 0, independent learners. ``scalarized``: ``plain`` with λ fixed to a preference
 #: (uniform unless given), linear scalarization. ``contrast``: ``default`` at 64 episodes per
 #: iteration, the κ-curve rows of docs/truncation.md.
@@ -374,12 +375,14 @@ def _update_fn(
     """The pure (un-jitted) GT-MOAC iteration ``(tables, state, key) -> (state, metrics)``;
     see :func:`bind`. ``learn`` replaces :func:`learn_step` (steps 3 and 4)."""
     _check(env, cfg)
+    # The per-shard fit (sharding.split_update) computes neither the halves' gradients nor
+    # the κ = 0 critic; sharding.compile_sharded partitions the whole iteration instead.
     if learn is not None and cfg.split_gram:
-        raise ValueError("gram 'split' runs on one device; use gram 'batch' (the 'plain' "
-                         "preset) with --devices")
+        raise ValueError("gram 'split' needs the whole iteration, not the critic fitted per "
+                         "shard; use gram 'batch' (the 'plain' preset) there")
     if learn is not None and cfg.shrink != "off":
-        raise ValueError(f"shrink {cfg.shrink!r} runs on one device; use shrink 'off' (the "
-                         "'plain' preset) with --devices")
+        raise ValueError(f"shrink {cfg.shrink!r} needs the whole iteration, not the critic "
+                         "fitted per shard; use shrink 'off' (the 'plain' preset) there")
     spec = env.spec
     gamma = jnp.asarray(spec.gamma, jnp.float32)
     actor_step = cfg.actor_lr * spec.n

@@ -7,8 +7,9 @@ and λ ``[n, M]`` on their first axis, the critic ``[D, n, M]`` on its second
 way, the rest is held whole by every device (:func:`table_shardings`). ``jax.jit`` partitions
 the iteration (GSPMD) from the shardings of its inputs and of the state it returns, and XLA
 inserts the communication the code implies as collectives: the sums over agents (the Gram
-matrix, λ, the team objectives) become all-reduces. Where N divides n, the critic fit and the
-actor gradients run per shard under ``shard_map`` (:func:`split_update`): agent i's fit reads
+matrix, λ, the team objectives) become all-reduces. Where N divides n and the config has no
+split Gram and no shrunk critic (the ``plain`` preset, not ``default``), the critic fit and
+the actor gradients run per shard under ``shard_map`` (:func:`split_update`): agent i's fit reads
 only its own weights and samples and its neighbours' states, and left to GSPMD the critic
 kernels' computed-index gathers would bring the whole critic onto every device. Sharding
 never changes what is computed, only where: a run on N devices gives the one-device numbers
