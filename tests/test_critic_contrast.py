@@ -9,7 +9,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_critic_shrink import _robot_batch, dense_phi, epidemic_sample
+from test_critic_shrink import (
+    _plain_step,
+    _robot_batch,
+    dense_phi,
+    epidemic_sample,
+    kappa_zero_gradient,
+)
 
 import netmorl
 from netmorl.algos import critic_shrink, features, gtmoac, td
@@ -180,7 +186,7 @@ def test_tiny_prior_is_the_plain_kappa_ball_critic(robot_batch):
     start = jnp.zeros((tables.fmap.num_features, env.spec.n, 2 * num_obj))
     critic, _, grads, _ = _step(tables.fmap, gamma, _contrast(cfg, 1e-6), cfg)(
         start, theta, states, actions, rewards)
-    plain, _, plain_grads = jax.jit(lambda *b: gtmoac.learn_step(tables.fmap, *b, gamma, cfg))(
+    plain, _, plain_grads = _plain_step(tables.fmap, gamma, cfg)(
         start[..., num_obj:], theta, states, actions, rewards[..., num_obj:])
     np.testing.assert_allclose(np.asarray(critic[..., num_obj:]), np.asarray(plain), atol=1e-5)
     scale = np.abs(np.asarray(plain_grads)).max()
@@ -195,11 +201,8 @@ def test_infinite_prior_gives_the_kappa_zero_gradient(robot_batch):
     start = jnp.zeros((tables.fmap.num_features, env.spec.n, 2 * num_obj))
     _, _, grads, _ = _step(tables.fmap, gamma, _contrast(cfg, 1e12), cfg)(
         start, theta, states, actions, rewards)
-    cfg0 = gtmoac.preset("plain", kappa=0, batch_size=16, features=cfg.features)
-    fmap0 = gtmoac.make_tables(env, cfg0).fmap
-    _, _, grads0 = jax.jit(lambda *b: gtmoac.learn_step(fmap0, *b, gamma, cfg0))(
-        jnp.zeros((fmap0.num_features, env.spec.n, num_obj)), theta, states, actions,
-        rewards[..., :num_obj])
+    grads0 = kappa_zero_gradient(env, gamma, theta, states, actions, rewards,
+                                 features=cfg.features)
     scale = np.abs(np.asarray(grads0)).max()
     assert scale > 1e-3
     np.testing.assert_allclose(np.asarray(grads), np.asarray(grads0), atol=1e-5 * scale)

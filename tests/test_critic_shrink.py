@@ -149,6 +149,18 @@ def _plain_step(fmap, gamma, cfg):
     return jax.jit(lambda *batch: gtmoac.learn_step(fmap, *batch, gamma, cfg))
 
 
+def kappa_zero_gradient(env, gamma, theta, states, actions, rewards, **fields):
+    """``[M, n, S, A]``: the plain κ = 0 learner's gradient on the batch, its critic fitted
+    from zero on the own rewards ``rewards[..., :M]`` (``fields``: other config fields)."""
+    cfg0 = gtmoac.preset("plain", kappa=0, batch_size=16, **fields)
+    fmap0 = gtmoac.make_tables(env, cfg0).fmap
+    num_obj = gamma.shape[0]
+    _, _, grads0 = _plain_step(fmap0, gamma, cfg0)(
+        jnp.zeros((fmap0.num_features, env.spec.n, num_obj)), theta, states, actions,
+        rewards[..., :num_obj])
+    return grads0
+
+
 def test_zero_prior_is_the_plain_kappa_ball_critic(robot_batch):
     """``ridge`` with ρ = 0: the κ-ball critic and the gradients of GT-MOAC's plain step,
     bit for bit; the κ = 0 critic beside it is fitted on the own blocks only."""
@@ -182,11 +194,7 @@ def test_infinite_prior_gives_the_kappa_zero_gradient(robot_batch, shrink):
     start = jnp.zeros((tables.fmap.num_features, env.spec.n, 2 * num_obj))
     _, _, grads, _ = _shrunk_step(tables.fmap, gamma, shrunk, cfg)(start, theta, states,
                                                                     actions, rewards)
-    cfg0 = gtmoac.preset("plain", kappa=0, batch_size=16)
-    fmap0 = gtmoac.make_tables(env, cfg0).fmap
-    _, _, grads0 = _plain_step(fmap0, gamma, cfg0)(
-        jnp.zeros((fmap0.num_features, env.spec.n, num_obj)), theta, states, actions,
-        rewards[..., :num_obj])
+    grads0 = kappa_zero_gradient(env, gamma, theta, states, actions, rewards)
     scale = np.abs(np.asarray(grads0)).max()
     assert scale > 1e-3
     np.testing.assert_allclose(np.asarray(grads), np.asarray(grads0), atol=1e-5 * scale)
