@@ -132,7 +132,8 @@ def test_a_committed_seed_is_what_its_key_trains(name: str, setting: str, alone:
     program; else beside seed 1 as the sweep batches seeds. The contrast prior's runs carry
     the last-bit differences between the batched and unbatched programs' float32 sums
     (2e-6 in θ after 30 iterations) to 0.04 in J after 300, so they are compared within the
-    batched program, where every seed count gives bit-identical seeds."""
+    batched program, where every seed count gives bit-identical seeds (``python -m
+    benchmarks.batch_drift`` measures the drift)."""
     row = next(r for r in _rows(name) if (r["network"], r["setting"]) == ("3-3-2", setting))
     env = netmorl.make("robot-paths-v0", network="3-3-2")
     cfg = gtmoac.preset("plain", **sweep.overrides(row["setting"]))
@@ -146,3 +147,12 @@ def test_a_committed_seed_is_what_its_key_trains(name: str, setting: str, alone:
     result = exact.evaluator(env).evaluate(np.asarray(theta, np.float64))
     np.testing.assert_allclose(result.objectives, row["J"][0], atol=1e-5)
     assert result.pareto_stationarity == pytest.approx(row["ps"][0], rel=1e-3)
+
+
+def test_batch_drift_is_float_rounding_over_a_few_iterations() -> None:
+    """``benchmarks/batch_drift``: after 3 iterations a seed trained alone and beside
+    another differ by float rounding only."""
+    from benchmarks.batch_drift import drift
+
+    theta, objectives = drift("2-2", "default", 3, 2)
+    assert 0.0 <= theta < 1e-4 and 0.0 <= objectives < 1e-5
