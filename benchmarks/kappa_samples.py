@@ -73,6 +73,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
                                      "shrink_prior": 64.0, "gram": "split"},
     "pairwise-t-contrast-256-split": {"features": "pairwise-t", "shrink": "contrast",
                                       "shrink_prior": 256.0, "gram": "split"},
+    # A faster λ momentum η_λ (the default's is 0.1; 1 is plain MGDA's weights).
+    "local-split-eta-0.3": {"features": "local", "gram": "split", "lambda_momentum": 0.3},
+    "pairwise-t-split-eta-0.3": {"features": "pairwise-t", "gram": "split",
+                                 "lambda_momentum": 0.3},
+    "pairwise-t-contrast-64-split-eta-0.3": {"features": "pairwise-t", "shrink": "contrast",
+                                             "shrink_prior": 64.0, "gram": "split",
+                                             "lambda_momentum": 0.3},
+    "pairwise-t-contrast-64-split-eta-1": {"features": "pairwise-t", "shrink": "contrast",
+                                           "shrink_prior": 64.0, "gram": "split",
+                                           "lambda_momentum": 1.0},
 }
 
 

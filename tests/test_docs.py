@@ -255,6 +255,37 @@ def test_gtmoac_shrink_table_is_generated_from_the_benchmark_json() -> None:
     assert block.strip() == table(rows) + "\n\n" + ceiling_line(["5-5-5-3", "4-3-1"])
 
 
+def test_gtmoac_eta_table_is_generated_from_the_benchmark_json() -> None:
+    """docs/gtmoac.md's λ-momentum table is ``benchmarks/kappa_samples.py``'s table of its
+    committed JSON, and the rows its prose and docs/truncation.md compare hold those
+    medians."""
+    import json
+
+    import numpy as np
+
+    from benchmarks.kappa_samples import table
+
+    rows = json.loads((ROOT / "benchmarks/results/kappa-samples-eta.json").read_text())["rows"]
+    assert _page_block("docs/gtmoac.md", "kappa-eta") == table(rows)
+    median = {(r["network"], r["variant"], r["kappa"]): (float(np.median(r["gap"])),
+                                                         float(np.median(r["hypervolume"])))
+              for r in rows}
+    best = median[("4-3-1", "pairwise-t-contrast-64-split-eta-0.3", 2)]
+    zero = median[("4-3-1", "pairwise-t-split-eta-0.3", 0)]
+    assert (round(best[0], 4), round(zero[0], 4)) == (0.0006, 0.002)
+    assert (round(best[1], 3), round(zero[1], 3)) == (1.427, 1.428)
+    one = median[("5-5-5-3", "pairwise-t-contrast-64-split-eta-0.3", 1)]
+    assert (round(one[0], 4), round(one[1], 3)) == (0.0033, 1.653)
+    # docs/truncation.md's comparison at the default's η_λ = 0.1 on 4-3-1
+    slow = {(r["variant"], r["kappa"]): (round(float(np.median(r["gap"])), 4),
+                                         round(float(np.median(r["hypervolume"])), 3))
+            for name in ("-k0", "-k2")
+            for r in json.loads((ROOT / f"benchmarks/results/kappa-samples-contrast-pairwise-t"
+                                 f"{name}.json").read_text())["rows"] if r["network"] == "4-3-1"}
+    assert slow[("pairwise-t-contrast-64-split", 2)] == (0.0019, 1.418)
+    assert slow[("pairwise-t-split", 0)] == (0.002, 1.338)
+
+
 def test_gtmoac_ridge_diagnosis_tables_are_generated_from_the_benchmark_json() -> None:
     """docs/gtmoac.md's diagnosis of the ridge with ``pairwise-t`` is
     ``benchmarks/ridge_contrast.py``'s ``--table-from`` of its committed diagnosis JSON, and
