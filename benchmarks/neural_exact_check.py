@@ -13,8 +13,8 @@ objective. The seeds of one row train in one compiled program (vmapped).
 
 Results are merged, by network and (algorithm, κ), into ``--json`` (default
 ``benchmarks/results/neural-exact-check.json``), and the table is printed, with the tables
-of the runs of other settings (``VARIANT_JSONS``, ``REGULARISER_JSONS``) beside the
-preset's; ``--merge A.json B.json`` merges the rows of runs written elsewhere (runs in
+of the runs of other settings (``VARIANT_JSONS``, ``CRITIC_JSONS``, ``REGULARISER_JSONS``)
+beside the preset's; ``--merge A.json B.json`` merges the rows of runs written elsewhere (runs in
 parallel) and runs nothing (``--merge`` alone prints the tables).
 """
 
@@ -140,19 +140,27 @@ def table(results: dict[str, Any]) -> str:
 
 #: The runs of other settings (``--set``, ``--iterations``), each a ``--json`` of its own.
 VARIANT_JSONS = tuple(DEFAULT_JSON.parent / f"neural-exact-check-{name}.json"
-                      for name in ("actor-lr", "sgd", "target", "td0", "iterations", "critic",
-                                    "width", "width-critic"))
+                      for name in ("slow-critic", "actor-lr", "sgd", "target", "td0", "td1",
+                                   "iterations", "critic", "width", "width-critic"))
+
+#: The runs that took the preset from its first form (``exact-check-slow-critic``) to the
+#: check's: the critic's head, step and passes changed one or two at a time, on ``5-5-5-3``
+#: (and ``3-3-2``) at κ = 1; docs/neural.md's table of the critic's fit.
+CRITIC_JSONS = tuple(DEFAULT_JSON.parent / f"neural-exact-check-{name}.json"
+                     for name in ("critic-zero", "critic-lr", "critic-passes-16",
+                                  "critic-lr-passes", "width-critic-lr"))
 
 #: The runs of the split Gram (N.7s) and the entropy bonus (N.8e) on ``5-5-5-3`` at κ = 1,
-#: each a ``--json`` of its own, and the preset and ``hidden=64`` over 20 seeds (the first 10
-#: keys of ``split(key(0), 20)`` are the check's 10): the seed noise beside them;
-#: docs/neural.md's second table of other settings.
+#: each a ``--json`` of its own, and over 20 seeds (the first 10 keys of ``split(key(0), 20)``
+#: are the check's 10) the preset, its first form and that with ``hidden=64``: the seed noise
+#: beside them; docs/neural.md's second table of other settings.
 REGULARISER_JSONS = tuple(DEFAULT_JSON.parent / f"neural-exact-check-{name}.json"
-                          for name in ("seeds-20", "width-seeds-20", "split", "entropy-1e-06",
-                                       "entropy-0.001", "entropy-0.003", "entropy-0.01",
-                                       "entropy-0.03", "entropy-0.1", "entropy-0.03-decay",
-                                       "entropy-0.1-decay", "split-entropy", "width-split",
-                                       "width-entropy", "batch-32", "split-batch-32"))
+                          for name in ("preset-seeds-20", "seeds-20", "width-seeds-20", "split",
+                                       "entropy-1e-06", "entropy-0.001", "entropy-0.003",
+                                       "entropy-0.01", "entropy-0.03", "entropy-0.1",
+                                       "entropy-0.03-decay", "entropy-0.1-decay",
+                                       "split-entropy", "width-split", "width-entropy",
+                                       "batch-32", "split-batch-32"))
 
 
 def variant_table(results: dict[str, Any], variants: list[dict[str, Any]]) -> str:
@@ -220,7 +228,7 @@ def main(argv: list[str] | None = None) -> None:
                              "their stored J against the fronts found now, and run nothing")
     args = parser.parse_args(argv)
     if args.refresh:
-        for path in (args.json, *VARIANT_JSONS, *REGULARISER_JSONS):
+        for path in (args.json, *VARIANT_JSONS, *CRITIC_JSONS, *REGULARISER_JSONS):
             if path.exists():
                 path.write_text(json.dumps(refresh(json.loads(path.read_text())), indent=1)
                                 + "\n")
@@ -239,7 +247,7 @@ def main(argv: list[str] | None = None) -> None:
         results["networks"][network]["settings"] = {
             "seeds": args.seeds, "neural_iterations": args.iterations,
             "tabular_iterations": args.tabular_iterations, "neural_preset": args.preset,
-            "neural_overrides": overrides, "tabular_preset": "default",
+            "neural_overrides": overrides, "tabular_preset": "plain",
             "cpu": platform.processor() or platform.machine(),
         }
     results["gap_tolerance"] = GAP_TOLERANCE
@@ -248,7 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     args.json.write_text(json.dumps(results, indent=1) + "\n")
     print(results["table"])
     if args.json == DEFAULT_JSON:
-        for paths in (VARIANT_JSONS, REGULARISER_JSONS):
+        for paths in (VARIANT_JSONS, CRITIC_JSONS, REGULARISER_JSONS):
             variants = [json.loads(path.read_text()) for path in paths if path.exists()]
             if variants:
                 print(variant_table(results, variants))

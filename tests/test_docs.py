@@ -525,13 +525,22 @@ def test_readme_neural_check_numbers_are_the_docs_tables() -> None:
     tables = (_page_block("docs/neural.md", "neural-exact-check")
               + _page_block("docs/neural.md", "neural-exact-check-regularisers"))
     written = [w for w in _decimals_in(paragraph) if w != "0.02"]  # the target
-    assert len(written) == 3
+    assert len(written) == 2
     for number in written:
         assert f"+{number}" in tables, number
-    # The seed counts the sentence gives beside each median.
-    assert "| 3-3-2 | 1 | +0.0037 | 8/10 |" in tables and "8 of 10 seeds" in paragraph
-    assert "| 5-5-5-3 | 1 | +0.0494 | 3/10 |" in tables and "3 of 10" in paragraph
-    assert "| +0.1158 | 4/20 |" in tables and "4 of 20" in paragraph
+    # The seed counts the sentence gives beside each median, and its range over every κ.
+    assert "| 5-5-5-3 | 1 | +0.0025 | 9/10 | 10/10 | +0.0043 |" in tables
+    assert "| exact-check | 150 | +0.0019 | 18/20 | 20/20 |" in tables
+    assert "18 of 20 seeds within" in paragraph
+    import json
+
+    from benchmarks.neural_exact_check import DEFAULT_JSON
+
+    rows = [row for result in json.loads(DEFAULT_JSON.read_text())["networks"].values()
+            for row in result["rows"] if row["algorithm"] == "neural"]
+    assert {(row["runs"], row["better"]) for row in rows} == {(10, 10)}
+    assert (min(r["within"] for r in rows), max(r["within"] for r in rows)) == (8, 10)
+    assert "in 8 to 10 of 10 seeds" in " ".join(paragraph.split())
 
 
 def test_readme_scale_study_feature_counts_are_the_maps() -> None:

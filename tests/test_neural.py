@@ -260,9 +260,9 @@ def test_communication_counts_d_numbers_per_neighbour_observation(paths):
 
 @pytest.mark.slow
 def test_tabulated_policy_beats_theta_zero_on_every_objective(paths):
-    # The slower actor step of docs/neural.md's table, where 10 of 10 seeds beat θ = 0.
-    cfg = neural.preset("exact-check", actor_lr=0.003)
-    _, rows = neural.train(jax.random.key(0), paths, cfg, 200)
+    # The check's preset at its budget, where 10 of 10 seeds beat θ = 0 at every κ.
+    cfg = neural.preset("exact-check")
+    _, rows = neural.train(jax.random.key(0), paths, cfg, 150)
     start, final = np.array(rows[0]["J_exact"]), np.array(rows[-1]["J_exact"])
     assert np.all(final > start + 0.05), (final, start)
 

@@ -261,3 +261,64 @@ def test_fusion_emitters_choose_the_runners_compiler_options_and_keep_the_number
     scale = float(jnp.max(jnp.abs(finals[0])))
     assert float(jnp.max(jnp.abs(finals[0] - finals[1]))) <= 1e-5 * scale
     assert not np.array_equal(finals[0], np.zeros_like(finals[0]))
+
+
+def test_docs_congestion_count_is_that_of_the_committed_runs():
+    """docs/neural.md's count of the first form's 5-5-5-3 κ = 1 seeds that are not better than
+    θ = 0, and how many of them lose on congestion, from the committed JSONs."""
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    seen, misses, congestion, energy = set(), 0, 0, 0
+    for path in sorted((root / "benchmarks" / "results").glob("neural-exact-check*.json")):
+        result = json.loads(path.read_text())["networks"].get("5-5-5-3")
+        for row in [] if result is None else result["rows"]:
+            key = (row["preset"], json.dumps(row["overrides"], sort_keys=True),
+                   row["iterations"], row["runs"])
+            if (row["algorithm"], row["kappa"], row["preset"]) != (
+                    "neural", 1, "exact-check-slow-critic") or key in seen:
+                continue
+            seen.add(key)
+            for seed in row["seeds"]:
+                if not seed["better_than_zero"]:
+                    worse = [j <= z for j, z in zip(seed["J"], result["J_zero"], strict=True)]
+                    misses, congestion, energy = (misses + 1, congestion + worse[1],
+                                                  energy + worse[2])
+    page = (root / "docs" / "neural.md").read_text()
+    assert (misses, congestion, energy) == (82, 80, 0)
+    assert f"worse on congestion in {congestion} of {misses}" in " ".join(page.split())
+
+
+def test_docs_preset_trace_and_gradient_tables_are_generated_from_their_jsons():
+    import json
+    from pathlib import Path
+
+    from benchmarks.neural_exact_trace import trace_table
+    from benchmarks.neural_gradient_check import table
+
+    root = Path(__file__).resolve().parent.parent
+    page = (root / "docs" / "neural.md").read_text()
+
+    def block(name):
+        return page.split(f"<!-- {name} -->\n", 1)[1].split(f"<!-- /{name} -->", 1)[0].strip()
+
+    results = root / "benchmarks" / "results"
+    trace = json.loads((results / "neural-exact-trace-fitted.json").read_text())
+    assert block("neural-exact-trace-fitted") == trace_table(trace)
+    gradients = json.loads((results / "neural-gradient-check.json").read_text())
+    assert set(gradients["presets"]) == {"exact-check-slow-critic", "exact-check"}
+    assert block("neural-gradient-check") == table(gradients)
+
+
+def test_docs_critic_table_is_generated_from_the_benchmark_jsons():
+    import json
+    from pathlib import Path
+
+    from benchmarks.neural_exact_check import CRITIC_JSONS, DEFAULT_JSON, variant_table
+
+    page = (Path(__file__).resolve().parent.parent / "docs" / "neural.md").read_text()
+    block = page.split("<!-- neural-exact-check-critic -->\n", 1)[1].split(
+        "<!-- /neural-exact-check-critic -->", 1)[0].strip()
+    variants = [json.loads(path.read_text()) for path in CRITIC_JSONS]
+    assert block == variant_table(json.loads(DEFAULT_JSON.read_text()), variants)

@@ -102,6 +102,8 @@ class Config:
         0.0, "log σ₀, the initial log-std of every action entry of a Box actor (N.0g): the "
         "first policy is N(0, σ₀² I); ignored for Discrete actions.")
     critic_lr: float = documented(3e-3, "Adam step of the critic.")
+    critic_init: Literal["lecun", "zero"] = documented(
+        "lecun", "The critic head's initial weights: LeCun normal, or zero (Q̂ ≡ 0 at first).")
     actor_lr: float = documented(1e-2, "Step of the actor (Adam's, or the plain step's).")
     actor_optimizer: Literal["adam", "sgd"] = documented(
         "adam", "The actor step (N.8): Adam, or a plain gradient step of the clipped direction "
@@ -195,16 +197,16 @@ class Config:
         return self.kappa if self.reward_hop is None else self.reward_hop
 
 
-#: Named configurations. ``default``: κ = 1, shared parameters, central λ. ``exact-check``:
-#: with a per-agent embedding (robots that share a node but not a path can then act apart, as
-#: their tabular policies do), the setting of docs/neural.md's check against the exact front.
-#: ``independent``: κ = κ_r = 0. ``scalarized``: λ fixed to a preference. ``fast``: for
-#: CPUs, 32 wide, 2 critic passes (a ninth of the default's operations per agent-step) and
-#: XLA's MLIR fusion emitters (docs/neural.md, Speed).
+#: Named configurations (docs/neural.md, Presets): ``default`` κ = 1, shared parameters,
+#: central λ; ``exact-check`` the check against the exact front (an agent embedding, the critic
+#: fitted from Q̂ ≡ 0), ``exact-check-slow-critic`` its first form; ``independent`` κ = κ_r = 0;
+#: ``scalarized`` fixed λ; ``fast`` for CPUs (32 wide, 2 passes, MLIR emitters: Speed).
 PRESETS: dict[str, Config] = {
     "default": Config(),
     "fast": Config(hidden=32, critic_passes=2, fusion_emitters="mlir"),
-    "exact-check": Config(agent_embedding=8, hidden=32, critic_passes=4),
+    "exact-check": Config(agent_embedding=8, hidden=32, critic_passes=8, critic_lr=0.01,
+                          critic_init="zero"),
+    "exact-check-slow-critic": Config(agent_embedding=8, hidden=32, critic_passes=4),
     "independent": Config(kappa=0, reward_hop=0),
     "scalarized": Config(lambda_mode="fixed"),
 }
@@ -316,7 +318,7 @@ def learner(spec: ObservedSpec, cfg: Config) -> Learner:
     actor = nets.Actor(cfg.hidden, n, cfg.agent_embedding, discrete, space.size,
                        cfg.init_log_std)
     critic = nets.Critic(cfg.hidden, n, cfg.agent_embedding, cfg.kappa, m, discrete,
-                         space.size)
+                         space.size, cfg.critic_init == "zero")
     gamma = jnp.asarray(spec.gamma, jnp.float32)
     tx_actor = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
                            optax.adam(cfg.actor_lr) if cfg.actor_optimizer == "adam" else

@@ -12,6 +12,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax.linen.linear import default_kernel_init
 
 __all__ = ["Actor", "Critic", "apply", "at_action", "distribution", "hop_distances",
            "table_logits", "time_code"]
@@ -50,7 +51,8 @@ class Critic(nn.Module):
     Inputs: ``own [..., d]``, ``others [..., K−1, d]``, ``hops [..., K−1]`` int and
     ``mask [..., K−1]`` bool (broadcast against ``others``), ``time [..., T]``,
     ``agent [...]`` and, for box actions, ``action [..., k]``. Output ``[..., M, A]`` (a
-    value per own action) or ``[..., M]``.
+    value per own action) or ``[..., M]``. With ``zero_head`` the head's weights start at
+    zero (its bias always does), so the first critic is Q̂ ≡ 0, like the tabular critic.
     """
 
     hidden: int
@@ -60,6 +62,7 @@ class Critic(nn.Module):
     num_objectives: int
     discrete: bool
     num_actions: int
+    zero_head: bool = False
 
     @nn.compact
     def __call__(self, own: jax.Array, others: jax.Array, hops: jax.Array, mask: jax.Array,
@@ -74,9 +77,10 @@ class Critic(nn.Module):
         rho = nn.relu(nn.Dense(self.hidden)(pooled))
         parts = [psi, rho, time] + ([] if action is None else [action])
         x = nn.relu(nn.Dense(self.hidden)(jnp.concatenate(parts, axis=-1)))
+        head = nn.initializers.zeros if self.zero_head else default_kernel_init
         if not self.discrete:
-            return nn.Dense(self.num_objectives)(x)
-        out = nn.Dense(self.num_objectives * self.num_actions)(x)
+            return nn.Dense(self.num_objectives, kernel_init=head)(x)
+        out = nn.Dense(self.num_objectives * self.num_actions, kernel_init=head)(x)
         return out.reshape(*out.shape[:-1], self.num_objectives, self.num_actions)
 
 
