@@ -92,20 +92,26 @@ def trace_table(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_trace_arguments(parser: argparse.ArgumentParser, iterations: int, every: int) -> None:
+    """The arguments of the runs along training of the exact check: the network, the check's
+    seeds by index, κ, the iterations and their chunk, ``--json`` and ``--table``."""
     parser.add_argument("--network", default="5-5-5-3")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 3, 5, 8])
     parser.add_argument("--kappa", type=int, default=1)
-    parser.add_argument("--iterations", type=int, default=300)
-    parser.add_argument("--every", type=int, default=20)
+    parser.add_argument("--iterations", type=int, default=iterations)
+    parser.add_argument("--every", type=int, default=every)
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--table", type=Path, help="print the table of this JSON, run nothing")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_trace_arguments(parser, iterations=300, every=20)
     parser.add_argument("--preset", default="exact-check", help="the neural preset")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="FIELD=VALUE", help="a neural config override")
     parser.add_argument("--algorithms", nargs="+", default=["neural", "gtmoac"],
                         choices=["neural", "gtmoac"])
-    parser.add_argument("--json", type=Path)
-    parser.add_argument("--table", type=Path, help="print the table of this JSON, run nothing")
     args = parser.parse_args(argv)
     if args.table is not None:
         print(trace_table(json.loads(args.table.read_text())))

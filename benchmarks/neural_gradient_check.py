@@ -28,7 +28,6 @@ import dataclasses
 import json
 import platform
 import time
-from pathlib import Path
 from typing import Any
 
 import jax
@@ -37,6 +36,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 import netmorl
+from benchmarks.neural_exact_trace import add_trace_arguments
 from netmorl import exact
 from netmorl.algos import neural, runner
 from netmorl.envs.observed import rollout
@@ -131,16 +131,10 @@ def table(results: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--network", default="5-5-5-3")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 3, 5, 8])
-    parser.add_argument("--kappa", type=int, default=1)
-    parser.add_argument("--iterations", type=int, default=150)
-    parser.add_argument("--every", type=int, default=25)
+    add_trace_arguments(parser, iterations=150, every=25)
     parser.add_argument("--batches", type=int, default=4)
     parser.add_argument("--presets", nargs="+", default=["exact-check-slow-critic",
                                                           "exact-check"])
-    parser.add_argument("--json", type=Path)
-    parser.add_argument("--table", type=Path, help="print the table of this JSON, run nothing")
     args = parser.parse_args(argv)
     if args.table is not None:
         print(table(json.loads(args.table.read_text())))
