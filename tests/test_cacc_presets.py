@@ -65,3 +65,25 @@ def test_docs_table_is_generated_from_the_committed_studies():
     text = (ROOT / "docs" / "neural.md").read_text()
     block = text.split("<!-- cacc-presets -->\n", 1)[1].split("<!-- /cacc-presets -->", 1)[0]
     assert block.strip() == cacc_presets.table(payloads)
+
+
+def test_docs_fitted_table_and_counts_are_those_of_the_committed_studies():
+    """docs/neural.md's `fitted` block is :func:`cacc_presets.table` of the committed quick
+    studies under ``default`` and ``fitted``, and its counts are those of the table."""
+    payloads = [json.loads((ROOT / "benchmarks" / "results" / f"cacc-quick-{name}.json")
+                           .read_text()) for name in ("default", "fitted")]
+    assert [p["budget"]["preset"] for p in payloads] == ["default", "fitted"]
+    text = (ROOT / "docs" / "neural.md").read_text()
+    block = text.split("<!-- cacc-presets-fitted -->\n", 1)[1].split(
+        "<!-- /cacc-presets-fitted -->", 1)[0]
+    table = cacc_presets.table(payloads)
+    assert block.strip() == table
+    rows = [line.split("|")[1:-1] for line in table.splitlines()[2:]]
+    eps = [(float(r[2]), float(r[3])) for r in rows]
+    score = [(float(r[4]), float(r[5])) for r in rows]
+    lower = sum(b < a for a, b in eps)
+    higher = sum(b > a for a, b in score)
+    means = [round(sum(e[k] for e in eps) / len(eps)) for k in (0, 1)]
+    prose = " ".join(text.split("<!-- /cacc-presets-fitted -->", 1)[1].split())
+    assert (f"the lower ε in {lower} of the 10 rows and the higher w·J in {higher}, and the "
+            f"higher mean ε over the rows ({means[1]} against {means[0]})") in prose

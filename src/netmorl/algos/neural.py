@@ -197,12 +197,12 @@ class Config:
         return self.kappa if self.reward_hop is None else self.reward_hop
 
 
-#: Named configurations (docs/neural.md, Presets): ``default`` κ = 1, shared parameters,
-#: central λ; ``exact-check`` the check against the exact front (an agent embedding, the critic
-#: fitted from Q̂ ≡ 0), ``exact-check-slow-critic`` its first form; ``independent`` κ = κ_r = 0;
-#: ``scalarized`` fixed λ; ``fast`` for CPUs (32 wide, 2 passes, MLIR emitters: Speed).
+#: Named configurations (docs/neural.md, Presets): ``default``; ``fitted``, its critic fitted
+#: from Q̂ ≡ 0 at 1e-2; ``exact-check``, the exact check's, and ``exact-check-slow-critic`` its
+#: first form; ``independent`` κ = κ_r = 0; ``scalarized`` fixed λ; ``fast`` for CPUs (Speed).
 PRESETS: dict[str, Config] = {
     "default": Config(),
+    "fitted": Config(critic_init="zero", critic_lr=0.01),
     "fast": Config(hidden=32, critic_passes=2, fusion_emitters="mlir"),
     "exact-check": Config(agent_embedding=8, hidden=32, critic_passes=8, critic_lr=0.01,
                           critic_init="zero"),
