@@ -28,7 +28,7 @@ import dataclasses
 import json
 import platform
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -81,33 +81,47 @@ def exact_gradients(state: Any, env: Any, evaluator: Any) -> np.ndarray:
                      for g in tables])
 
 
-def check_seed(env: Any, cfg: neural.Config, key: jax.Array, iterations: int, every: int,
-               batches: int, evaluator: Any) -> list[dict[str, Any]]:
+class Programs(NamedTuple):
+    """One preset's compiled pieces, shared by its seeds: the per-objective probes, a batch
+    draw ``(actor, key) -> Rollout`` and a chunk of ``every`` training iterations
+    ``(state, loop_key, start) -> (state, metrics)``."""
+
+    probes: list[Any]
+    draw: Any
+    chunk: Any
+
+
+def programs(env: Any, cfg: neural.Config, every: int) -> Programs:
+    update = neural.bind(env, cfg)
+    act = neural.learner(env.observed_spec, cfg).act
+    return Programs(
+        objective_probes(env, cfg),
+        jax.jit(lambda params, k: rollout(env, act, params, k, cfg.batch_size)),
+        jax.jit(lambda s, loop_key, start: runner.iterate(update, update.tables, s, loop_key,
+                                                          start, every, every)))
+
+
+def check_seed(env: Any, cfg: neural.Config, run: Programs, key: jax.Array, iterations: int,
+               every: int, batches: int, evaluator: Any) -> list[dict[str, Any]]:
     """One record per checkpoint (iteration 0 and every ``every``): J of the tabulated
     policy and, per objective, the median cosine of ``batches`` sampled gradients."""
-    update = neural.bind(env, cfg)
     init_key, loop_key = jax.random.split(key)
     state = neural.init(init_key, env, cfg)
-    probes = objective_probes(env, cfg)
-    act = neural.learner(env.observed_spec, cfg).act
-    draw = jax.jit(lambda params, k: rollout(env, act, params, k, cfg.batch_size))
-    chunk = jax.jit(lambda s, start: runner.iterate(update, update.tables, s, loop_key, start,
-                                                    every, every))
     records = []
     for done in range(0, iterations + 1, every):
         exact_g = exact_gradients(state, env, evaluator)
-        cosines = np.zeros((batches, len(probes)))
+        cosines = np.zeros((batches, len(run.probes)))
         for b in range(batches):
             batch_key, learn_key = jax.random.split(jax.random.fold_in(loop_key, 10**6 + done
                                                                        * batches + b))
-            batch = draw(state.actor, batch_key)
-            for m, probe in enumerate(probes):
+            batch = run.draw(state.actor, batch_key)
+            for m, probe in enumerate(run.probes):
                 cosines[b, m] = cosine(np.asarray(probe(state, batch, learn_key)), exact_g[m])
         theta = np.asarray(neural.tabulate(state, env), np.float64)
         records.append({"iteration": done, "J": np.asarray(evaluator.objectives(theta)).tolist(),
                         "cosine": np.median(cosines, axis=0).tolist()})
         if done < iterations:
-            state, _ = chunk(state, jnp.asarray(done, jnp.int32))
+            state, _ = run.chunk(state, loop_key, jnp.asarray(done, jnp.int32))
     return records
 
 
@@ -153,8 +167,10 @@ def main(argv: list[str] | None = None) -> None:
     started = time.perf_counter()
     for name in args.presets:
         cfg = neural.preset(name, kappa=args.kappa)
-        out["presets"][name] = [check_seed(env, cfg, keys[seed], args.iterations, args.every,
-                                           args.batches, evaluator) for seed in args.seeds]
+        run = programs(env, cfg, args.every)
+        out["presets"][name] = [check_seed(env, cfg, run, keys[seed], args.iterations,
+                                           args.every, args.batches, evaluator)
+                                for seed in args.seeds]
         print(f"{name}: done ({time.perf_counter() - started:.0f} s)", flush=True)
     out["wall_s"] = round(time.perf_counter() - started, 1)
     args.json.parent.mkdir(parents=True, exist_ok=True)
